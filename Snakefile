@@ -1,0 +1,20 @@
+# nnems: from a month of PV and load data to a neural-network EMS proven in closed loop.
+#
+#   snakemake -c2 all                 everything, for every scenario in run.names
+#   snakemake -c2 results/paper/figures/fig_pv_fit.png    one figure
+#
+# The stages, in order, one rules file each under workflow/rules/.
+
+
+configfile: "config.yaml"
+
+
+include: "workflow/rules/common.smk"
+include: "workflow/rules/tracking.smk"
+include: "workflow/rules/inputs.smk"
+
+
+rule all:
+    input:
+        all_outputs(),
+    default_target: True

@@ -1,0 +1,106 @@
+# nnems default configuration.
+#
+# Every physical default of ../shared/MODEL.md lives here, by section, with its unit in the
+# key name or the comment. The file is validated when the Snakefile is parsed
+# (workflow/schemas/config.schema.yaml plus the cross-field checks in src/nnems/config.py):
+# an unknown key, a wrong type or an impossible value stops the run and names the key.
+# A change of default is documented in README.md with its reason.
+
+# --- Scenarios --------------------------------------------------------------------------
+run:
+  # Scenarios to build; each writes under results/{run}/ and is one MLflow parent run.
+  names: [paper]
+  # Named overrides of this file, one mapping per scenario ("paper" needs none).
+  scenarios_file: config/scenarios.yaml
+
+# --- Experiment tracking ------------------------------------------------------------------
+tracking:
+  enabled: true
+  # Embedded SQLite store; the environment variable MLFLOW_TRACKING_URI overrides it.
+  tracking_uri: sqlite:///results/mlflow/mlflow.db
+  artifact_root: results/mlflow/artifacts
+  experiment: nnems
+  # What to do when the tracking store cannot be reached before any job starts:
+  # "error" stops the run; "warn" logs a warning and the pipeline still writes its files.
+  on_unreachable: error
+
+# Seed of every random draw (irradiance gains, data splits, network initialisation).
+seed: 20200501
+
+# --- Per-unit bases (MODEL.md "Bases and units") ---------------------------------------------
+bases:
+  s_base_kva: 100.0
+  v_base_v: 400.0 # line-to-line RMS
+  f_base_hz: 50.0
+
+# --- Period and input profiles -----------------------------------------------------------
+period:
+  start: "2020-05-01T00:00:00+00:00" # first 5-minute step, UTC
+  end: "2020-06-01T00:00:00+00:00" # exclusive: May 2020 = 31 x 288 = 8928 steps
+  step_minutes: 5
+
+profiles:
+  irradiance:
+    path: data/raw/irradiance_trondheim_2020-05.csv
+    format: plain # plain | pvgis
+    timezone: null # IANA name for naive local timestamps, null when the file has offsets
+  load:
+    path: data/raw/load_trondheim_2020-05.csv
+    format: plain # plain | entsoe
+    timezone: null
+    # Linear map of the period's minimum and peak to these p.u. of the rated total load
+    # (the paper: 0.85 and 1.5); null keeps a profile that is already in p.u.
+    rescale_pu: [0.85, 1.5]
+  # Gaps up to this length are filled by linear interpolation and reported; longer ones stop.
+  max_gap_hours: 3
+  # Unequal irradiation: Irr_i = Irr * g_i, g_i uniform in [low, high], one draw per DG and
+  # per hourly sample, before the interpolation to 5 minutes (MODEL.md "PV").
+  gains:
+    low: 1.0
+    high: 1.14
+
+# --- PV array (MODEL.md "PV") -------------------------------------------------------------
+pv:
+  table: data/raw/pv_panel_spr305e.csv # the paper's 41-point Irr vs P_panel table
+  n_panels: 232 # 8 x 29 panels per DG, about 70 kWp
+  cec_module: SunPower_SPR_305E_WHT_D # pvlib CEC entry of the same module (cross-check)
+  cec_cell_temperature_c: 25.0
+
+# --- Network: modified CIGRE LV residential feeder, islanded (MODEL.md "Network") --------
+network:
+  # Rated loads at profile value 1.0; one profile scales all of them together.
+  loads:
+    - {bus: 11, p_kw: 1.62, q_kvar: 1.00}
+    - {bus: 15, p_kw: 16.15, q_kvar: 10.01}
+    - {bus: 16, p_kw: 6.52, q_kvar: 4.04}
+    - {bus: 17, p_kw: 1.62, q_kvar: 1.00}
+    - {bus: 18, p_kw: 7.08, q_kvar: 4.39}
+  dg_buses: [1, 14, 18] # equal ratings
+  # Exponential load model P = P0 V^a_p (1 + k_pf (f - 1)); zeros give constant power.
+  load_model:
+    a_p: 0.0
+    a_q: 0.0
+    k_pf: 0.0
+    k_qf: 0.0
+
+# --- Droop control (the paper's parameter table) -------------------------------------------
+droop:
+  m_p_rad_s_per_kw: 0.005 # = 1.5915e-3 p.u.
+  n_q_v_per_kvar: 0.1 # = 0.025 p.u.
+  v_n_pu: 1.0
+
+# --- Exact droop power flow (Newton) ---------------------------------------------------------
+power_flow:
+  tolerance_pu: 1.0e-10
+  max_iterations: 20
+
+# --- Battery (MODEL.md "Battery") ---------------------------------------------------------
+battery:
+  v_bat_v: 550.0
+  capacity_ah: 4500.0 # per DG (the paper's commented-out value)
+  soc_initial_pct: [50.0, 50.0, 50.0] # the paper does not state it
+  soc_min_pct: 10.0
+  soc_max_pct: 90.0
+  dsoc_max_pct: 10.0 # pairwise |SoC_i - SoC_j| limit
+  eta_charge: 0.95 # 1.0 with eta_discharge 1.0 recovers the paper's lossless equation
+  eta_discharge: 0.95

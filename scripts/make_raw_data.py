@@ -1,0 +1,309 @@
+"""Regenerate the committed raw data in ``data/raw/`` from what installed packages ship.
+
+The paper uses hourly irradiation and load for Trondheim, May 2020, without publishing them.
+This script builds stand-ins from data that pvlib and demandlib ship, so the pipeline needs
+no network access and every byte can be traced to its source:
+
+``irradiance_trondheim_2020-05.csv``
+    Hourly global horizontal irradiance [W/m2] at 63.43 N, 10.40 E, UTC, 2020-05-01 00:00
+    through 2020-06-01 00:00 (745 rows; the extra last hour lets the 5-minute steps of
+    May 31 be interpolated). GHI = pvlib's Ineichen clear-sky GHI (Linke turbidity from
+    pvlib's shipped monthly lookup) times the clear-sky index of a real high-latitude May:
+    NREL TMY3 station 703165 (Sand Point, Alaska, 55.3 N), shipped with pvlib.
+``load_trondheim_2020-05.csv``
+    Hourly load [pu] for the same UTC hours: demandlib's BDEW H0 standard load profile,
+    mapped linearly to the paper's range (minimum 0.85, peak 1.5 pu of the rated load).
+``pv_panel_spr305e.csv``
+    The paper's 41-point table of irradiance vs output of one SunPower SPR-305E-WHT-D.
+``MANIFEST.csv``
+    sha256, source, licence and generation of each of the three files above.
+
+Choices (the paper is silent on all of them):
+
+* Time alignment of the clear-sky index. TMY3 records are hour-ending averages in local
+  standard time (AKST, UTC-9). Each record is placed at the midpoint of its hour and
+  converted to UTC, then to local mean solar time (UTC + longitude / 15 h). The index of
+  Trondheim's hour t is the Sand Point index at the same day of May and the same mean solar
+  time, interpolated linearly between the two neighbouring records. Aligning by UTC would
+  put the Alaskan night (UTC offset of 10.7 h in solar time) on Trondheim's day, and
+  aligning by clock time would shift the weather by the sites' different offsets from solar
+  time.
+* Low sun. Where the TMY3 clear-sky GHI is below ``LOW_SUN_GHI`` or the sun is below
+  ``LOW_SUN_ELEVATION``, the hourly ratio is dominated by measurement error and timing and
+  explodes; there the index of the whole (solar) day is used instead, i.e. the ratio of the
+  day's measured to clear-sky energy over its well-lit hours. Every index is capped to
+  [0, ``K_MAX``] (cloud enhancement rarely lifts hourly GHI more than 20 % above clear sky).
+* Night. Irradiance is exactly 0 where pvlib's clear-sky GHI for Trondheim is 0.
+* Load time convention. The BDEW profile is a wall-clock profile for Germany (CET/CEST).
+  Trondheim uses the same time zone, so the profile's wall-clock time is read as
+  Europe/Oslo local time and converted to UTC (CEST = UTC+2 throughout May). Norwegian
+  public holidays in the window (1, 17, 21 May and 1 June 2020; 17 May is a Sunday) are
+  given the BDEW holiday (Sunday) profile; they coincide with the German ones here.
+  The static H0 profile is used: the BDEW dynamisation factor changes by a few per cent
+  over one month and the linear mapping to [0.85, 1.5] absorbs almost all of it.
+* Hourly value. The value written at hour t is the mean of the four 15-minute BDEW
+  intervals covering [t - 30 min, t + 30 min), so it estimates the load *at* t, which is
+  how the pipeline treats hourly samples when it interpolates linearly.
+
+The output is deterministic for given package versions (recorded in the manifest): fixed
+number formatting, ``\\n`` line endings, no timestamps of the run. ``--check`` regenerates
+in memory and compares with the committed files instead of writing.
+
+Usage::
+
+    .venv/bin/python scripts/make_raw_data.py [--out data/raw] [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import sys
+import warnings
+from importlib.metadata import version
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pvlib
+from demandlib import bdew
+
+LATITUDE = 63.43  # [deg N], Trondheim (MODEL.md, "Data")
+LONGITUDE = 10.40  # [deg E]
+PERIOD_START = pd.Timestamp("2020-05-01 00:00", tz="UTC")
+PERIOD_END = pd.Timestamp("2020-06-01 00:00", tz="UTC")  # inclusive: the 745th hour
+
+TMY3_FILE = "703165TY.csv"
+LOW_SUN_GHI = 50.0  # [W/m2] below this TMY3 clear-sky GHI the hourly index is not used
+LOW_SUN_ELEVATION = 5.0  # [deg] likewise for the apparent solar elevation
+K_MAX = 1.2  # [-] cap on the clear-sky index
+
+LOAD_MIN_PU = 0.85  # [pu] the paper's minimum load
+LOAD_MAX_PU = 1.5  # [pu] the paper's peak load
+LOAD_TIMEZONE = "Europe/Oslo"
+# Norwegian public holidays inside the window that the BDEW profile needs around May 2020.
+HOLIDAYS = ["2020-05-01", "2020-05-17", "2020-05-21", "2020-06-01"]
+
+IRRADIANCE_FILE = "irradiance_trondheim_2020-05.csv"
+LOAD_FILE = "load_trondheim_2020-05.csv"
+PANEL_FILE = "pv_panel_spr305e.csv"
+SCRIPT = "scripts/make_raw_data.py"
+
+# The paper's Table "Irr vs P_panel for a 305 W PV module", copied as printed (text tokens,
+# so "182" stays "182").
+PANEL_TABLE_IRR = [str(25 * i) for i in range(41)]
+PANEL_TABLE_P = (
+    "0.0 6.7 13.9 21.2 28.6 36.1 43.6 "
+    "51.2 58.8 66.4 74.1 81.8 89.4 97.1 "
+    "104.8 112.5 120.2 127.8 135.7 143.4 151.1 "
+    "158.9 166.6 174.3 182 189.8 197.5 205.2 "
+    "212.9 220.6 228.3 236.1 243.8 251.5 259.1 "
+    "266.8 274.5 282.1 289.9 297.6 305.2"
+).split()
+
+PAPER = (
+    "Gupta & Amin, 'A Neural Network-Based Energy Management System for PV-Battery Based "
+    "Microgrids', Table 'Irr vs P_panel for a 305 W PV module'"
+)
+
+
+def hourly_utc_index() -> pd.DatetimeIndex:
+    """Hours of the data window, 2020-05-01 00:00Z through 2020-06-01 00:00Z (745)."""
+    return pd.date_range(PERIOD_START, PERIOD_END, freq="1h", name="time")
+
+
+def _solar_clock(utc: pd.DatetimeIndex, longitude: float) -> np.ndarray:
+    """Local mean solar time as naive nanoseconds since the epoch [ns]."""
+    offset = pd.Timedelta(hours=longitude / 15.0)
+    return (utc.tz_convert("UTC").tz_localize(None) + offset).asi8.astype(np.float64)
+
+
+def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
+    """Robust hourly clear-sky index of TMY3 station 703165, on a solar-time axis.
+
+    Returns
+    -------
+    solar_clock : numpy.ndarray
+        Mean solar time of each record's midpoint, naive, in 2020 [ns since epoch].
+    k : numpy.ndarray
+        Clear-sky index GHI_measured / GHI_clearsky, capped to [0, K_MAX] [-].
+    """
+    path = Path(pvlib.__file__).parent / "data" / TMY3_FILE
+    # coerce_year keeps month, day and hour; the source years of the months differ (May is
+    # from 1999) but only day-of-month and hour matter here.
+    data, meta = pvlib.iotools.read_tmy3(str(path), coerce_year=2020, map_variables=True)
+    # Records are hour-ending averages: their midpoint is 30 minutes before the stamp.
+    midpoint_utc = (data.index - pd.Timedelta(minutes=30)).tz_convert("UTC")
+    window = (midpoint_utc >= PERIOD_START - pd.Timedelta(days=2)) & (
+        midpoint_utc <= PERIOD_END + pd.Timedelta(days=2)
+    )
+    midpoint_utc = midpoint_utc[window]
+    ghi = data["ghi"].to_numpy(dtype=float)[window]
+
+    site = pvlib.location.Location(
+        meta["latitude"], meta["longitude"], tz="UTC", altitude=meta["altitude"]
+    )
+    solar_position = site.get_solarposition(midpoint_utc)
+    clearsky = site.get_clearsky(midpoint_utc, model="ineichen", solar_position=solar_position)
+    ghi_clear = clearsky["ghi"].to_numpy()
+    elevation = solar_position["apparent_elevation"].to_numpy()
+
+    well_lit = (ghi_clear >= LOW_SUN_GHI) & (elevation >= LOW_SUN_ELEVATION)
+    solar_clock = _solar_clock(midpoint_utc, meta["longitude"])
+    solar_day = pd.to_datetime(solar_clock.astype(np.int64)).floor("D")
+    frame = pd.DataFrame(
+        {
+            "day": solar_day,
+            "ghi_lit": np.where(well_lit, ghi, 0.0),
+            "clear_lit": np.where(well_lit, ghi_clear, 0.0),
+        }
+    )
+    daily = frame.groupby("day")[["ghi_lit", "clear_lit"]].transform("sum")
+    k_daily = daily["ghi_lit"].to_numpy() / daily["clear_lit"].to_numpy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k_hourly = ghi / ghi_clear
+    k = np.where(well_lit, k_hourly, k_daily)
+    return solar_clock, np.clip(k, 0.0, K_MAX)
+
+
+def make_irradiance() -> pd.DataFrame:
+    """Hourly GHI for Trondheim, May 2020 [W/m2], rounded to 0.1 W/m2.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``ghi`` [W/m2], ``ghi_clear`` [W/m2] and ``k`` [-] on the UTC hours.
+    """
+    times = hourly_utc_index()
+    site = pvlib.location.Location(LATITUDE, LONGITUDE, tz="UTC")
+    ghi_clear = site.get_clearsky(times, model="ineichen")["ghi"].to_numpy()
+    sp_clock, sp_k = tmy3_clearsky_index()
+    k = np.interp(_solar_clock(times, LONGITUDE), sp_clock, sp_k)
+    ghi = np.where(ghi_clear > 0.0, ghi_clear * k, 0.0)
+    # The +0.0 turns a rounded -0.0 into 0.0 so the text never shows "-0.0".
+    ghi = np.round(np.clip(ghi, 0.0, None), 1) + 0.0
+    return pd.DataFrame({"ghi": ghi, "ghi_clear": ghi_clear, "k": k}, index=times)
+
+
+def make_load() -> pd.Series:
+    """Hourly BDEW H0 load for the UTC hours of May 2020, mapped to [0.85, 1.5] [pu]."""
+    with warnings.catch_warnings():
+        # demandlib 0.2.2 calls warnings.simplefilter("error") inside ElecSlp; keep that
+        # from leaking into the rest of the process.
+        slp = bdew.ElecSlp(year=2020, holidays=HOLIDAYS).get_profiles("h0")["h0"]
+    # A window without DST transitions, so localising the wall-clock index is unambiguous.
+    local = slp.loc["2020-04-29":"2020-06-03"]
+    local.index = local.index.tz_localize(LOAD_TIMEZONE)
+    quarter_hours = local.tz_convert("UTC")
+    # Shift interval starts by +30 min so hour t's bin holds the intervals [t-30, t+30).
+    centred = quarter_hours.copy()
+    centred.index = centred.index + pd.Timedelta(minutes=30)
+    hourly = centred.resample("1h").mean().reindex(hourly_utc_index())
+    if hourly.isna().any():
+        raise RuntimeError("BDEW profile does not cover the data window")
+    low, high = hourly.min(), hourly.max()
+    pu = LOAD_MIN_PU + (hourly - low) * (LOAD_MAX_PU - LOAD_MIN_PU) / (high - low)
+    return pu.round(6)
+
+
+def _iso(times: pd.DatetimeIndex) -> list[str]:
+    return [t.isoformat() for t in times]
+
+
+def irradiance_csv(ghi: pd.Series) -> str:
+    """The plain-format text of the irradiance file."""
+    lines = ["time,irradiance [W/m2]"]
+    lines += [f"{t},{v:.1f}" for t, v in zip(_iso(ghi.index), ghi.to_numpy(), strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def load_csv(load: pd.Series) -> str:
+    """The plain-format text of the load file."""
+    lines = ["time,load [pu]"]
+    lines += [f"{t},{v:.6f}" for t, v in zip(_iso(load.index), load.to_numpy(), strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def panel_csv() -> str:
+    """The paper's panel table as CSV text."""
+    lines = ["irradiance [W/m2],p_panel [W]"]
+    lines += [f"{i},{p}" for i, p in zip(PANEL_TABLE_IRR, PANEL_TABLE_P, strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def manifest_csv(contents: dict[str, str]) -> str:
+    """MANIFEST.csv text: file, sha256, source, licence, generation, script."""
+    pv = f"pvlib {version('pvlib')}"
+    dl = f"demandlib {version('demandlib')}"
+    rows = {
+        IRRADIANCE_FILE: (
+            f"{pv}: pvlib/data/{TMY3_FILE} (NREL TMY3 station 703165 Sand Point AK; May), "
+            "pvlib/data/LinkeTurbidities.h5 and Altitude.h5",
+            "BSD-3-Clause (pvlib); TMY3 data public domain (NREL)",
+            "pvlib Ineichen clear-sky GHI at 63.43N 10.40E x TMY3 hourly clear-sky index "
+            "aligned by day and mean solar time; low sun uses the daily index; k capped "
+            "to [0, 1.2]; 0 at night; rounded to 0.1 W/m2",
+        ),
+        LOAD_FILE: (
+            f"{dl}: demandlib/bdew/bdew_data/selp_series.csv (BDEW H0 via bdew.ElecSlp)",
+            "MIT (demandlib)",
+            "BDEW H0 2020 static; wall clock read as Europe/Oslo; Norwegian holidays as "
+            "Sunday; hourly mean centred on the hour; mapped linearly to [0.85, 1.5] pu",
+        ),
+        PANEL_FILE: (
+            PAPER,
+            "from the paper (cite Gupta & Amin); SunPower SPR-305E-WHT-D",
+            "transcribed from the paper's LaTeX table, 41 points",
+        ),
+    }
+    buffer = io.StringIO()
+    frame = pd.DataFrame(
+        [
+            (name, hashlib.sha256(contents[name].encode()).hexdigest(), *rows[name], SCRIPT)
+            for name in (IRRADIANCE_FILE, LOAD_FILE, PANEL_FILE)
+        ],
+        columns=["file", "sha256", "source", "licence", "generation", "script"],
+    )
+    frame.to_csv(buffer, index=False, lineterminator="\n")
+    return buffer.getvalue()
+
+
+def build_all() -> dict[str, str]:
+    """Text of every generated file, keyed by file name."""
+    contents = {
+        IRRADIANCE_FILE: irradiance_csv(make_irradiance()["ghi"]),
+        LOAD_FILE: load_csv(make_load()),
+        PANEL_FILE: panel_csv(),
+    }
+    contents["MANIFEST.csv"] = manifest_csv(contents)
+    return contents
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write (or with ``--check`` compare) the raw data files; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("data/raw"))
+    parser.add_argument("--check", action="store_true", help="compare, do not write")
+    args = parser.parse_args(argv)
+
+    contents = build_all()
+    if args.check:
+        differ = [
+            name
+            for name, text in contents.items()
+            if not (args.out / name).is_file() or (args.out / name).read_text() != text
+        ]
+        for name in differ:
+            print(f"differs: {args.out / name}", file=sys.stderr)
+        return 1 if differ else 0
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, text in contents.items():
+        (args.out / name).write_bytes(text.encode())
+        print(f"wrote {args.out / name}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,212 @@
+"""Configuration: validation, scenarios and hashing.
+
+The pipeline's configuration is ``config.yaml`` plus, per scenario, a mapping of overrides in
+the scenarios file. Every scenario's merged configuration is checked twice: against the JSON
+schema (unknown keys, types, ranges) and by the cross-field rules below (f_min < f_max, a gain
+range inside (0, 2], ...). Both raise :class:`ConfigError` whose message names the key, so a
+misspelt or impossible value stops the run before any job starts.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import yaml
+
+SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type or physically impossible."""
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML mapping; an empty file is an empty mapping."""
+    with open(path, encoding="utf-8") as handle:
+        data = yaml.safe_load(handle)
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def deep_merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Return ``base`` with ``overrides`` merged in; mappings merge, everything else replaces."""
+    merged = copy.deepcopy(dict(base))
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def _key_path(parts: Iterator[Any] | list[Any]) -> str:
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "<top level>"
+
+
+def validate_schema(config: Mapping[str, Any], schema_path: str | Path = SCHEMA_PATH) -> None:
+    """Check ``config`` against the JSON schema; the first error names its key."""
+    schema = load_yaml(schema_path)
+    validator = jsonschema.Draft202012Validator(schema)
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if not errors:
+        return
+    messages = []
+    for error in errors:
+        where = _key_path(list(error.absolute_path))
+        if error.validator == "additionalProperties":
+            known = sorted(error.schema.get("properties", {}))
+            messages.append(f"{where}: {error.message} (known keys: {', '.join(known)})")
+        else:
+            messages.append(f"{where}: {error.message}")
+    raise ConfigError("invalid configuration:\n  " + "\n  ".join(messages))
+
+
+# Each rule: (key named in the error, predicate on the config, explanation).
+_CrossCheck = tuple[str, Callable[[Mapping[str, Any]], bool], str]
+
+_CROSS_CHECKS: list[_CrossCheck] = [
+    (
+        "profiles.gains",
+        lambda c: 0 < c["profiles"]["gains"]["low"] <= c["profiles"]["gains"]["high"] <= 2,
+        "the gain range must satisfy 0 < low <= high <= 2",
+    ),
+    (
+        "profiles.load.rescale_pu",
+        lambda c: c["profiles"]["load"]["rescale_pu"] is None
+        or c["profiles"]["load"]["rescale_pu"][0] < c["profiles"]["load"]["rescale_pu"][1],
+        "the load's minimum must lie below its peak",
+    ),
+    (
+        "battery.soc_min_pct",
+        lambda c: c["battery"]["soc_min_pct"] < c["battery"]["soc_max_pct"],
+        "soc_min_pct must lie below soc_max_pct",
+    ),
+    (
+        "battery.soc_initial_pct",
+        lambda c: all(
+            c["battery"]["soc_min_pct"] <= s <= c["battery"]["soc_max_pct"]
+            for s in c["battery"]["soc_initial_pct"]
+        ),
+        "every initial SoC must lie within [soc_min_pct, soc_max_pct]",
+    ),
+    (
+        "battery.soc_initial_pct",
+        lambda c: len(c["battery"]["soc_initial_pct"]) == len(c["network"]["dg_buses"]),
+        "one initial SoC per DG (network.dg_buses)",
+    ),
+    (
+        "battery.soc_initial_pct",
+        lambda c: max(c["battery"]["soc_initial_pct"]) - min(c["battery"]["soc_initial_pct"])
+        <= c["battery"]["dsoc_max_pct"],
+        "the initial SoC spread must not exceed dsoc_max_pct",
+    ),
+    (
+        "period.end",
+        lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
+        "the period must end after it starts",
+    ),
+]
+
+
+def _timestamp(text: str):  # noqa: ANN202 - pandas is imported lazily: parse-time speed
+    import pandas as pd
+
+    stamp = pd.Timestamp(text)
+    if stamp.tzinfo is None:
+        raise ConfigError(f"period: timestamp {text!r} needs an explicit UTC offset")
+    return stamp
+
+
+def validate_cross_fields(config: Mapping[str, Any]) -> None:
+    """Apply the physical cross-field rules; raise naming the first key that breaks one."""
+    failures = []
+    for key, predicate, explanation in _CROSS_CHECKS:
+        try:
+            ok = predicate(config)
+        except ConfigError as error:
+            failures.append(str(error))
+            continue
+        except (ValueError, TypeError) as error:
+            failures.append(f"{key}: cannot be checked ({error})")
+            continue
+        if not ok:
+            failures.append(f"{key}: {explanation}")
+    if failures:
+        raise ConfigError("invalid configuration:\n  " + "\n  ".join(failures))
+
+
+def validate_config(config: Mapping[str, Any], schema_path: str | Path = SCHEMA_PATH) -> None:
+    """Validate one (merged) configuration: schema first, then the cross-field rules."""
+    validate_schema(config, schema_path)
+    validate_cross_fields(config)
+
+
+def scenario_config(
+    config: Mapping[str, Any], run: str, scenarios: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The configuration of scenario ``run``: ``config`` with its overrides merged in.
+
+    Parameters
+    ----------
+    config : mapping
+        The base configuration (``config.yaml`` as Snakemake loaded it).
+    run : str
+        Scenario name, one of ``config["run"]["names"]``.
+    scenarios : mapping, optional
+        Scenario overrides; read from ``config["run"]["scenarios_file"]`` when omitted.
+    """
+    if scenarios is None:
+        scenarios = load_scenarios(config["run"]["scenarios_file"])
+    if run not in scenarios:
+        raise ConfigError(
+            f"run.names: scenario {run!r} is not defined in {config['run']['scenarios_file']} "
+            f"(defined: {', '.join(sorted(scenarios)) or 'none'})"
+        )
+    overrides = scenarios[run] or {}
+    if "run" in overrides:
+        raise ConfigError(f"scenario {run!r}: the 'run' section cannot be overridden per scenario")
+    return deep_merge(config, overrides)
+
+
+def load_scenarios(path: str | Path) -> dict[str, Any]:
+    """Read the scenarios file (a mapping of scenario name to overrides)."""
+    if not Path(path).exists():
+        raise ConfigError(f"run.scenarios_file: {path} does not exist")
+    scenarios = load_yaml(path)
+    for name, overrides in scenarios.items():
+        if overrides is not None and not isinstance(overrides, dict):
+            raise ConfigError(f"{path}: scenario {name!r} must map to overrides, got {overrides!r}")
+    return scenarios
+
+
+def validate_all_scenarios(config: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Validate the base configuration and every selected scenario; return the scenarios."""
+    validate_config(config)
+    scenarios = load_scenarios(config["run"]["scenarios_file"])
+    resolved = {}
+    for run in config["run"]["names"]:
+        merged = scenario_config(config, run, scenarios)
+        try:
+            validate_config(merged)
+        except ConfigError as error:
+            raise ConfigError(f"scenario {run!r}: {error}") from None
+        resolved[run] = merged
+    return resolved
+
+
+def config_hash(config: Mapping[str, Any]) -> str:
+    """A short, order-independent hash of a configuration (or any JSON-able slice of one)."""
+    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]

@@ -1,0 +1,686 @@
+"""Exact steady state of the islanded droop microgrid (the "droop power flow").
+
+An islanded microgrid has no slack bus: every grid-forming inverter ``i`` on bus ``k_i``
+follows its droop lines
+
+    P_inv_i = (f_n_i - f) / m_p,        Q_inv_i = (V_n_i - V_{k_i}) / n_q,
+
+and the common frequency ``f`` settles where the inverters together supply the load and the
+line losses. The unknowns are ``f``, all bus voltage magnitudes and all angles but bus 0's
+(the reference, 0 rad); the equations are the active and reactive power balance of every bus
+with the frequency-dependent admittance ``y_l(f) = 1 / (R_l + j X_l f)``: 2N equations in 2N
+unknowns. They are solved by Newton's method with the analytic Jacobian, including the
+derivative of the admittance with respect to ``f`` and the droop terms.
+
+Everything is in per unit on the ``Network``'s bases; frequencies are in p.u. of
+``f_base_hz``. Powers are positive when an inverter delivers them to the network and when a
+load consumes them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from nnems.network import Network, incidence
+
+__all__ = [
+    "DroopParams",
+    "DroopSolution",
+    "LoadModel",
+    "PowerFlowDidNotConverge",
+    "droop_mismatch_jacobian",
+    "droop_power_flow_batch",
+    "solve_droop_power_flow",
+]
+
+
+@dataclass(frozen=True)
+class DroopParams:
+    """Droop slopes and no-load voltage of the grid-forming inverters, in per unit.
+
+    Parameters
+    ----------
+    m_p : float
+        Frequency droop, p.u. frequency per p.u. active power [p.u./p.u.].
+    n_q : float
+        Voltage droop, p.u. voltage per p.u. reactive power [p.u./p.u.].
+    v_n : float or tuple of float
+        No-load voltage set-point, one value for all DGs or one per DG [p.u.].
+    """
+
+    m_p: float
+    n_q: float
+    v_n: float | tuple[float, ...] = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.m_p > 0 or not self.n_q > 0:
+            raise ValueError(f"droop slopes must be positive: m_p={self.m_p}, n_q={self.n_q}")
+        if not np.isscalar(self.v_n):
+            object.__setattr__(self, "v_n", tuple(float(v) for v in np.ravel(self.v_n)))
+
+    @classmethod
+    def from_physical(
+        cls,
+        m_p_rad_s_per_kw: float = 0.005,
+        n_q_v_per_kvar: float = 0.1,
+        *,
+        v_n_pu: float | Sequence[float] = 1.0,
+        s_base_kva: float = 100.0,
+        v_base_v: float = 400.0,
+        f_base_hz: float = 50.0,
+    ) -> DroopParams:
+        """Convert the paper's droop slopes to per unit.
+
+        Parameters
+        ----------
+        m_p_rad_s_per_kw : float
+            Frequency droop [rad/s per kW]; the paper: 0.005.
+        n_q_v_per_kvar : float
+            Voltage droop, line-to-line RMS [V per kvar]; the paper: 0.1.
+        v_n_pu : float or sequence of float
+            No-load voltage set-point(s) [p.u.].
+        s_base_kva : float
+            Three-phase power base [kVA].
+        v_base_v : float
+            Line-to-line voltage base [V].
+        f_base_hz : float
+            Frequency base [Hz].
+
+        Returns
+        -------
+        DroopParams
+            With the defaults, ``m_p = 0.005 * 100 / (2 pi 50) = 1.5915e-3`` and
+            ``n_q = 0.1 * 100 / 400 = 0.025``.
+        """
+        omega_base_rad_s = 2.0 * np.pi * f_base_hz
+        v_n = v_n_pu if np.isscalar(v_n_pu) else tuple(float(v) for v in v_n_pu)
+        return cls(
+            m_p=m_p_rad_s_per_kw * s_base_kva / omega_base_rad_s,
+            n_q=n_q_v_per_kvar * s_base_kva / v_base_v,
+            v_n=v_n,
+        )
+
+
+@dataclass(frozen=True)
+class LoadModel:
+    """Exponential, frequency-dependent load model.
+
+    ``P = P0 V**a_p (1 + k_pf (f - 1))`` and ``Q = Q0 V**a_q (1 + k_qf (f - 1))``, with ``V``
+    and ``f`` in p.u.; all zeros (the default) give constant power.
+
+    Parameters
+    ----------
+    a_p, a_q : float
+        Voltage exponents of active and reactive load [-] (2 = constant impedance).
+    k_pf, k_qf : float
+        Frequency sensitivities of active and reactive load [p.u./p.u.].
+    """
+
+    a_p: float = 0.0
+    a_q: float = 0.0
+    k_pf: float = 0.0
+    k_qf: float = 0.0
+
+
+@dataclass
+class DroopSolution:
+    """A solved operating point of the droop microgrid.
+
+    Attributes
+    ----------
+    f : float
+        Common frequency [p.u.].
+    v : numpy.ndarray, shape (n_bus,)
+        Bus voltage magnitudes [p.u.].
+    theta : numpy.ndarray, shape (n_bus,)
+        Bus voltage angles relative to bus 0 (``theta[0] = 0``) [rad].
+    p_inv, q_inv : numpy.ndarray, shape (n_dg,)
+        Inverter outputs, positive into the network [p.u.].
+    p_load, q_load : numpy.ndarray, shape (n_bus,)
+        Load consumed at the solved voltages and frequency [p.u.].
+    p_loss, q_loss : float
+        Active and reactive line losses, the sums of all bus injections [p.u.].
+    iterations : int
+        Newton steps taken.
+    mismatch : float
+        Largest absolute power mismatch at the solution [p.u.].
+    f_n : numpy.ndarray, shape (n_dg,)
+        No-load frequency set-points that produced this point [p.u.].
+    s_base_kva, f_base_hz : float
+        Bases used by the unit-converting properties [kVA], [Hz].
+    """
+
+    f: float
+    v: np.ndarray
+    theta: np.ndarray
+    p_inv: np.ndarray
+    q_inv: np.ndarray
+    p_load: np.ndarray
+    q_load: np.ndarray
+    p_loss: float
+    q_loss: float
+    iterations: int
+    mismatch: float
+    f_n: np.ndarray
+    s_base_kva: float = 100.0
+    f_base_hz: float = 50.0
+
+    @property
+    def f_hz(self) -> float:
+        """Common frequency [Hz]."""
+        return self.f * self.f_base_hz
+
+    @property
+    def p_inv_kw(self) -> np.ndarray:
+        """Inverter active outputs [kW]."""
+        return self.p_inv * self.s_base_kva
+
+    @property
+    def q_inv_kvar(self) -> np.ndarray:
+        """Inverter reactive outputs [kvar]."""
+        return self.q_inv * self.s_base_kva
+
+    @property
+    def p_loss_kw(self) -> float:
+        """Active line losses [kW]."""
+        return self.p_loss * self.s_base_kva
+
+    @property
+    def q_loss_kvar(self) -> float:
+        """Reactive line losses [kvar]."""
+        return self.q_loss * self.s_base_kva
+
+    @property
+    def p_load_kw(self) -> float:
+        """Total active load consumed [kW]."""
+        return float(self.p_load.sum() * self.s_base_kva)
+
+    @property
+    def q_load_kvar(self) -> float:
+        """Total reactive load consumed [kvar]."""
+        return float(self.q_load.sum() * self.s_base_kva)
+
+    @property
+    def v_min(self) -> float:
+        """Lowest bus voltage [p.u.]."""
+        return float(self.v.min())
+
+    @property
+    def v_max(self) -> float:
+        """Highest bus voltage [p.u.]."""
+        return float(self.v.max())
+
+
+class PowerFlowDidNotConverge(RuntimeError):
+    """Newton's method found no droop steady state within its iteration budget.
+
+    Attributes
+    ----------
+    iterations : int
+        Newton steps taken.
+    mismatch : float
+        Largest absolute power mismatch at the last iterate [p.u.] (``nan`` if it diverged).
+    f_n : numpy.ndarray
+        No-load frequency set-points [p.u.].
+    load_scale : float
+        Load scale of the operating point [-].
+    f_last : float
+        Frequency of the last iterate [p.u.].
+    """
+
+    def __init__(
+        self,
+        *,
+        iterations: int,
+        mismatch: float,
+        tol: float,
+        f_n: np.ndarray,
+        load_scale: float,
+        p_load_total_pu: float,
+        f_last: float,
+        reason: str = "",
+    ) -> None:
+        self.iterations = iterations
+        self.mismatch = mismatch
+        self.f_n = np.asarray(f_n)
+        self.load_scale = load_scale
+        self.f_last = f_last
+        f_n_text = ", ".join(f"{value:.6f}" for value in self.f_n)
+        super().__init__(
+            f"droop power flow did not converge after {iterations} Newton iterations"
+            f"{' (' + reason + ')' if reason else ''}: max mismatch {mismatch:.3e} p.u. "
+            f"(tolerance {tol:.1e}) at f_n = [{f_n_text}] p.u., load scale {load_scale:g} "
+            f"(nominal total load {p_load_total_pu:.4f} p.u.), last f = {f_last:.6f} p.u."
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Static:
+    """What the Newton iteration needs from a ``Network``, computed once per network."""
+
+    n_bus: int
+    n_dg: int
+    r: np.ndarray
+    x: np.ndarray
+    incidence: np.ndarray
+    dg_bus: np.ndarray
+    # dg_to_bus[k, i] = 1 if DG i sits on bus k: maps per-DG outputs to bus injections.
+    dg_to_bus: np.ndarray
+    # Number of DGs on each bus (more than one DG may share a bus).
+    dgs_per_bus: np.ndarray
+
+
+@lru_cache(maxsize=32)
+def _static(net: Network) -> _Static:
+    n_bus = net.n_bus
+    dg_to_bus = np.zeros((n_bus, net.n_dg))
+    dg_to_bus[net.dg_bus, np.arange(net.n_dg)] = 1.0
+    return _Static(
+        n_bus=n_bus,
+        n_dg=net.n_dg,
+        r=np.asarray(net.r_pu, dtype=float),
+        x=np.asarray(net.x_pu, dtype=float),
+        incidence=incidence(net),
+        dg_bus=np.asarray(net.dg_bus),
+        dg_to_bus=dg_to_bus,
+        dgs_per_bus=dg_to_bus.sum(axis=1),
+    )
+
+
+def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, what: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return np.full(n_dg, float(array))
+    if array.shape != (n_dg,):
+        raise ValueError(f"{what} needs one value or {n_dg} values (one per DG), got {array}")
+    return array
+
+
+def _per_bus(value: np.ndarray | Sequence[float], n_bus: int, what: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.shape != (n_bus,):
+        raise ValueError(f"{what} needs {n_bus} values (one per bus), got shape {array.shape}")
+    return array
+
+
+def _evaluate(
+    static: _Static,
+    f: float,
+    v: np.ndarray,
+    theta: np.ndarray,
+    f_n: np.ndarray,
+    v_n: np.ndarray,
+    m_p: float,
+    n_q: float,
+    p0: np.ndarray,
+    q0: np.ndarray,
+    load_model: LoadModel,
+    with_jacobian: bool,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """Mismatch (and Jacobian) of the droop power flow at one iterate.
+
+    The mismatch is ``S_network + S_load - S_inverter`` per bus, active rows first; the
+    state is ``[theta[1:], v, f]``. Also returns the complex network injections and the
+    loads, which the caller needs for the solution.
+    """
+    n_bus = static.n_bus
+    a = static.incidence
+    exp_theta = np.exp(1j * theta)
+    v_complex = v * exp_theta
+    y_line = 1.0 / (static.r + 1j * static.x * f)
+    y_bus = (a * y_line) @ a.T
+    i_bus = y_bus @ v_complex
+    s_network = v_complex * np.conj(i_bus)
+
+    frequency_factor_p = 1.0 + load_model.k_pf * (f - 1.0)
+    frequency_factor_q = 1.0 + load_model.k_qf * (f - 1.0)
+    v_power_p = v**load_model.a_p
+    v_power_q = v**load_model.a_q
+    p_load = p0 * v_power_p * frequency_factor_p
+    q_load = q0 * v_power_q * frequency_factor_q
+
+    p_inv = (f_n - f) / m_p
+    q_inv = (v_n - v[static.dg_bus]) / n_q
+    mismatch = np.empty(2 * n_bus)
+    mismatch[:n_bus] = s_network.real + p_load - static.dg_to_bus @ p_inv
+    mismatch[n_bus:] = s_network.imag + q_load - static.dg_to_bus @ q_inv
+    if not with_jacobian:
+        return mismatch, None, s_network, p_load, q_load
+
+    # Polar derivatives of S = V conj(Y V) (as in MATPOWER's dSbus_dV).
+    ds_dtheta = 1j * v_complex[:, None] * np.conj(np.diag(i_bus) - y_bus * v_complex[None, :])
+    ds_dv = v_complex[:, None] * np.conj(y_bus * exp_theta[None, :])
+    ds_dv[np.diag_indices(n_bus)] += np.conj(i_bus) * exp_theta
+    # d y / d f = -j X / (R + j X f)^2 = -j X y^2.
+    dy_bus_df = (a * (-1j * static.x * y_line * y_line)) @ a.T
+    ds_df = v_complex * np.conj(dy_bus_df @ v_complex)
+
+    jacobian = np.empty((2 * n_bus, 2 * n_bus))
+    jacobian[:n_bus, : n_bus - 1] = ds_dtheta.real[:, 1:]
+    jacobian[n_bus:, : n_bus - 1] = ds_dtheta.imag[:, 1:]
+    jacobian[:n_bus, n_bus - 1 : 2 * n_bus - 1] = ds_dv.real
+    jacobian[n_bus:, n_bus - 1 : 2 * n_bus - 1] = ds_dv.imag
+    diag_p = np.diag_indices(n_bus)
+    voltage_block_rows = diag_p[0]
+    voltage_block_cols = diag_p[1] + n_bus - 1
+    # Load voltage terms; v > 0 in any physical iterate, so V**(a-1) is finite.
+    jacobian[voltage_block_rows, voltage_block_cols] += (
+        load_model.a_p * p0 * v ** (load_model.a_p - 1.0) * frequency_factor_p
+    )
+    # Q_inv = (V_n - V_k) / n_q and P_inv = (f_n - f) / m_p enter with a minus sign.
+    jacobian[voltage_block_rows + n_bus, voltage_block_cols] += (
+        load_model.a_q * q0 * v ** (load_model.a_q - 1.0) * frequency_factor_q
+        + static.dgs_per_bus / n_q
+    )
+    jacobian[:n_bus, -1] = ds_df.real + p0 * v_power_p * load_model.k_pf + static.dgs_per_bus / m_p
+    jacobian[n_bus:, -1] = ds_df.imag + q0 * v_power_q * load_model.k_qf
+    return mismatch, jacobian, s_network, p_load, q_load
+
+
+def _nominal_loads(
+    net: Network,
+    load_scale: float,
+    p_load_pu: np.ndarray | Sequence[float] | None,
+    q_load_pu: np.ndarray | Sequence[float] | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    p0 = (
+        net.p_load_rated_pu * load_scale
+        if p_load_pu is None
+        else _per_bus(p_load_pu, net.n_bus, "p_load_pu")
+    )
+    q0 = (
+        net.q_load_rated_pu * load_scale
+        if q_load_pu is None
+        else _per_bus(q_load_pu, net.n_bus, "q_load_pu")
+    )
+    return p0, q0
+
+
+def droop_mismatch_jacobian(
+    net: Network,
+    f: float,
+    v: np.ndarray,
+    theta: np.ndarray,
+    f_n: float | Sequence[float] | np.ndarray,
+    *,
+    droop: DroopParams,
+    load_scale: float = 1.0,
+    p_load_pu: np.ndarray | None = None,
+    q_load_pu: np.ndarray | None = None,
+    load_model: LoadModel = LoadModel(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Power mismatch of the droop power flow and its analytic Jacobian at a given state.
+
+    Parameters
+    ----------
+    net : Network
+        The network.
+    f : float
+        Frequency [p.u.].
+    v : numpy.ndarray, shape (n_bus,)
+        Voltage magnitudes [p.u.].
+    theta : numpy.ndarray, shape (n_bus,)
+        Voltage angles [rad]; ``theta[0]`` is the reference and not a state variable.
+    f_n : float or array_like, shape (n_dg,)
+        No-load frequency set-points [p.u.].
+    droop : DroopParams
+        Droop slopes and no-load voltages.
+    load_scale : float
+        Multiplier of the rated loads [-].
+    p_load_pu, q_load_pu : numpy.ndarray, shape (n_bus,), optional
+        Nominal loads that replace ``load_scale`` times the rated ones [p.u.].
+    load_model : LoadModel
+        Voltage and frequency dependence of the loads.
+
+    Returns
+    -------
+    mismatch : numpy.ndarray, shape (2 n_bus,)
+        ``P_network + P_load - P_inverter`` per bus, then the same for Q [p.u.].
+    jacobian : numpy.ndarray, shape (2 n_bus, 2 n_bus)
+        Derivative of ``mismatch`` with respect to the state ``[theta[1:], v, f]``.
+    """
+    static = _static(net)
+    p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
+    mismatch, jacobian, _, _, _ = _evaluate(
+        static,
+        float(f),
+        np.asarray(v, dtype=float),
+        np.asarray(theta, dtype=float),
+        _per_dg(f_n, net.n_dg, "f_n"),
+        _per_dg(droop.v_n, net.n_dg, "v_n"),
+        droop.m_p,
+        droop.n_q,
+        p0,
+        q0,
+        load_model,
+        with_jacobian=True,
+    )
+    assert jacobian is not None
+    return mismatch, jacobian
+
+
+def solve_droop_power_flow(
+    net: Network,
+    f_n: float | Sequence[float] | np.ndarray,
+    *,
+    droop: DroopParams,
+    load_scale: float = 1.0,
+    p_load_pu: np.ndarray | Sequence[float] | None = None,
+    q_load_pu: np.ndarray | Sequence[float] | None = None,
+    load_model: LoadModel = LoadModel(),
+    x0: DroopSolution | None = None,
+    tol: float = 1e-10,
+    max_iter: int = 20,
+) -> DroopSolution:
+    """Solve the islanded droop microgrid's steady state by Newton's method.
+
+    Parameters
+    ----------
+    net : Network
+        The network.
+    f_n : float or array_like, shape (n_dg,)
+        No-load frequency set-point of each DG [p.u.].
+    droop : DroopParams
+        Droop slopes and no-load voltages.
+    load_scale : float
+        Multiplier of the rated loads (the load profile's value) [-].
+    p_load_pu, q_load_pu : array_like, shape (n_bus,), optional
+        Nominal load of each bus; replaces ``load_scale`` times the rated load (for a load
+        step at one bus) [p.u.].
+    load_model : LoadModel
+        Voltage and frequency dependence of the loads; default constant power.
+    x0 : DroopSolution, optional
+        Warm start (voltages, angles); its frequency is corrected for the new set-points
+        and loads through the droop law. Default: flat start, ``V = 1``, ``theta = 0`` and
+        ``f = mean(f_n) - m_p P_load / n_dg``.
+    tol : float
+        Largest admissible absolute power mismatch [p.u.].
+    max_iter : int
+        Most Newton steps.
+
+    Returns
+    -------
+    DroopSolution
+        The operating point.
+
+    Raises
+    ------
+    PowerFlowDidNotConverge
+        If the mismatch is not below ``tol`` after ``max_iter`` steps, the iterate stops
+        being finite, the Jacobian is singular, or a voltage magnitude becomes non-positive.
+    """
+    static = _static(net)
+    f_n_array = _per_dg(f_n, net.n_dg, "f_n")
+    v_n = _per_dg(droop.v_n, net.n_dg, "v_n")
+    p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
+    n_bus = static.n_bus
+
+    if x0 is None:
+        v = np.ones(n_bus)
+        theta = np.zeros(n_bus)
+        p_demand = float(p0.sum())
+    else:
+        v = np.array(x0.v, dtype=float)
+        theta = np.array(x0.theta, dtype=float)
+        # The new demand at the old voltages: the droop law then predicts f almost exactly.
+        p_demand = x0.p_loss + float(
+            (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
+        )
+    f = float(f_n_array.mean() - droop.m_p * p_demand / static.n_dg)
+
+    def fail(iterations: int, mismatch: float, reason: str = "") -> PowerFlowDidNotConverge:
+        return PowerFlowDidNotConverge(
+            iterations=iterations,
+            mismatch=mismatch,
+            tol=tol,
+            f_n=f_n_array,
+            load_scale=load_scale,
+            p_load_total_pu=float(p0.sum()),
+            f_last=f,
+            reason=reason,
+        )
+
+    iterations = 0
+    while True:
+        need_step = iterations < max_iter
+        mismatch, jacobian, s_network, p_load, q_load = _evaluate(
+            static,
+            f,
+            v,
+            theta,
+            f_n_array,
+            v_n,
+            droop.m_p,
+            droop.n_q,
+            p0,
+            q0,
+            load_model,
+            with_jacobian=need_step,
+        )
+        largest = float(np.abs(mismatch).max())
+        if not np.isfinite(largest):
+            raise fail(iterations, largest, "the iterate is not finite")
+        if largest < tol:
+            break
+        if not need_step:
+            raise fail(iterations, largest)
+        try:
+            step = np.linalg.solve(jacobian, -mismatch)
+        except np.linalg.LinAlgError as error:
+            raise fail(iterations, largest, "singular Jacobian") from error
+        theta[1:] += step[: n_bus - 1]
+        v += step[n_bus - 1 : 2 * n_bus - 1]
+        f += float(step[-1])
+        iterations += 1
+        if np.any(v <= 0.0):
+            raise fail(iterations, largest, "a voltage magnitude became non-positive")
+
+    return DroopSolution(
+        f=f,
+        v=v,
+        theta=theta,
+        p_inv=(f_n_array - f) / droop.m_p,
+        q_inv=(v_n - v[static.dg_bus]) / droop.n_q,
+        p_load=p_load,
+        q_load=q_load,
+        p_loss=float(s_network.real.sum()),
+        q_loss=float(s_network.imag.sum()),
+        iterations=iterations,
+        mismatch=largest,
+        f_n=f_n_array.copy(),
+        s_base_kva=net.s_base_kva,
+        f_base_hz=net.f_base_hz,
+    )
+
+
+def droop_power_flow_batch(
+    net: Network,
+    f_n_rows: np.ndarray,
+    load_scale_rows: np.ndarray,
+    droop: DroopParams,
+    *,
+    load_model: LoadModel = LoadModel(),
+    tol: float = 1e-10,
+    max_iter: int = 20,
+) -> dict[str, np.ndarray]:
+    """Solve many operating points in sequence, each warm-started from the last success.
+
+    A row that fails from the warm start is retried from a flat start; a row that fails
+    both ways is reported (``converged`` False, NaN results, ``reason`` filled), not raised.
+
+    Parameters
+    ----------
+    net : Network
+        The network.
+    f_n_rows : numpy.ndarray, shape (n, n_dg)
+        No-load frequency set-points per row [p.u.].
+    load_scale_rows : numpy.ndarray, shape (n,)
+        Multiplier of the rated loads per row [-].
+    droop : DroopParams
+        Droop slopes and no-load voltages.
+    load_model : LoadModel
+        Voltage and frequency dependence of the loads.
+    tol : float
+        Largest admissible absolute power mismatch [p.u.].
+    max_iter : int
+        Most Newton steps per attempt.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``f`` (n,) [p.u.]; ``p_inv``, ``q_inv`` (n, n_dg) [p.u.]; ``v_min``, ``v_max`` (n,)
+        [p.u.]; ``p_loss`` (n,) [p.u.]; ``iterations`` (n,) int (of the successful attempt,
+        -1 on failure); ``converged`` (n,) bool; ``reason`` (n,) str, empty on success.
+    """
+    f_n_rows = np.asarray(f_n_rows, dtype=float)
+    load_scale_rows = np.asarray(load_scale_rows, dtype=float)
+    n_rows = load_scale_rows.shape[0]
+    if f_n_rows.shape != (n_rows, net.n_dg):
+        raise ValueError(f"f_n_rows must have shape ({n_rows}, {net.n_dg}), got {f_n_rows.shape}")
+    result: dict[str, np.ndarray] = {
+        "f": np.full(n_rows, np.nan),
+        "p_inv": np.full((n_rows, net.n_dg), np.nan),
+        "q_inv": np.full((n_rows, net.n_dg), np.nan),
+        "v_min": np.full(n_rows, np.nan),
+        "v_max": np.full(n_rows, np.nan),
+        "p_loss": np.full(n_rows, np.nan),
+        "iterations": np.full(n_rows, -1, dtype=np.int64),
+        "converged": np.zeros(n_rows, dtype=bool),
+        "reason": np.full(n_rows, "", dtype=object),
+    }
+    previous: DroopSolution | None = None
+    for row in range(n_rows):
+        solution: DroopSolution | None = None
+        starts = (previous, None) if previous is not None else (None,)
+        for start in starts:
+            try:
+                solution = solve_droop_power_flow(
+                    net,
+                    f_n_rows[row],
+                    droop=droop,
+                    load_scale=float(load_scale_rows[row]),
+                    load_model=load_model,
+                    x0=start,
+                    tol=tol,
+                    max_iter=max_iter,
+                )
+                break
+            except PowerFlowDidNotConverge as error:
+                result["reason"][row] = str(error)
+        if solution is None:
+            continue
+        result["reason"][row] = ""
+        result["f"][row] = solution.f
+        result["p_inv"][row] = solution.p_inv
+        result["q_inv"][row] = solution.q_inv
+        result["v_min"][row] = solution.v_min
+        result["v_max"][row] = solution.v_max
+        result["p_loss"][row] = solution.p_loss
+        result["iterations"][row] = solution.iterations
+        result["converged"][row] = True
+        previous = solution
+    return result

@@ -1,0 +1,95 @@
+"""Configuration validation: unknown keys, wrong types and impossible values are named."""
+
+from __future__ import annotations
+
+import pytest
+
+from nnems.config import (
+    ConfigError,
+    config_hash,
+    deep_merge,
+    scenario_config,
+    validate_all_scenarios,
+    validate_config,
+)
+
+
+def test_default_config_is_valid(default_config):
+    validate_config(default_config)
+
+
+def test_default_scenario_is_paper(default_config):
+    assert default_config["run"]["names"] == ["paper"]
+    assert list(validate_all_scenarios(default_config)) == ["paper"]
+
+
+def test_unknown_key_is_named(default_config):
+    default_config["battery"]["capacity_Ah"] = 4500
+    with pytest.raises(ConfigError, match=r"battery: .*'capacity_Ah'"):
+        validate_config(default_config)
+
+
+def test_unknown_top_level_section_is_named(default_config):
+    default_config["optimisation"] = {}
+    with pytest.raises(ConfigError, match="optimisation"):
+        validate_config(default_config)
+
+
+def test_wrong_type_is_named(default_config):
+    default_config["pv"]["n_panels"] = "232"
+    with pytest.raises(ConfigError, match=r"pv\.n_panels: '232' is not of type 'integer'"):
+        validate_config(default_config)
+
+
+def test_negative_capacity_is_rejected(default_config):
+    default_config["battery"]["capacity_ah"] = -4500.0
+    with pytest.raises(ConfigError, match=r"battery\.capacity_ah"):
+        validate_config(default_config)
+
+
+@pytest.mark.parametrize(("low", "high"), [(0.0, 1.14), (1.2, 1.1), (1.0, 2.5), (-1.0, 1.0)])
+def test_gain_range_outside_zero_two_is_rejected(default_config, low, high):
+    default_config["profiles"]["gains"] = {"low": low, "high": high}
+    with pytest.raises(ConfigError, match=r"profiles\.gains"):
+        validate_config(default_config)
+
+
+def test_soc_limits_must_be_ordered(default_config):
+    default_config["battery"]["soc_min_pct"] = 95.0
+    with pytest.raises(ConfigError, match=r"battery\.soc_min_pct"):
+        validate_config(default_config)
+
+
+def test_one_initial_soc_per_dg(default_config):
+    default_config["battery"]["soc_initial_pct"] = [50.0, 50.0]
+    with pytest.raises(ConfigError, match="one initial SoC per DG"):
+        validate_config(default_config)
+
+
+def test_period_needs_an_offset(default_config):
+    default_config["period"]["start"] = "2020-05-01T00:00:00"
+    with pytest.raises(ConfigError, match="explicit UTC offset"):
+        validate_config(default_config)
+
+
+def test_unknown_scenario_is_named(default_config):
+    with pytest.raises(ConfigError, match="'nosuch' is not defined"):
+        scenario_config(default_config, "nosuch", scenarios={"paper": {}})
+
+
+def test_scenario_override_is_validated(default_config, tmp_path):
+    scenarios = tmp_path / "scenarios.yaml"
+    scenarios.write_text("bad:\n  droop:\n    m_p_rad_s_per_kw: 0\n")
+    default_config["run"] = {"names": ["bad"], "scenarios_file": str(scenarios)}
+    with pytest.raises(ConfigError, match=r"(?s)scenario .bad.*droop\.m_p_rad_s_per_kw"):
+        validate_all_scenarios(default_config)
+
+
+def test_deep_merge_replaces_leaves_and_keeps_siblings():
+    merged = deep_merge({"a": {"b": 1, "c": [1, 2]}, "d": 3}, {"a": {"c": [9]}})
+    assert merged == {"a": {"b": 1, "c": [9]}, "d": 3}
+
+
+def test_config_hash_ignores_key_order():
+    assert config_hash({"a": 1, "b": {"c": 2, "d": 3}}) == config_hash({"b": {"d": 3, "c": 2}, "a": 1})
+    assert config_hash({"a": 1}) != config_hash({"a": 2})

@@ -1,0 +1,63 @@
+# Stage 1-2: the PV panel line and the 5-minute profiles of irradiance, PV power and load.
+
+
+rule fit_pv_panel:
+    message:
+        "Fitting the PV panel line to the module table ({wildcards.run})"
+    params:
+        pv=config_section("pv"),
+    input:
+        table=scenario_value("pv", "table"),
+        tracking=tracking_parent,
+    output:
+        fit="results/{run}/pv/pv_fit.json",
+    log:
+        "results/{run}/logs/fit_pv_panel.log",
+    benchmark:
+        "results/{run}/benchmarks/fit_pv_panel.tsv"
+    script:
+        "../scripts/fit_pv_panel.py"
+
+
+rule plot_pv_fit:
+    message:
+        "Plotting the module table against its fitted line ({wildcards.run})"
+    input:
+        table=scenario_value("pv", "table"),
+        fit="results/{run}/pv/pv_fit.json",
+    output:
+        figure=report(
+            "results/{run}/figures/fig_pv_fit.png",
+            caption="../report/fig_pv_fit.rst",
+            category="Inputs",
+        ),
+    log:
+        "results/{run}/logs/plot_pv_fit.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_pv_fit.tsv"
+    script:
+        "../scripts/plot_pv_fit.py"
+
+
+rule build_profiles:
+    message:
+        "Validating the hourly profiles and interpolating them to {params.period[step_minutes]} minutes ({wildcards.run})"
+    params:
+        period=config_section("period"),
+        profiles=config_section("profiles"),
+        n_panels=config_section("pv", "n_panels"),
+        n_dg=dg_count,
+        seed=config_section("seed"),
+    input:
+        irradiance=scenario_value("profiles", "irradiance", "path"),
+        load=scenario_value("profiles", "load", "path"),
+        pv_fit="results/{run}/pv/pv_fit.json",
+        tracking=tracking_parent,
+    output:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+    log:
+        "results/{run}/logs/build_profiles.log",
+    benchmark:
+        "results/{run}/benchmarks/build_profiles.tsv"
+    script:
+        "../scripts/build_profiles.py"

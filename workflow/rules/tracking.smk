@@ -1,0 +1,21 @@
+# One MLflow parent run per scenario, created before any job that logs to it.
+
+
+localrules:
+    start_tracking,
+
+
+rule start_tracking:
+    message:
+        "Opening the MLflow parent run of scenario {wildcards.run}"
+    params:
+        tracking=config_section("tracking"),
+        scenario_config=config_section(),
+    output:
+        parent="results/{run}/tracking/parent_run.json",
+    log:
+        "results/{run}/logs/start_tracking.log",
+    benchmark:
+        "results/{run}/benchmarks/start_tracking.tsv"
+    script:
+        "../scripts/start_tracking.py"

@@ -1,0 +1,154 @@
+# JSON schema of config.yaml (and of each scenario after its overrides are merged).
+# additionalProperties: false everywhere, so a misspelt key stops the run.
+# Cross-field checks (f_min < f_max, ...) live in src/nnems/config.py.
+$schema: "https://json-schema.org/draft/2020-12/schema"
+type: object
+additionalProperties: false
+required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery]
+$defs:
+  positive: {type: number, exclusiveMinimum: 0}
+  nonnegative: {type: number, minimum: 0}
+  fraction: {type: number, minimum: 0, maximum: 1}
+  profile_source:
+    type: object
+    additionalProperties: false
+    required: [path, format, timezone]
+    properties:
+      path: {type: string, minLength: 1}
+      format: {type: string}
+      timezone: {type: [string, "null"]}
+      rescale_pu:
+        oneOf:
+          - {type: "null"}
+          - {type: array, items: {type: number, minimum: 0}, minItems: 2, maxItems: 2}
+properties:
+  run:
+    type: object
+    additionalProperties: false
+    required: [names, scenarios_file]
+    properties:
+      names:
+        type: array
+        minItems: 1
+        items: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"}
+      scenarios_file: {type: string}
+  tracking:
+    type: object
+    additionalProperties: false
+    required: [enabled, tracking_uri, artifact_root, experiment, on_unreachable]
+    properties:
+      enabled: {type: boolean}
+      tracking_uri: {type: string, minLength: 1}
+      artifact_root: {type: string, minLength: 1}
+      experiment: {type: string, minLength: 1}
+      on_unreachable: {enum: [error, warn]}
+  seed: {type: integer, minimum: 0, maximum: 4294967295}
+  bases:
+    type: object
+    additionalProperties: false
+    required: [s_base_kva, v_base_v, f_base_hz]
+    properties:
+      s_base_kva: {$ref: "#/$defs/positive"}
+      v_base_v: {$ref: "#/$defs/positive"}
+      f_base_hz: {$ref: "#/$defs/positive"}
+  period:
+    type: object
+    additionalProperties: false
+    required: [start, end, step_minutes]
+    properties:
+      start: {type: string}
+      end: {type: string}
+      step_minutes: {enum: [1, 5, 10, 15, 30, 60]}
+  profiles:
+    type: object
+    additionalProperties: false
+    required: [irradiance, load, max_gap_hours, gains]
+    properties:
+      irradiance:
+        allOf:
+          - {$ref: "#/$defs/profile_source"}
+          - properties: {format: {enum: [plain, pvgis]}}
+      load:
+        allOf:
+          - {$ref: "#/$defs/profile_source"}
+          - required: [rescale_pu]
+            properties: {format: {enum: [plain, entsoe]}}
+      max_gap_hours: {type: integer, minimum: 0}
+      gains:
+        type: object
+        additionalProperties: false
+        required: [low, high]
+        properties:
+          low: {type: number}
+          high: {type: number}
+  pv:
+    type: object
+    additionalProperties: false
+    required: [table, n_panels, cec_module, cec_cell_temperature_c]
+    properties:
+      table: {type: string}
+      n_panels: {type: integer, minimum: 1}
+      cec_module: {type: string}
+      cec_cell_temperature_c: {type: number, minimum: -40, maximum: 90}
+  network:
+    type: object
+    additionalProperties: false
+    required: [loads, dg_buses, load_model]
+    properties:
+      loads:
+        type: array
+        minItems: 1
+        items:
+          type: object
+          additionalProperties: false
+          required: [bus, p_kw, q_kvar]
+          properties:
+            bus: {type: integer, minimum: 1, maximum: 18}
+            p_kw: {$ref: "#/$defs/nonnegative"}
+            q_kvar: {type: number}
+      dg_buses:
+        type: array
+        minItems: 2
+        uniqueItems: true
+        items: {type: integer, minimum: 1, maximum: 18}
+      load_model:
+        type: object
+        additionalProperties: false
+        required: [a_p, a_q, k_pf, k_qf]
+        properties:
+          a_p: {type: number}
+          a_q: {type: number}
+          k_pf: {type: number}
+          k_qf: {type: number}
+  droop:
+    type: object
+    additionalProperties: false
+    required: [m_p_rad_s_per_kw, n_q_v_per_kvar, v_n_pu]
+    properties:
+      m_p_rad_s_per_kw: {$ref: "#/$defs/positive"}
+      n_q_v_per_kvar: {$ref: "#/$defs/positive"}
+      v_n_pu: {type: number, minimum: 0.9, maximum: 1.1}
+  power_flow:
+    type: object
+    additionalProperties: false
+    required: [tolerance_pu, max_iterations]
+    properties:
+      tolerance_pu: {type: number, exclusiveMinimum: 0, maximum: 1.0e-4}
+      max_iterations: {type: integer, minimum: 1, maximum: 200}
+  battery:
+    type: object
+    additionalProperties: false
+    required: [v_bat_v, capacity_ah, soc_initial_pct, soc_min_pct, soc_max_pct, dsoc_max_pct,
+               eta_charge, eta_discharge]
+    properties:
+      v_bat_v: {$ref: "#/$defs/positive"}
+      capacity_ah: {$ref: "#/$defs/positive"}
+      soc_initial_pct:
+        type: array
+        minItems: 2
+        items: {type: number, minimum: 0, maximum: 100}
+      soc_min_pct: {type: number, minimum: 0, maximum: 100}
+      soc_max_pct: {type: number, minimum: 0, maximum: 100}
+      dsoc_max_pct: {type: number, minimum: 0, maximum: 100}
+      eta_charge: {type: number, exclusiveMinimum: 0, maximum: 1}
+      eta_discharge: {type: number, exclusiveMinimum: 0, maximum: 1}

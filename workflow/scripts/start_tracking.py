@@ -1,0 +1,11 @@
+from nnems.stages.job import configure_logging
+from nnems.tracking import TrackingSettings, start_parent_run
+
+if __name__ == "__main__":
+    configure_logging(snakemake.log[0])
+    start_parent_run(
+        settings=TrackingSettings.from_config(snakemake.params.tracking),
+        scenario=snakemake.wildcards.run,
+        scenario_config=snakemake.params.scenario_config,
+        out=snakemake.output.parent,
+    )
