@@ -362,7 +362,10 @@ def cigre_lv_microgrid(
             f"found {len(lines)}: the installed pandapower's benchmark has changed"
         )
 
-    ends = [(ours_of_pp[int(a)], ours_of_pp[int(b)]) for a, b in zip(lines.from_bus, lines.to_bus)]
+    ends = [
+        (ours_of_pp[int(a)], ours_of_pp[int(b)])
+        for a, b in zip(lines.from_bus, lines.to_bus, strict=True)
+    ]
     from_bus, to_bus = _orient_from_root(ends, _N_RESIDENTIAL_BUSES)
     z_base_ohm = v_base_kv**2 / (s_base_kva / 1000.0)
     r_ohm = (lines["r_ohm_per_km"] * lines["length_km"] / lines["parallel"]).to_numpy()
@@ -456,25 +459,34 @@ def to_pandapower(
     s_base_mva = net.s_base_kva / 1000.0
 
     pp_net = pp.create_empty_network(f_hz=net.f_base_hz, sn_mva=s_base_mva)
-    for k, name in enumerate(net.bus_names):
-        pp.create_bus(pp_net, vn_kv=net.v_base_kv, name=name, index=k)
-    for line in range(net.n_line):
-        pp.create_line_from_parameters(
+    # The vectorised create_* functions: one call per table instead of one per element.
+    pp.create_buses(
+        pp_net,
+        nr_buses=net.n_bus,
+        vn_kv=net.v_base_kv,
+        name=list(net.bus_names),
+        index=list(range(net.n_bus)),
+    )
+    pp.create_lines_from_parameters(
+        pp_net,
+        from_buses=net.from_bus.tolist(),
+        to_buses=net.to_bus.tolist(),
+        length_km=1.0,
+        r_ohm_per_km=(net.r_pu * net.z_base_ohm).tolist(),
+        x_ohm_per_km=(net.x_pu * net.z_base_ohm * f_pu).tolist(),
+        c_nf_per_km=0.0,
+        max_i_ka=1.0,
+        name=[
+            f"Line {net.bus_names[a]}-{net.bus_names[b]}"
+            for a, b in zip(net.from_bus, net.to_bus, strict=True)
+        ],
+    )
+    loaded = np.flatnonzero((p_load != 0) | (q_load != 0))
+    if loaded.size:
+        pp.create_loads(
             pp_net,
-            from_bus=int(net.from_bus[line]),
-            to_bus=int(net.to_bus[line]),
-            length_km=1.0,
-            r_ohm_per_km=float(net.r_pu[line] * net.z_base_ohm),
-            x_ohm_per_km=float(net.x_pu[line] * net.z_base_ohm * f_pu),
-            c_nf_per_km=0.0,
-            max_i_ka=1.0,
-            name=f"Line {net.bus_names[net.from_bus[line]]}-{net.bus_names[net.to_bus[line]]}",
-        )
-    for k in np.flatnonzero((p_load != 0) | (q_load != 0)):
-        pp.create_load(
-            pp_net,
-            bus=int(k),
-            p_mw=float(p_load[k] * s_base_mva),
-            q_mvar=float(q_load[k] * s_base_mva),
+            buses=loaded.tolist(),
+            p_mw=(p_load[loaded] * s_base_mva).tolist(),
+            q_mvar=(q_load[loaded] * s_base_mva).tolist(),
         )
     return pp_net

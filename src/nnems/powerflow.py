@@ -332,8 +332,9 @@ def _evaluate(
     exp_theta = np.exp(1j * theta)
     v_complex = v * exp_theta
     y_line = 1.0 / (static.r + 1j * static.x * f)
-    y_bus = (a * y_line) @ a.T
-    i_bus = y_bus @ v_complex
+    # Bus injections through the branch currents, I_bus = A diag(y) A^T V, without forming Y.
+    branch_voltage = v_complex @ a
+    i_bus = a @ (y_line * branch_voltage)
     s_network = v_complex * np.conj(i_bus)
 
     frequency_factor_p = 1.0 + load_model.k_pf * (f - 1.0)
@@ -351,28 +352,37 @@ def _evaluate(
     if not with_jacobian:
         return mismatch, None, s_network, p_load, q_load
 
-    # Polar derivatives of S = V conj(Y V) (as in MATPOWER's dSbus_dV).
-    ds_dtheta = 1j * v_complex[:, None] * np.conj(np.diag(i_bus) - y_bus * v_complex[None, :])
-    ds_dv = v_complex[:, None] * np.conj(y_bus * exp_theta[None, :])
-    ds_dv[np.diag_indices(n_bus)] += np.conj(i_bus) * exp_theta
-    # d y / d f = -j X / (R + j X f)^2 = -j X y^2.
-    dy_bus_df = (a * (-1j * static.x * y_line * y_line)) @ a.T
-    ds_df = v_complex * np.conj(dy_bus_df @ v_complex)
-
+    # Polar derivatives of S = V conj(Y V) (MATPOWER's dSbus_dV), written through the one
+    # shared term W = diag(V) conj(Y) diag(conj(V)):
+    #   dS/dtheta = j (diag(S) - W),   dS/d|V| = (W + diag(S)) diag(1 / |V|).
+    y_bus = (a * y_line) @ a.T
+    shared = np.conj(y_bus) * np.outer(v_complex, np.conj(v_complex))
+    shared_re = shared.real
+    shared_im = shared.imag
+    diagonal = np.diag_indices(n_bus)
     jacobian = np.empty((2 * n_bus, 2 * n_bus))
-    jacobian[:n_bus, : n_bus - 1] = ds_dtheta.real[:, 1:]
-    jacobian[n_bus:, : n_bus - 1] = ds_dtheta.imag[:, 1:]
-    jacobian[:n_bus, n_bus - 1 : 2 * n_bus - 1] = ds_dv.real
-    jacobian[n_bus:, n_bus - 1 : 2 * n_bus - 1] = ds_dv.imag
-    diag_p = np.diag_indices(n_bus)
-    voltage_block_rows = diag_p[0]
-    voltage_block_cols = diag_p[1] + n_bus - 1
+    dp_dtheta = jacobian[:n_bus, : n_bus - 1]
+    dq_dtheta = jacobian[n_bus:, : n_bus - 1]
+    dp_dv = jacobian[:n_bus, n_bus - 1 : 2 * n_bus - 1]
+    dq_dv = jacobian[n_bus:, n_bus - 1 : 2 * n_bus - 1]
+    dp_dtheta[...] = shared_im[:, 1:]
+    dq_dtheta[...] = -shared_re[:, 1:]
+    dp_dv[...] = shared_re / v
+    dq_dv[...] = shared_im / v
+    # The diagonal terms; bus 0's angle is not a state, so its theta column is absent.
+    rows = diagonal[0][1:]
+    cols = rows - 1
+    jacobian[rows, cols] -= s_network.imag[1:]
+    jacobian[rows + n_bus, cols] += s_network.real[1:]
+    dp_dv[diagonal] += s_network.real / v
+    dq_dv[diagonal] += s_network.imag / v
+    # d y / d f = -j X / (R + j X f)^2 = -j X y^2, again through the branches.
+    ds_df = v_complex * np.conj(a @ (-1j * static.x * y_line * y_line * branch_voltage))
+
     # Load voltage terms; v > 0 in any physical iterate, so V**(a-1) is finite.
-    jacobian[voltage_block_rows, voltage_block_cols] += (
-        load_model.a_p * p0 * v ** (load_model.a_p - 1.0) * frequency_factor_p
-    )
+    dp_dv[diagonal] += load_model.a_p * p0 * v ** (load_model.a_p - 1.0) * frequency_factor_p
     # Q_inv = (V_n - V_k) / n_q and P_inv = (f_n - f) / m_p enter with a minus sign.
-    jacobian[voltage_block_rows + n_bus, voltage_block_cols] += (
+    dq_dv[diagonal] += (
         load_model.a_q * q0 * v ** (load_model.a_q - 1.0) * frequency_factor_q
         + static.dgs_per_bus / n_q
     )
@@ -524,6 +534,8 @@ def solve_droop_power_flow(
         theta = np.zeros(n_bus)
         p_demand = float(p0.sum())
     else:
+        if np.shape(x0.v) != (n_bus,):
+            raise ValueError(f"x0 has {np.size(x0.v)} bus voltages, the network {n_bus} buses")
         v = np.array(x0.v, dtype=float)
         theta = np.array(x0.theta, dtype=float)
         # The new demand at the old voltages: the droop law then predicts f almost exactly.

@@ -1,0 +1,1 @@
+"""Figures of the paper, one module per figure, each drawn from the pipeline's files."""

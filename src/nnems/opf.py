@@ -1,0 +1,633 @@
+"""The MILP optimal power flow of the droop-controlled PV-battery microgrid, one 5-minute step.
+
+The OPF chooses the no-load frequency set-points ``f_n`` of the grid-forming inverters so
+that the batteries' states of charge stay equal (Gupta & Amin, section "OPF formulation";
+``MODEL.md`` "The OPF"). One problem is compiled once in cvxpy with parameters (DPP) and
+re-solved by HiGHS for every step; a step's SoC is the next step's start.
+
+The network model is linear: LinDistFlow-style line flows and voltage drops on the radial
+feeder, with the line losses as a first-order Taylor expansion. The expansion point is an
+exact droop power flow (:mod:`nnems.powerflow`); after each MILP solve the label's ``f_n``
+is re-solved exactly and, while the MILP and the exact solution disagree by more than the
+configured tolerances, the linearisation is moved to the exact point and the MILP solved
+again (successive linear programming). At the fixed point the linear model is exact at the
+label, which is what makes every label physically consistent.
+
+Every constraint family has its own ``define_<family>_constraints`` function with its
+equation in the docstring. Variables and equations are in per unit on S_base, SoC in %.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from itertools import combinations
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from nnems.network import Network, downstream_buses, path_lines
+from nnems.powerflow import (
+    DroopParams,
+    DroopSolution,
+    LoadModel,
+    PowerFlowDidNotConverge,
+    solve_droop_power_flow,
+)
+
+logger = logging.getLogger(__name__)
+
+CONSTRAINT_FAMILIES = (
+    "droop",
+    "dc_link",
+    "battery",
+    "soc_balance",
+    "power_balance",
+    "voltage_limits",
+    "frequency_limits",
+    "fn_band",
+    "power_sharing",
+    "loss_limit",
+)
+
+
+class OpfInfeasible(RuntimeError):
+    """A step has no solution even with the curtailment and shedding slacks."""
+
+
+class OpfSolverFailure(RuntimeError):
+    """HiGHS failed on a step (error, time limit without a solution, unknown status)."""
+
+
+# --- settings -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OpfSettings:
+    """Limits, battery data, penalties and solver options of the step OPF.
+
+    Attributes are in the units of their names; ``from_config`` reads a scenario config.
+    """
+
+    f_min_pu: float = 0.98
+    f_max_pu: float = 1.02
+    v_min_pu: float = 0.95
+    v_max_pu: float = 1.0
+    sharing_error_max_pct: float = 60.0
+    loss_max_frac_rated_load: float = 0.10
+    soc_min_pct: float = 10.0
+    soc_max_pct: float = 90.0
+    dsoc_max_pct: float = 10.0
+    eta_charge: float = 0.95
+    eta_discharge: float = 0.95
+    v_bat_v: float = 550.0
+    capacity_ah: float = 4500.0
+    p_bat_max_kw: float = 100.0
+    step_hours: float = 5.0 / 60.0
+    curtailment_penalty_per_kw: float = 1.0
+    shedding_penalty_per_kw: float = 100.0
+    tie_break: str = "band_centre"
+    tie_break_weight: float = 1.0e-3
+    linearisation_max_iterations: int = 6
+    linearisation_tol_f_pu: float = 1.0e-8
+    linearisation_tol_p_kw: float = 1.0e-3
+    highs_options: Mapping[str, Any] = field(
+        default_factory=lambda: {
+            "threads": 1,
+            "random_seed": 0,
+            "mip_rel_gap": 1.0e-6,
+            "mip_abs_gap": 1.0e-9,
+            "time_limit": 10.0,
+        }
+    )
+    mip_gap_tolerance: float = 1.0e-6
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any], threads: int = 1) -> OpfSettings:
+        """Settings from a scenario's configuration (sections ``battery``, ``opf``)."""
+        battery, opf = config["battery"], config["opf"]
+        solver = opf["solver"]
+        return cls(
+            f_min_pu=opf["f_min_pu"],
+            f_max_pu=opf["f_max_pu"],
+            v_min_pu=opf["v_min_pu"],
+            v_max_pu=opf["v_max_pu"],
+            sharing_error_max_pct=opf["sharing_error_max_pct"],
+            loss_max_frac_rated_load=opf["loss_max_frac_rated_load"],
+            soc_min_pct=battery["soc_min_pct"],
+            soc_max_pct=battery["soc_max_pct"],
+            dsoc_max_pct=battery["dsoc_max_pct"],
+            eta_charge=battery["eta_charge"],
+            eta_discharge=battery["eta_discharge"],
+            v_bat_v=battery["v_bat_v"],
+            capacity_ah=battery["capacity_ah"],
+            p_bat_max_kw=battery["p_max_kw"],
+            step_hours=config["period"]["step_minutes"] / 60.0,
+            curtailment_penalty_per_kw=opf["penalties"]["curtailment_per_kw"],
+            shedding_penalty_per_kw=opf["penalties"]["shedding_per_kw"],
+            tie_break=opf["tie_break"]["kind"],
+            tie_break_weight=opf["tie_break"]["weight"],
+            linearisation_max_iterations=opf["linearisation"]["max_iterations"],
+            linearisation_tol_f_pu=opf["linearisation"]["tol_f_pu"],
+            linearisation_tol_p_kw=opf["linearisation"]["tol_p_kw"],
+            highs_options={
+                "threads": int(threads),
+                "random_seed": solver["random_seed"],
+                "mip_rel_gap": solver["mip_rel_gap"],
+                "mip_abs_gap": solver["mip_abs_gap"],
+                "time_limit": solver["time_limit_s"],
+            },
+            mip_gap_tolerance=solver["mip_rel_gap"],
+        )
+
+    @property
+    def energy_kwh(self) -> float:
+        """Battery energy capacity ``V_bat C`` [kWh]."""
+        return self.v_bat_v * self.capacity_ah / 1000.0
+
+
+# --- f_n bands -----------------------------------------------------------------------------
+
+
+def fn_band(
+    load_norm: np.ndarray | float,
+    steps: int,
+    low_pu: float = 0.99,
+    high_pu: float = 1.01,
+    higher_load_lower_band: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The f_n band of each step, stepped by the forecast load (``MODEL.md`` "The OPF").
+
+    ``K = steps`` equal bands of width ``(high - low) / K``; the band index is
+    ``b = min(K - 1, floor(x K))`` for the load ``x`` normalised by its maximum over the
+    horizon. With ``higher_load_lower_band`` (the default, the paper's commented-out table)
+    band ``b`` is ``[high - (b + 1) w, high - b w]``, otherwise ``[low + b w, low + (b + 1) w]``.
+
+    Parameters
+    ----------
+    load_norm : array_like
+        Forecast load over its horizon maximum, in (0, 1] [-].
+    steps : int
+        Number of bands K (1 gives the fixed bounds ``[low, high]``).
+
+    Returns
+    -------
+    (lower, upper) : tuple of numpy.ndarray
+        Band limits per step [p.u.].
+    """
+    if steps < 1:
+        raise ValueError(f"the number of f_n bands must be at least 1, got {steps}")
+    x = np.asarray(load_norm, dtype=float)
+    if np.any(x < 0) or np.any(x > 1 + 1e-12) or np.any(~np.isfinite(x)):
+        raise ValueError("normalised load must lie in [0, 1]")
+    width = (high_pu - low_pu) / steps
+    band = np.minimum(steps - 1, np.floor(x * steps)).astype(int)
+    if higher_load_lower_band:
+        upper = high_pu - band * width
+        lower = upper - width
+    else:
+        lower = low_pu + band * width
+        upper = lower + width
+    return lower, upper
+
+
+# --- the linearisation point ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LinearisationPoint:
+    """Line flows, voltages and losses of an exact solution, where the linear model is exact."""
+
+    f: float
+    v: np.ndarray  # bus voltages [p.u.]
+    p_send: np.ndarray  # sending-end line flows [p.u.]
+    q_send: np.ndarray
+    p_loss_line: np.ndarray  # r |I|^2 per line [p.u.]
+    q_loss_line: np.ndarray  # x f |I|^2 per line [p.u.]
+    load_factor_p: np.ndarray  # V^a_p (1 + k_pf (f - 1)) per bus [-]
+    load_factor_q: np.ndarray
+
+    @classmethod
+    def from_solution(
+        cls, net: Network, solution: DroopSolution, load_model: LoadModel
+    ) -> LinearisationPoint:
+        """Evaluate the line quantities of an exact droop power-flow solution."""
+        a, b = net.from_bus, net.to_bus
+        voltage = solution.v * np.exp(1j * solution.theta)
+        z = net.r_pu + 1j * net.x_pu * solution.f
+        current = (voltage[a] - voltage[b]) / z
+        s_send = voltage[a] * np.conj(current)
+        i2 = np.abs(current) ** 2
+        return cls(
+            f=float(solution.f),
+            v=np.array(solution.v),
+            p_send=s_send.real,
+            q_send=s_send.imag,
+            p_loss_line=net.r_pu * i2,
+            q_loss_line=net.x_pu * solution.f * i2,
+            load_factor_p=solution.v**load_model.a_p * (1 + load_model.k_pf * (solution.f - 1)),
+            load_factor_q=solution.v**load_model.a_q * (1 + load_model.k_qf * (solution.f - 1)),
+        )
+
+
+# --- the step problem ------------------------------------------------------------------------
+
+
+@dataclass
+class StepInputs:
+    """What changes from one step to the next."""
+
+    p_pv_avail: np.ndarray  # per DG [p.u.]
+    load_pu: float  # profile value [-]
+    soc_prev: np.ndarray  # per DG [%]
+    fn_lower: float  # band [p.u.]
+    fn_upper: float
+
+
+@dataclass
+class StepResult:
+    """One solved step: the MILP's decision and its exact re-solve."""
+
+    status: str
+    f: float
+    f_n: np.ndarray
+    p_inv: np.ndarray
+    q_inv: np.ndarray
+    p_bat: np.ndarray
+    p_pv: np.ndarray
+    soc: np.ndarray
+    p_loss: float
+    v_min: float
+    v_max: float
+    curtail_kw: float
+    shed_kw: float
+    shed_bus_pu: np.ndarray
+    mip_gap: float
+    solve_time_s: float
+    objective: float
+    lin_iterations: int
+    lin_converged: bool
+    exact: DroopSolution
+
+
+class StepOpf:
+    """The step OPF compiled once: set the parameters, solve, read the variables.
+
+    Parameters
+    ----------
+    net : Network
+        The radial network (DGs on ``net.dg_bus``).
+    droop : DroopParams
+        Droop slopes and no-load voltages [p.u.].
+    settings : OpfSettings
+        Limits, battery, penalties, solver options.
+    load_model : LoadModel
+        Voltage and frequency dependence of the loads (linearised at each iterate).
+    families : sequence of str
+        Constraint families to include (all by default; the infeasibility diagnosis drops
+        one at a time).
+    """
+
+    def __init__(
+        self,
+        net: Network,
+        droop: DroopParams,
+        settings: OpfSettings,
+        load_model: LoadModel = LoadModel(),
+        families: Sequence[str] = CONSTRAINT_FAMILIES,
+    ) -> None:
+        unknown = set(families) - set(CONSTRAINT_FAMILIES)
+        if unknown:
+            raise ValueError(f"unknown constraint families: {sorted(unknown)}")
+        self.net, self.droop, self.settings, self.load_model = net, droop, settings, load_model
+        self.families = tuple(families)
+        n_bus, n_line, n_dg = net.n_bus, net.n_line, net.n_dg
+        self.s_base = net.s_base_kva
+
+        # Static topology: D[l, k] = 1 if bus k lies below line l; D_lines[l, m] = 1 if line m
+        # lies below line l (itself included); path[k, l] = 1 if line l is on bus k's path.
+        below = downstream_buses(net)
+        self.D = np.zeros((n_line, n_bus))
+        for line, child in enumerate(net.to_bus):
+            self.D[line, below[int(child)]] = 1.0
+        self.D_lines = self.D[:, net.to_bus]
+        self.path = np.zeros((n_bus, n_line))
+        for bus, lines in enumerate(path_lines(net)):
+            self.path[bus, lines] = 1.0
+        self.G = np.zeros((n_bus, n_dg))
+        self.G[net.dg_bus, np.arange(n_dg)] = 1.0
+        rated_p = net.p_load_rated_pu
+        # All loads follow one profile, so each bus keeps its rated power factor when shed.
+        self.q_per_p = np.divide(
+            net.q_load_rated_pu, rated_p, out=np.zeros(n_bus), where=rated_p > 0
+        )
+        self.v_n = np.broadcast_to(np.asarray(droop.v_n, dtype=float), (n_dg,)).copy()
+        self.soc_per_pu = (
+            100.0 * settings.step_hours * self.s_base / settings.energy_kwh
+        )  # SoC change [%] per p.u. of battery power over one step
+
+        self._build()
+
+    # .. variables and parameters ..
+
+    def _build(self) -> None:
+        net, n_bus, n_line, n_dg = self.net, self.net.n_bus, self.net.n_line, self.net.n_dg
+        p = {
+            "p_pv_avail": cp.Parameter(n_dg, nonneg=True, name="p_pv_avail"),
+            "p_load": cp.Parameter(n_bus, nonneg=True, name="p_load"),
+            "q_load": cp.Parameter(n_bus, name="q_load"),
+            "soc_prev": cp.Parameter(n_dg, name="soc_prev"),
+            "fn_lower": cp.Parameter(name="fn_lower"),
+            "fn_upper": cp.Parameter(name="fn_upper"),
+            "fn_centre": cp.Parameter(name="fn_centre"),
+            "alpha": cp.Parameter(n_line, nonneg=True, name="alpha"),
+            "beta": cp.Parameter(n_line, nonneg=True, name="beta"),
+            "drop_const": cp.Parameter(n_line, name="drop_const"),
+            "loss_p_wp": cp.Parameter(n_bus, name="loss_p_wp"),
+            "loss_p_wq": cp.Parameter(n_bus, name="loss_p_wq"),
+            "loss_p_const": cp.Parameter(name="loss_p_const"),
+            "loss_q_wp": cp.Parameter(n_bus, name="loss_q_wp"),
+            "loss_q_wq": cp.Parameter(n_bus, name="loss_q_wq"),
+            "loss_q_const": cp.Parameter(name="loss_q_const"),
+        }
+        v = {
+            "f": cp.Variable(name="f"),
+            "f_n": cp.Variable(n_dg, name="f_n"),
+            "p_inv": cp.Variable(n_dg, name="p_inv"),
+            "q_inv": cp.Variable(n_dg, name="q_inv"),
+            "v_root": cp.Variable(name="v_root"),
+            "p_charge": cp.Variable(n_dg, nonneg=True, name="p_charge"),
+            "p_discharge": cp.Variable(n_dg, nonneg=True, name="p_discharge"),
+            "charging": cp.Variable(n_dg, boolean=True, name="charging"),
+            "p_pv": cp.Variable(n_dg, nonneg=True, name="p_pv"),
+            "shed": cp.Variable(n_bus, nonneg=True, name="shed"),
+            "soc": cp.Variable(n_dg, name="soc"),
+            "soc_pair_abs": cp.Variable(len(list(combinations(range(n_dg), 2))), name="dsoc"),
+            "tie_break_abs": cp.Variable(nonneg=True, name="tie_break"),
+        }
+        # Affine expressions of the linear network model.
+        injection_p = self.G @ v["p_inv"]
+        injection_q = self.G @ v["q_inv"]
+        p_flow_var = -(self.D @ (v["shed"] + injection_p))
+        q_flow_var = -(self.D @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q))
+        drop = (
+            cp.multiply(p["alpha"], p_flow_var)
+            + cp.multiply(p["beta"], q_flow_var)
+            + p["drop_const"]
+        )
+        e = {
+            "v_bus": v["v_root"] - self.path @ drop,
+            "p_loss": p["loss_p_wp"] @ (v["shed"] + injection_p)
+            + p["loss_p_wq"] @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q)
+            + p["loss_p_const"],
+            "q_loss": p["loss_q_wp"] @ (v["shed"] + injection_p)
+            + p["loss_q_wq"] @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q)
+            + p["loss_q_const"],
+        }
+        self.par, self.var, self.expr = p, v, e
+
+        constraints: list[cp.Constraint] = []
+        builders = {
+            "droop": define_droop_constraints,
+            "dc_link": define_dc_link_constraints,
+            "battery": define_battery_constraints,
+            "soc_balance": define_soc_balance_constraints,
+            "power_balance": define_power_balance_constraints,
+            "voltage_limits": define_voltage_constraints,
+            "frequency_limits": define_frequency_constraints,
+            "fn_band": define_fn_band_constraints,
+            "power_sharing": define_power_sharing_constraints,
+            "loss_limit": define_loss_constraints,
+        }
+        self.constraints_by_family: dict[str, list[cp.Constraint]] = {}
+        for family in self.families:
+            family_constraints = builders[family](self)
+            self.constraints_by_family[family] = family_constraints
+            constraints += family_constraints
+        # The slacks' own bounds belong to no family: they must always hold.
+        constraints += [v["p_pv"] <= p["p_pv_avail"], v["shed"] <= p["p_load"]]
+        objective, tie_break_constraints = define_objective(self)
+        constraints += tie_break_constraints
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        if not self.problem.is_dpp():
+            raise AssertionError("the step OPF must be DPP so that it compiles once")
+
+    # .. parameters from a linearisation point ..
+
+    def set_parameters(self, inputs: StepInputs, lin: LinearisationPoint) -> None:
+        """Load the step's data and the linear network model around ``lin``."""
+        net, p = self.net, self.par
+        p_load = net.p_load_rated_pu * inputs.load_pu * lin.load_factor_p
+        q_load = net.q_load_rated_pu * inputs.load_pu * lin.load_factor_q
+        p["p_pv_avail"].value = np.maximum(np.asarray(inputs.p_pv_avail, dtype=float), 0.0)
+        p["p_load"].value = p_load
+        p["q_load"].value = q_load
+        p["soc_prev"].value = np.asarray(inputs.soc_prev, dtype=float)
+        p["fn_lower"].value = float(inputs.fn_lower)
+        p["fn_upper"].value = float(inputs.fn_upper)
+        p["fn_centre"].value = 0.5 * (inputs.fn_lower + inputs.fn_upper)
+
+        # Line flows split into a constant part (loads, losses at the expansion point) and
+        # the decision part built in _build; here only the constant part is evaluated.
+        p_const = self.D @ p_load + self.D_lines @ lin.p_loss_line
+        q_const = self.D @ q_load + self.D_lines @ lin.q_loss_line
+        v_recv = lin.v[net.to_bus]
+        v_send = lin.v[net.from_bus]
+        alpha = net.r_pu / v_recv
+        beta = net.x_pu * lin.f / v_recv
+        p["alpha"].value = alpha
+        p["beta"].value = beta
+        # V_a - V_b = (V_a0 - V_b0) + (r dP + x f0 dQ) / V_b0: exact at the expansion point.
+        p["drop_const"].value = (
+            (v_send - v_recv) + alpha * (p_const - lin.p_send) + beta * (q_const - lin.q_send)
+        )
+        # Losses: first-order Taylor of r (P^2 + Q^2) / V_a^2 in the sending-end flows.
+        # The decision part of each flow is -D @ (injection + shed): hence the -D.T below.
+        v2 = v_send**2
+        for kind, resistance in (("p", net.r_pu), ("q", net.x_pu * lin.f)):
+            grad_p = 2 * resistance * lin.p_send / v2
+            grad_q = 2 * resistance * lin.q_send / v2
+            loss0 = lin.p_loss_line if kind == "p" else lin.q_loss_line
+            p[f"loss_{kind}_wp"].value = -(self.D.T @ grad_p)
+            p[f"loss_{kind}_wq"].value = -(self.D.T @ grad_q)
+            p[f"loss_{kind}_const"].value = float(
+                loss0.sum() + grad_p @ (p_const - lin.p_send) + grad_q @ (q_const - lin.q_send)
+            )
+
+    def solve_milp(self) -> tuple[str, float, float]:
+        """Solve the compiled problem; return (cvxpy status, MIP gap, HiGHS run time [s])."""
+        try:
+            self.problem.solve(solver=cp.HIGHS, **dict(self.settings.highs_options))
+        except cp.error.SolverError as error:
+            raise OpfSolverFailure(str(error)) from error
+        info = self.problem.solver_stats.extra_stats
+        gap = float(getattr(info, "mip_gap", np.nan)) if info is not None else np.nan
+        run_time = float(self.problem.solver_stats.solve_time or 0.0)
+        return self.problem.status, gap, run_time
+
+
+# --- constraint families -----------------------------------------------------------------
+
+
+def define_droop_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """P-f and Q-V droop of each grid-forming inverter.
+
+    .. math:: P_{inv,i} = (f_{n,i} - f) / m_p, \\quad Q_{inv,i} = (V_{n,i} - V_{k(i)}) / n_q
+    """
+    v, e = opf.var, opf.expr
+    return [
+        v["p_inv"] == (v["f_n"] - v["f"]) / opf.droop.m_p,
+        v["q_inv"] == (opf.v_n - e["v_bus"][opf.net.dg_bus]) / opf.droop.n_q,
+    ]
+
+
+def define_dc_link_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Lossless power balance of each DG's dc link (PV used plus battery feed the inverter).
+
+    .. math:: P_{inv,i} = P_{dis,i} - P_{ch,i} + P_{pv,i}, \\quad 0 \\le P_{pv,i} \\le P_{pv,i}^{avail}
+
+    The PV bound is always imposed (curtailment is ``P_pv^avail - P_pv``).
+    """
+    v = opf.var
+    return [v["p_inv"] == v["p_discharge"] - v["p_charge"] + v["p_pv"]]
+
+
+def define_battery_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Charge or discharge (one binary per DG), SoC update and SoC limits.
+
+    .. math::
+        P_{ch,i} \\le \\bar P u_i, \\quad P_{dis,i} \\le \\bar P (1 - u_i), \\quad
+        SoC_i = SoC_i^{prev} - \\frac{100\\, \\Delta T}{V_{bat} C}
+                (P_{dis,i} / \\eta_d - \\eta_c P_{ch,i}),\\quad
+        SoC_{min} \\le SoC_i \\le SoC_{max}
+
+    Without the binary, with efficiencies below one, simultaneous charging and discharging
+    would "balance" SoC by burning energy.
+    """
+    v, s = opf.var, opf.settings
+    p_max = s.p_bat_max_kw / opf.s_base
+    return [
+        v["p_charge"] <= p_max * v["charging"],
+        v["p_discharge"] <= p_max * (1 - v["charging"]),
+        v["soc"]
+        == opf.par["soc_prev"]
+        - opf.soc_per_pu * (v["p_discharge"] / s.eta_discharge - s.eta_charge * v["p_charge"]),
+        v["soc"] >= s.soc_min_pct,
+        v["soc"] <= s.soc_max_pct,
+    ]
+
+
+def define_soc_balance_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Pairwise SoC differences: their absolute values (objective) and their limit.
+
+    .. math:: t_{ij} \\ge \\pm (SoC_i - SoC_j), \\quad t_{ij} \\le dSoC_{max}
+    """
+    v = opf.var
+    constraints = []
+    for k, (i, j) in enumerate(combinations(range(opf.net.n_dg), 2)):
+        diff = v["soc"][i] - v["soc"][j]
+        constraints += [v["soc_pair_abs"][k] >= diff, v["soc_pair_abs"][k] >= -diff]
+    constraints.append(v["soc_pair_abs"] <= opf.settings.dsoc_max_pct)
+    return constraints
+
+
+def define_power_balance_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Network-wide active and reactive balance with the linearised losses.
+
+    .. math:: \\sum_i P_{inv,i} = \\sum_k (P_{L,k} - P_{shed,k}) + P_{loss}, \\quad
+              \\sum_i Q_{inv,i} = \\sum_k (Q_{L,k} - Q_{shed,k}) + Q_{loss}
+
+    Line flows and voltages follow from the bus balances through the tree (see ``_build``).
+    """
+    v, p, e = opf.var, opf.par, opf.expr
+    return [
+        cp.sum(v["p_inv"]) == cp.sum(p["p_load"] - v["shed"]) + e["p_loss"],
+        cp.sum(v["q_inv"])
+        == cp.sum(p["q_load"] - cp.multiply(opf.q_per_p, v["shed"])) + e["q_loss"],
+    ]
+
+
+def define_voltage_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Bus voltage band from the linearised drops along each path from bus 1.
+
+    .. math:: V_k = V_1 - \\sum_{l \\in path(k)} \\Delta V_l, \\quad V_{min} \\le V_k \\le V_{max}
+    """
+    e, s = opf.expr, opf.settings
+    return [e["v_bus"] >= s.v_min_pu, e["v_bus"] <= s.v_max_pu]
+
+
+def define_frequency_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Frequency band of the islanded system.
+
+    .. math:: f_{min} \\le f \\le f_{max}
+    """
+    v, s = opf.var, opf.settings
+    return [v["f"] >= s.f_min_pu, v["f"] <= s.f_max_pu]
+
+
+def define_fn_band_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """No-load frequency set-points inside the step's load-dependent band.
+
+    .. math:: f_n^{lo}(b) \\le f_{n,i} \\le f_n^{hi}(b)
+    """
+    v, p = opf.var, opf.par
+    return [v["f_n"] >= p["fn_lower"], v["f_n"] <= p["fn_upper"]]
+
+
+def define_power_sharing_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Power-sharing error of equally rated DGs.
+
+    .. math:: |P_{inv,i} - P_{avg}| \\le \\epsilon P_{avg}, \\quad
+              P_{avg} = \\frac{1}{N_{DG}} \\sum_j P_{inv,j}
+    """
+    v = opf.var
+    p_avg = cp.sum(v["p_inv"]) / opf.net.n_dg
+    eps = opf.settings.sharing_error_max_pct / 100.0
+    return [v["p_inv"] - p_avg <= eps * p_avg, p_avg - v["p_inv"] <= eps * p_avg]
+
+
+def define_loss_constraints(opf: StepOpf) -> list[cp.Constraint]:
+    """Line losses limited to a share of the total rated load.
+
+    .. math:: P_{loss} \\le 0.1 \\sum_k P_{L,k}^{rated}
+    """
+    limit = opf.settings.loss_max_frac_rated_load * float(opf.net.p_load_rated_pu.sum())
+    return [opf.expr["p_loss"] <= limit]
+
+
+def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
+    """Pairwise SoC differences plus the slacks' penalties and the tie-break.
+
+    .. math::
+        \\min \\sum_{i<j} |SoC_i - SoC_j| + w_c \\sum_i (P^{avail}_{pv,i} - P_{pv,i})
+        + w_s \\sum_k P_{shed,k} + w_t\\, T
+
+    ``T`` is ``|mean(f_n) - centre of the band|`` (``band_centre``) or the power-sharing
+    error ``sum_i |P_inv,i - P_avg|`` (``power_sharing``). Once the SoCs are equal the f_n
+    level is free; without ``T`` the solver returns an arbitrary vertex.
+    Penalties are per kW, so that their weights read as "% SoC per kW".
+    """
+    v, p, s = opf.var, opf.par, opf.settings
+    curtail_kw = opf.s_base * cp.sum(p["p_pv_avail"] - v["p_pv"])
+    shed_kw = opf.s_base * cp.sum(v["shed"])
+    objective = (
+        cp.sum(v["soc_pair_abs"])
+        + s.curtailment_penalty_per_kw * curtail_kw
+        + s.shedding_penalty_per_kw * shed_kw
+    )
+    if s.tie_break == "none" or s.tie_break_weight == 0:
+        return objective, []
+    if s.tie_break == "band_centre":
+        deviation = cp.sum(v["f_n"]) / opf.net.n_dg - p["fn_centre"]
+        constraints = [v["tie_break_abs"] >= deviation, v["tie_break_abs"] >= -deviation]
+        tie_break = v["tie_break_abs"] * 1000.0  # per mille of f_base
+    elif s.tie_break == "power_sharing":
+        p_avg = cp.sum(v["p_inv"]) / opf.net.n_dg
+        constraints = []
+        tie_break = opf.s_base * cp.sum(cp.abs(v["p_inv"] - p_avg))  # [kW]
+    else:
+        raise ValueError(f"unknown tie-break {s.tie_break!r}")
+    return objective + s.tie_break_weight * tie_break, constraints
