@@ -328,7 +328,8 @@ def build_profiles(
     irradiance_format: str,
     load_path: str | Path,
     load_format: str,
-    timezone: str | None,
+    irradiance_timezone: str | None,
+    load_timezone: str | None,
     period_start: pd.Timestamp | str,
     period_end: pd.Timestamp | str,
     step_minutes: int,
@@ -350,8 +351,8 @@ def build_profiles(
         Raw hourly files.
     irradiance_format, load_format : {"plain", "pvgis", "entsoe"}
         Their formats.
-    timezone : str or None
-        IANA zone for naive timestamps in plain files.
+    irradiance_timezone, load_timezone : str or None
+        IANA zone of each file's naive timestamps (plain files); None when they carry offsets.
     period_start, period_end : pandas.Timestamp or str
         Tz-aware period of the steps, ``period_end`` exclusive.
     step_minutes : int
@@ -386,7 +387,7 @@ def build_profiles(
         "period_end": period_end,
         "max_gap_hours": max_gap_hours,
     }
-    irr_raw, irr_unit = read_profile(irradiance_path, irradiance_format, timezone)
+    irr_raw, irr_unit = read_profile(irradiance_path, irradiance_format, irradiance_timezone)
     irradiance, irr_repairs = validate_hourly(
         irr_raw,
         irr_unit,
@@ -395,7 +396,7 @@ def build_profiles(
         quantity="irradiance",
         **common,
     )
-    load_raw, load_unit = read_profile(load_path, load_format, timezone)
+    load_raw, load_unit = read_profile(load_path, load_format, load_timezone)
     load, load_repairs = validate_hourly(
         load_raw, load_unit, name="load", path=load_path, quantity="load", **common
     )

@@ -161,7 +161,9 @@ def panel_power(irr: ArrayLike, c1: float, c2: float) -> ArrayLike:
     return power
 
 
-def cec_crosscheck(table: pd.DataFrame, module: str = CEC_MODULE) -> dict[str, Any]:
+def cec_crosscheck(
+    table: pd.DataFrame, module: str = CEC_MODULE, temp_cell_c: float = CEC_TEMP_CELL_C
+) -> dict[str, Any]:
     """Compare the table with pvlib's CEC single-diode model of the same module.
 
     ``calcparams_cec`` at 25 C cell temperature for each table irradiance, then the
@@ -173,6 +175,8 @@ def cec_crosscheck(table: pd.DataFrame, module: str = CEC_MODULE) -> dict[str, A
         Columns ``irr_W_m2`` [W/m2] and ``p_panel_W`` [W].
     module : str
         Key of the module in pvlib's ``CECMod`` database.
+    temp_cell_c : float
+        Cell temperature of the comparison (the table is at STC, 25 C) [C].
 
     Returns
     -------
@@ -198,7 +202,7 @@ def cec_crosscheck(table: pd.DataFrame, module: str = CEC_MODULE) -> dict[str, A
     p_mp = np.zeros_like(irr)
     photocurrent, saturation, r_s, r_sh, n_ns_vth = pvlib.pvsystem.calcparams_cec(
         irr[lit],
-        CEC_TEMP_CELL_C,
+        temp_cell_c,
         params["alpha_sc"],
         params["a_ref"],
         params["I_L_ref"],
@@ -217,7 +221,7 @@ def cec_crosscheck(table: pd.DataFrame, module: str = CEC_MODULE) -> dict[str, A
     i_rel = int(np.argmax(np.abs(relative)))
     return {
         "module": module,
-        "temp_cell_C": CEC_TEMP_CELL_C,
+        "temp_cell_C": temp_cell_c,
         "irr_W_m2": irr.tolist(),
         "p_mp_W": p_mp.tolist(),
         "max_abs_dev_W": float(deviation[i_abs]),
@@ -227,7 +231,9 @@ def cec_crosscheck(table: pd.DataFrame, module: str = CEC_MODULE) -> dict[str, A
     }
 
 
-def pv_fit_summary(table: pd.DataFrame) -> dict[str, Any]:
+def pv_fit_summary(
+    table: pd.DataFrame, module: str = CEC_MODULE, temp_cell_c: float = CEC_TEMP_CELL_C
+) -> dict[str, Any]:
     """Fit coefficients, goodness of fit and the CEC cross-check, as plain data.
 
     Parameters
@@ -243,7 +249,7 @@ def pv_fit_summary(table: pd.DataFrame) -> dict[str, Any]:
         ``at_irr_W_m2`` [W/m2] (of the largest absolute deviation) and
         ``rel_at_irr_W_m2`` [W/m2] (of the largest relative one).
     """
-    cec = cec_crosscheck(table)
+    cec = cec_crosscheck(table, module=module, temp_cell_c=temp_cell_c)
     return {
         **asdict(fit_panel_line(table)),
         "cec_crosscheck": {

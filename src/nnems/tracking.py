@@ -219,7 +219,9 @@ def start_parent_run(
                     run.info.run_id,
                     params=_params(flatten_params(scenario_config)),
                 )
-                # The parent stays RUNNING while its children are added; the UI groups them.
+                # Children find their parent by tag, not by its status: end it now, so that a
+                # scenario whose later jobs never run does not stay RUNNING forever.
+                client.set_terminated(run.info.run_id, "FINISHED")
                 identity.update(
                     enabled=True, experiment_id=experiment_id, parent_run_id=run.info.run_id
                 )

@@ -25,6 +25,7 @@ rule plot_pv_fit:
     input:
         table=scenario_value("pv", "table"),
         fit="results/{run}/pv/pv_fit.json",
+        tracking=tracking_parent,
     output:
         figure=report(
             "results/{run}/figures/fig_pv_fit.png",

@@ -1,0 +1,16 @@
+from nnems.stages.inputs import build_profiles_job
+from nnems.stages.job import Job
+
+if __name__ == "__main__":
+    build_profiles_job(
+        irradiance=snakemake.input.irradiance,
+        load=snakemake.input.load,
+        pv_fit=snakemake.input.pv_fit,
+        period=snakemake.params.period,
+        profiles=snakemake.params.profiles,
+        n_panels=snakemake.params.n_panels,
+        n_dg=snakemake.params.n_dg,
+        seed=snakemake.params.seed,
+        out=snakemake.output.profiles,
+        job=Job.from_snakemake(snakemake),
+    )

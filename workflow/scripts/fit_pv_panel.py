@@ -1,0 +1,10 @@
+from nnems.stages.inputs import fit_pv_panel
+from nnems.stages.job import Job
+
+if __name__ == "__main__":
+    fit_pv_panel(
+        table=snakemake.input.table,
+        pv=snakemake.params.pv,
+        out=snakemake.output.fit,
+        job=Job.from_snakemake(snakemake),
+    )

@@ -1,0 +1,10 @@
+from nnems.stages.inputs import plot_pv_fit_figure
+from nnems.stages.job import Job
+
+if __name__ == "__main__":
+    plot_pv_fit_figure(
+        table=snakemake.input.table,
+        fit=snakemake.input.fit,
+        out=snakemake.output.figure,
+        job=Job.from_snakemake(snakemake),
+    )
