@@ -104,3 +104,49 @@ battery:
   dsoc_max_pct: 10.0 # pairwise |SoC_i - SoC_j| limit
   eta_charge: 0.95 # 1.0 with eta_discharge 1.0 recovers the paper's lossless equation
   eta_discharge: 0.95
+  p_max_kw: 100.0 # converter rating; also the big-M of the charge/discharge binary
+
+# --- The MILP OPF, one per 5-minute step (MODEL.md "The OPF") -----------------------------
+opf:
+  f_min_pu: 0.98 # +-2 %, EN 50160 for islanded systems (the paper's table says 0.95..1.0)
+  f_max_pu: 1.02
+  v_min_pu: 0.95
+  v_max_pu: 1.0
+  sharing_error_max_pct: 60.0 # epsilon: |P_inv_i - P_avg| / P_avg
+  loss_max_frac_rated_load: 0.10 # P_loss <= 10 % of the total rated load
+  fn_band:
+    low_pu: 0.99
+    high_pu: 1.01
+    steps: [1, 5, 10, 20, 40] # K, one dataset each; K = 1 is the paper's fixed-bounds run
+    higher_load_lower_band: true # false: the paper's prose (higher load, higher band)
+  penalties:
+    curtailment_per_kw: 1.0 # in objective units: % SoC difference per kW
+    shedding_per_kw: 100.0
+  # Once the SoCs are equal the f_n level is free; a small secondary term picks one label.
+  # band_centre: |mean(f_n) - band centre| (per mille); power_sharing: sum |P_inv - P_avg|
+  # [kW]; none: the solver's arbitrary vertex (the paper's behaviour).
+  tie_break:
+    kind: band_centre
+    weight: 1.0e-3
+  # Successive linearisation: the MILP's network model is re-expanded at the exact droop
+  # power flow of its own label until the two agree to these tolerances.
+  linearisation:
+    max_iterations: 6
+    tol_f_pu: 1.0e-8
+    tol_p_kw: 1.0e-4
+  solver: # HiGHS; threads come from the rule's threads
+    random_seed: 0
+    mip_rel_gap: 1.0e-6
+    mip_abs_gap: 1.0e-9
+    time_limit_s: 10.0
+  days:
+    # A day solved from an assumed start is kept, shifted, when the true start differs by a
+    # common SoC offset only (deviation mismatch below this) and no SoC limit is near.
+    start_deviation_tol_pct: 1.0e-9
+    soc_limit_margin_pct: 1.0
+    # Loss estimate of the aggregate-energy pre-pass that assumes each day's start [-].
+    prepass_loss_frac: 0.02
+  # Acceptance of the labels against the exact droop power flow (reported, not enforced).
+  label_check:
+    p_inv_tol_kw: 0.05
+    f_tol_pu: 1.0e-6

@@ -93,3 +93,15 @@ def test_deep_merge_replaces_leaves_and_keeps_siblings():
 def test_config_hash_ignores_key_order():
     assert config_hash({"a": 1, "b": {"c": 2, "d": 3}}) == config_hash({"b": {"d": 3, "c": 2}, "a": 1})
     assert config_hash({"a": 1}) != config_hash({"a": 2})
+
+
+def test_f_min_above_f_max_is_named(default_config):
+    default_config["opf"]["f_min_pu"] = 1.03
+    with pytest.raises(ConfigError, match=r"opf\.f_min_pu: f_min_pu must lie below f_max_pu"):
+        validate_config(default_config)
+
+
+def test_unknown_tie_break_is_rejected(default_config):
+    default_config["opf"]["tie_break"]["kind"] = "centre"
+    with pytest.raises(ConfigError, match=r"opf\.tie_break\.kind"):
+        validate_config(default_config)

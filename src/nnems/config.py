@@ -113,6 +113,27 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "the initial SoC spread must not exceed dsoc_max_pct",
     ),
     (
+        "opf.f_min_pu",
+        lambda c: c["opf"]["f_min_pu"] < c["opf"]["f_max_pu"],
+        "f_min_pu must lie below f_max_pu",
+    ),
+    (
+        "opf.v_min_pu",
+        lambda c: c["opf"]["v_min_pu"] < c["opf"]["v_max_pu"],
+        "v_min_pu must lie below v_max_pu",
+    ),
+    (
+        "opf.fn_band.low_pu",
+        lambda c: c["opf"]["fn_band"]["low_pu"] < c["opf"]["fn_band"]["high_pu"],
+        "the f_n band's low_pu must lie below its high_pu",
+    ),
+    (
+        "opf.fn_band",
+        lambda c: c["opf"]["f_min_pu"] <= c["opf"]["fn_band"]["low_pu"]
+        and c["opf"]["fn_band"]["high_pu"] <= c["opf"]["f_max_pu"] + 0.05,
+        "the f_n band must not start below f_min_pu (no f_n there could give an f in band)",
+    ),
+    (
         "period.end",
         lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
         "the period must end after it starts",

@@ -93,7 +93,7 @@ class OpfSettings:
     tie_break_weight: float = 1.0e-3
     linearisation_max_iterations: int = 6
     linearisation_tol_f_pu: float = 1.0e-8
-    linearisation_tol_p_kw: float = 1.0e-3
+    linearisation_tol_p_kw: float = 1.0e-4
     highs_options: Mapping[str, Any] = field(
         default_factory=lambda: {
             "threads": 1,
@@ -270,6 +270,7 @@ class StepResult:
     objective: float
     lin_iterations: int
     lin_converged: bool
+    solved_as: str  # "lp_relaxation" (its optimum was MILP-feasible) or "milp"
     exact: DroopSolution
 
 
@@ -289,6 +290,8 @@ class StepOpf:
     families : sequence of str
         Constraint families to include (all by default; the infeasibility diagnosis drops
         one at a time).
+    integral : bool
+        Keep the charge/discharge binaries (the MILP); False builds its LP relaxation.
     """
 
     def __init__(
@@ -298,12 +301,14 @@ class StepOpf:
         settings: OpfSettings,
         load_model: LoadModel = LoadModel(),
         families: Sequence[str] = CONSTRAINT_FAMILIES,
+        integral: bool = True,
     ) -> None:
         unknown = set(families) - set(CONSTRAINT_FAMILIES)
         if unknown:
             raise ValueError(f"unknown constraint families: {sorted(unknown)}")
         self.net, self.droop, self.settings, self.load_model = net, droop, settings, load_model
         self.families = tuple(families)
+        self.integral = integral
         n_bus, n_line, n_dg = net.n_bus, net.n_line, net.n_dg
         self.s_base = net.s_base_kva
 
@@ -361,7 +366,7 @@ class StepOpf:
             "v_root": cp.Variable(name="v_root"),
             "p_charge": cp.Variable(n_dg, nonneg=True, name="p_charge"),
             "p_discharge": cp.Variable(n_dg, nonneg=True, name="p_discharge"),
-            "charging": cp.Variable(n_dg, boolean=True, name="charging"),
+            "charging": cp.Variable(n_dg, boolean=self.integral, bounds=[0, 1], name="charging"),
             "p_pv": cp.Variable(n_dg, nonneg=True, name="p_pv"),
             "shed": cp.Variable(n_bus, nonneg=True, name="shed"),
             "soc": cp.Variable(n_dg, name="soc"),
@@ -631,3 +636,183 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
     else:
         raise ValueError(f"unknown tie-break {s.tie_break!r}")
     return objective + s.tie_break_weight * tie_break, constraints
+
+
+# --- one step: MILP plus exact re-solve, iterated -------------------------------------------
+
+ACCEPTED_STATUSES = ("optimal", "optimal_inaccurate", "user_limit")
+
+
+class StepSolver:
+    """Solve steps of the OPF: MILP, exact re-solve of its f_n, relinearise until they agree.
+
+    Parameters
+    ----------
+    net, droop, settings, load_model
+        As for :class:`StepOpf`.
+    power_flow_tol : float
+        Mismatch tolerance of the exact droop power flow [p.u.].
+    """
+
+    def __init__(
+        self,
+        net: Network,
+        droop: DroopParams,
+        settings: OpfSettings,
+        load_model: LoadModel = LoadModel(),
+        power_flow_tol: float = 1e-10,
+        power_flow_max_iter: int = 20,
+    ) -> None:
+        self.net, self.droop, self.settings, self.load_model = net, droop, settings, load_model
+        self.opf = StepOpf(net, droop, settings, load_model)
+        # The LP relaxation first: when its optimum already charges or discharges each
+        # battery (never both), it is feasible for the MILP at the MILP's lower bound, hence
+        # optimal, and HiGHS's branch-and-bound set-up (most of a MILP solve here) is saved.
+        self.relaxed = StepOpf(net, droop, settings, load_model, integral=False)
+        self.pf_tol, self.pf_max_iter = power_flow_tol, power_flow_max_iter
+
+    def exact(
+        self,
+        f_n: np.ndarray,
+        p_load_pu: np.ndarray,
+        q_load_pu: np.ndarray,
+        x0: DroopSolution | None = None,
+    ) -> DroopSolution:
+        """The exact droop power flow at these set-points and nominal loads."""
+        return solve_droop_power_flow(
+            self.net,
+            f_n,
+            droop=self.droop,
+            p_load_pu=p_load_pu,
+            q_load_pu=q_load_pu,
+            load_model=self.load_model,
+            x0=x0,
+            tol=self.pf_tol,
+            max_iter=self.pf_max_iter,
+        )
+
+    def initial_point(self, inputs: StepInputs) -> DroopSolution:
+        """Exact solution with every f_n at the band's centre: the first expansion point."""
+        centre = np.full(self.net.n_dg, 0.5 * (inputs.fn_lower + inputs.fn_upper))
+        return self.exact(
+            centre,
+            self.net.p_load_rated_pu * inputs.load_pu,
+            self.net.q_load_rated_pu * inputs.load_pu,
+        )
+
+    def solve(self, inputs: StepInputs, previous: DroopSolution | None = None) -> StepResult:
+        """Solve one step, starting the linearisation at ``previous`` (the last step's label).
+
+        Raises
+        ------
+        OpfInfeasible
+            No solution even with the slacks; the message names the binding families.
+        OpfSolverFailure
+            HiGHS failed, or the exact re-solve of the label did not converge.
+        """
+        s, net = self.settings, self.net
+        point = previous if previous is not None else self.initial_point(inputs)
+        p_nominal = net.p_load_rated_pu * inputs.load_pu
+        q_nominal = net.q_load_rated_pu * inputs.load_pu
+        total_time = 0.0
+        converged = False
+        for iteration in range(1, s.linearisation_max_iterations + 1):
+            lin = LinearisationPoint.from_solution(net, point, self.load_model)
+            opf = self.relaxed
+            opf.set_parameters(inputs, lin)
+            status, gap, run_time = opf.solve_milp()
+            total_time += run_time
+            if status == "optimal" and _complementary(opf):
+                gap, solved_as = 0.0, "lp_relaxation"
+            else:
+                opf = self.opf
+                opf.set_parameters(inputs, lin)
+                status, gap, run_time = opf.solve_milp()
+                total_time += run_time
+                solved_as = "milp"
+            if status in ("infeasible", "infeasible_or_unbounded"):
+                families = diagnose_infeasibility(
+                    net, self.droop, s, self.load_model, inputs, lin
+                )
+                raise OpfInfeasible(
+                    "infeasible even with curtailment and shedding; binding constraint "
+                    f"families: {', '.join(families) or 'a combination (none alone)'}"
+                )
+            values = opf.var
+            if status not in ACCEPTED_STATUSES or values["f_n"].value is None:
+                raise OpfSolverFailure(f"HiGHS returned status {status!r} without a solution")
+            f_n = np.array(values["f_n"].value, dtype=float)
+            # The MILP sheds effective load; the exact flow takes nominal load at V = f = 1.
+            shed = np.clip(np.asarray(values["shed"].value, dtype=float), 0.0, None)
+            p_served = np.clip(p_nominal - shed / lin.load_factor_p, 0.0, None)
+            q_served = q_nominal * np.divide(
+                p_served, p_nominal, out=np.ones_like(p_nominal), where=p_nominal > 0
+            )
+            try:
+                exact = self.exact(f_n, p_served, q_served, x0=point)
+            except PowerFlowDidNotConverge as error:
+                raise OpfSolverFailure(f"exact re-solve of the label failed: {error}") from None
+            diff_f = abs(float(values["f"].value) - exact.f)
+            diff_p_kw = float(np.max(np.abs(values["p_inv"].value - exact.p_inv))) * net.s_base_kva
+            point = exact
+            if diff_f <= s.linearisation_tol_f_pu and diff_p_kw <= s.linearisation_tol_p_kw:
+                converged = True
+                break
+        v_bus = np.asarray(opf.expr["v_bus"].value, dtype=float)
+        p_bat = (values["p_discharge"].value - values["p_charge"].value) * net.s_base_kva
+        p_pv = np.asarray(values["p_pv"].value, dtype=float) * net.s_base_kva
+        avail = np.asarray(inputs.p_pv_avail, dtype=float) * net.s_base_kva
+        if status == "optimal" and np.isfinite(gap) and gap > s.mip_gap_tolerance:
+            status = "gap_exceeded"
+        return StepResult(
+            status=status,
+            f=float(values["f"].value),
+            f_n=f_n,
+            p_inv=np.asarray(values["p_inv"].value, dtype=float) * net.s_base_kva,
+            q_inv=np.asarray(values["q_inv"].value, dtype=float) * net.s_base_kva,
+            p_bat=np.asarray(p_bat, dtype=float),
+            p_pv=p_pv,
+            soc=np.asarray(values["soc"].value, dtype=float),
+            p_loss=float(opf.expr["p_loss"].value) * net.s_base_kva,
+            v_min=float(v_bus.min()),
+            v_max=float(v_bus.max()),
+            curtail_kw=float(np.clip(avail - p_pv, 0.0, None).sum()),
+            shed_kw=float(shed.sum()) * net.s_base_kva,
+            shed_bus_pu=shed,
+            mip_gap=gap,
+            solve_time_s=total_time,
+            objective=float(opf.problem.value),
+            lin_iterations=iteration,
+            lin_converged=converged,
+            solved_as=solved_as,
+            exact=exact,
+        )
+
+
+def _complementary(opf: StepOpf, tol_pu: float = 1e-9) -> bool:
+    """True when no battery of the solved LP charges and discharges at once."""
+    charge, discharge = opf.var["p_charge"].value, opf.var["p_discharge"].value
+    if charge is None or discharge is None:
+        return False
+    return bool(np.all(np.minimum(charge, discharge) <= tol_pu))
+
+
+def diagnose_infeasibility(
+    net: Network,
+    droop: DroopParams,
+    settings: OpfSettings,
+    load_model: LoadModel,
+    inputs: StepInputs,
+    lin: LinearisationPoint,
+) -> list[str]:
+    """Constraint families whose removal alone makes an infeasible step feasible."""
+    binding = []
+    for family in CONSTRAINT_FAMILIES:
+        reduced = StepOpf(
+            net, droop, settings, load_model, [f for f in CONSTRAINT_FAMILIES if f != family]
+        )
+        reduced.set_parameters(inputs, lin)
+        status, _, _ = reduced.solve_milp()
+        if status in ACCEPTED_STATUSES:
+            binding.append(family)
+    return binding

@@ -4,7 +4,8 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 type: object
 additionalProperties: false
-required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery]
+required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery,
+           opf]
 $defs:
   positive: {type: number, exclusiveMinimum: 0}
   nonnegative: {type: number, minimum: 0}
@@ -139,7 +140,7 @@ properties:
     type: object
     additionalProperties: false
     required: [v_bat_v, capacity_ah, soc_initial_pct, soc_min_pct, soc_max_pct, dsoc_max_pct,
-               eta_charge, eta_discharge]
+               eta_charge, eta_discharge, p_max_kw]
     properties:
       v_bat_v: {$ref: "#/$defs/positive"}
       capacity_ah: {$ref: "#/$defs/positive"}
@@ -152,3 +153,76 @@ properties:
       dsoc_max_pct: {type: number, minimum: 0, maximum: 100}
       eta_charge: {type: number, exclusiveMinimum: 0, maximum: 1}
       eta_discharge: {type: number, exclusiveMinimum: 0, maximum: 1}
+      p_max_kw: {$ref: "#/$defs/positive"}
+  opf:
+    type: object
+    additionalProperties: false
+    required: [f_min_pu, f_max_pu, v_min_pu, v_max_pu, sharing_error_max_pct,
+               loss_max_frac_rated_load, fn_band, penalties, tie_break, linearisation, solver,
+               days, label_check]
+    properties:
+      f_min_pu: {type: number, minimum: 0.5, maximum: 1.5}
+      f_max_pu: {type: number, minimum: 0.5, maximum: 1.5}
+      v_min_pu: {type: number, minimum: 0.5, maximum: 1.5}
+      v_max_pu: {type: number, minimum: 0.5, maximum: 1.5}
+      sharing_error_max_pct: {type: number, minimum: 0}
+      loss_max_frac_rated_load: {type: number, minimum: 0}
+      fn_band:
+        type: object
+        additionalProperties: false
+        required: [low_pu, high_pu, steps, higher_load_lower_band]
+        properties:
+          low_pu: {type: number, minimum: 0.5, maximum: 1.5}
+          high_pu: {type: number, minimum: 0.5, maximum: 1.5}
+          steps:
+            type: array
+            minItems: 1
+            uniqueItems: true
+            items: {type: integer, minimum: 1, maximum: 1000}
+          higher_load_lower_band: {type: boolean}
+      penalties:
+        type: object
+        additionalProperties: false
+        required: [curtailment_per_kw, shedding_per_kw]
+        properties:
+          curtailment_per_kw: {$ref: "#/$defs/positive"}
+          shedding_per_kw: {$ref: "#/$defs/positive"}
+      tie_break:
+        type: object
+        additionalProperties: false
+        required: [kind, weight]
+        properties:
+          kind: {enum: [band_centre, power_sharing, none]}
+          weight: {$ref: "#/$defs/nonnegative"}
+      linearisation:
+        type: object
+        additionalProperties: false
+        required: [max_iterations, tol_f_pu, tol_p_kw]
+        properties:
+          max_iterations: {type: integer, minimum: 1, maximum: 50}
+          tol_f_pu: {$ref: "#/$defs/positive"}
+          tol_p_kw: {$ref: "#/$defs/positive"}
+      solver:
+        type: object
+        additionalProperties: false
+        required: [random_seed, mip_rel_gap, mip_abs_gap, time_limit_s]
+        properties:
+          random_seed: {type: integer, minimum: 0, maximum: 2147483647}
+          mip_rel_gap: {$ref: "#/$defs/nonnegative"}
+          mip_abs_gap: {$ref: "#/$defs/nonnegative"}
+          time_limit_s: {$ref: "#/$defs/positive"}
+      days:
+        type: object
+        additionalProperties: false
+        required: [start_deviation_tol_pct, soc_limit_margin_pct, prepass_loss_frac]
+        properties:
+          start_deviation_tol_pct: {$ref: "#/$defs/positive"}
+          soc_limit_margin_pct: {$ref: "#/$defs/nonnegative"}
+          prepass_loss_frac: {type: number, minimum: 0, maximum: 0.5}
+      label_check:
+        type: object
+        additionalProperties: false
+        required: [p_inv_tol_kw, f_tol_pu]
+        properties:
+          p_inv_tol_kw: {$ref: "#/$defs/positive"}
+          f_tol_pu: {$ref: "#/$defs/positive"}

@@ -1,0 +1,307 @@
+"""Full-batch Levenberg-Marquardt on a flat parameter vector, with MATLAB trainlm's damping.
+
+For residuals ``r(p)`` (model minus target) and their Jacobian ``J = dr/dp``, one step
+solves
+
+.. math:: (J^T J + \\mu I) \\, \\delta p = -J^T r
+
+by Cholesky. MATLAB's ``trainlm`` schedule: ``mu`` starts at 1e-3; a step that lowers the
+sum of squares is accepted and ``mu`` is multiplied by 0.1; a step that does not is
+rejected, ``mu`` is multiplied by 10 and the solve is repeated with the same Jacobian,
+until a step is accepted or ``mu`` exceeds ``mu_max = 1e10``.
+
+Jacobians come from ``torch.func``: :func:`residual_jacobian` for any residual function,
+:func:`model_residuals` for a module's per-sample Jacobian (``vmap(jacrev)``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.func import functional_call, jacfwd, jacrev, vmap
+
+__all__ = [
+    "MU_DEC",
+    "MU_INC",
+    "MU_INIT",
+    "MU_MAX",
+    "LMResult",
+    "LMStep",
+    "flatten_parameters",
+    "levenberg_marquardt",
+    "lm_step",
+    "load_flat_parameters",
+    "model_residuals",
+    "residual_jacobian",
+]
+
+MU_INIT = 1e-3  # MATLAB trainlm defaults
+MU_DEC = 0.1
+MU_INC = 10.0
+MU_MAX = 1e10
+
+ResidualFn = Callable[[torch.Tensor], torch.Tensor]
+JacobianFn = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class LMStep:
+    """The outcome of one Levenberg-Marquardt epoch.
+
+    Attributes
+    ----------
+    params : torch.Tensor
+        Parameters after the step (unchanged if no step was accepted).
+    sse : float
+        Sum of squared residuals at ``params``.
+    mu : float
+        Damping for the next step.
+    accepted : bool
+        A step lowered the sum of squares; False means ``mu`` passed ``mu_max``.
+    solves : int
+        Linear solves tried (1 + number of rejected steps).
+    grad_norm : float
+        Norm of the gradient ``J^T r`` at the start of the step.
+    """
+
+    params: torch.Tensor
+    sse: float
+    mu: float
+    accepted: bool
+    solves: int
+    grad_norm: float
+
+
+@dataclass(frozen=True)
+class LMResult:
+    """The outcome of :func:`levenberg_marquardt`."""
+
+    params: torch.Tensor
+    sse: float
+    mu: float
+    iterations: int
+    converged: bool
+    reason: str
+
+
+def residual_jacobian(residual_fn: ResidualFn, mode: str = "auto") -> JacobianFn:
+    """Jacobian function of a residual function, by ``torch.func``.
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``p (k,) -> r (m,)``.
+    mode : {"auto", "rev", "fwd"}
+        ``jacrev`` costs one vector-Jacobian product per residual, ``jacfwd`` one
+        Jacobian-vector product per parameter; "auto" picks ``jacfwd`` when there are
+        fewer parameters than residuals (decided at the first call).
+
+    Returns
+    -------
+    callable
+        ``p (k,) -> J (m, k)``.
+    """
+    if mode == "rev":
+        return jacrev(residual_fn)
+    if mode == "fwd":
+        return jacfwd(residual_fn)
+    if mode != "auto":
+        raise ValueError(f"mode must be 'auto', 'rev' or 'fwd', got {mode!r}")
+
+    def jacobian(p: torch.Tensor) -> torch.Tensor:
+        m = residual_fn(p).numel()
+        return (jacfwd if p.numel() < m else jacrev)(residual_fn)(p)
+
+    return jacobian
+
+
+def lm_step(
+    residual_fn: ResidualFn,
+    params: torch.Tensor,
+    mu: float = MU_INIT,
+    *,
+    jacobian_fn: JacobianFn | None = None,
+    mu_dec: float = MU_DEC,
+    mu_inc: float = MU_INC,
+    mu_max: float = MU_MAX,
+) -> LMStep:
+    """One Levenberg-Marquardt epoch: one Jacobian, solves until a step is accepted.
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``p (k,) -> r (m,)``, residuals as model minus target.
+    params : torch.Tensor
+        Current parameters, shape (k,).
+    mu : float
+        Current damping [-].
+    jacobian_fn : callable, optional
+        ``p -> dr/dp (m, k)``; default :func:`residual_jacobian` of ``residual_fn``.
+    mu_dec, mu_inc, mu_max : float
+        Damping schedule (MATLAB trainlm's defaults).
+
+    Returns
+    -------
+    LMStep
+    """
+    jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
+    with torch.no_grad():
+        r = residual_fn(params).reshape(-1)
+    sse = float(r @ r)
+    jac = jacobian_fn(params).reshape(r.numel(), params.numel()).detach()
+    jtj = jac.T @ jac
+    grad = jac.T @ r
+    eye = torch.eye(params.numel(), dtype=params.dtype, device=params.device)
+    solves = 0
+    while mu <= mu_max:
+        solves += 1
+        chol, info = torch.linalg.cholesky_ex(jtj + mu * eye)
+        if int(info) == 0:  # not positive definite at this mu: treat as a failed step
+            step = torch.cholesky_solve(-grad[:, None], chol)[:, 0]
+            candidate = params + step
+            with torch.no_grad():
+                r_new = residual_fn(candidate).reshape(-1)
+            sse_new = float(r_new @ r_new)
+            if sse_new < sse:
+                return LMStep(candidate.detach(), sse_new, mu * mu_dec, True, solves,
+                              float(grad.norm()))
+        mu *= mu_inc
+    return LMStep(params, sse, mu, False, solves, float(grad.norm()))
+
+
+def levenberg_marquardt(
+    residual_fn: ResidualFn,
+    params: torch.Tensor,
+    *,
+    max_iter: int = 100,
+    mu: float = MU_INIT,
+    sse_goal: float = 0.0,
+    min_grad: float = 1e-12,
+    jacobian_fn: JacobianFn | None = None,
+) -> LMResult:
+    """Minimise ``sum(r(p)**2)`` by repeated :func:`lm_step` (no validation set).
+
+    Parameters
+    ----------
+    residual_fn : callable
+        ``p (k,) -> r (m,)``.
+    params : torch.Tensor
+        Starting point, shape (k,).
+    max_iter : int
+        Epochs at most.
+    mu : float
+        Initial damping.
+    sse_goal : float
+        Stop once the sum of squares is at or below this.
+    min_grad : float
+        Stop once the gradient norm ``|J^T r|`` is below this (trainlm's ``min_grad``).
+    jacobian_fn : callable, optional
+        As in :func:`lm_step`.
+
+    Returns
+    -------
+    LMResult
+        ``converged`` is True when the goal or the gradient criterion was met.
+    """
+    jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
+    with torch.no_grad():
+        r = residual_fn(params).reshape(-1)
+    sse = float(r @ r)
+    for iteration in range(1, max_iter + 1):
+        if sse <= sse_goal:
+            return LMResult(params, sse, mu, iteration - 1, True, "sse_goal")
+        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn)
+        if step.grad_norm < min_grad:
+            return LMResult(params, sse, mu, iteration - 1, True, "min_grad")
+        params, sse, mu = step.params, step.sse, step.mu
+        if not step.accepted:
+            return LMResult(params, sse, mu, iteration, False, "mu_max")
+    return LMResult(params, sse, mu, max_iter, sse <= sse_goal, "max_iter")
+
+
+# -- modules as flat parameter vectors --------------------------------------------------
+
+
+def flatten_parameters(module: nn.Module) -> torch.Tensor:
+    """The module's trainable parameters as one detached vector (named-parameter order)."""
+    return torch.cat([p.detach().reshape(-1) for p in module.parameters()]).clone()
+
+
+def _unflatten(module: nn.Module, flat: torch.Tensor) -> dict[str, torch.Tensor]:
+    out: dict[str, torch.Tensor] = {}
+    start = 0
+    for name, p in module.named_parameters():
+        out[name] = flat[start : start + p.numel()].reshape(p.shape)
+        start += p.numel()
+    return out
+
+
+def load_flat_parameters(module: nn.Module, flat: torch.Tensor) -> None:
+    """Copy a flat vector (as from :func:`flatten_parameters`) into the module in place."""
+    with torch.no_grad():
+        for name, value in _unflatten(module, flat).items():
+            module.get_parameter(name).copy_(value)
+
+
+def model_residuals(
+    module: nn.Module,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    forward: str = "forward",
+) -> tuple[ResidualFn, JacobianFn]:
+    """Residual and Jacobian functions of ``module`` on a data set.
+
+    Parameters
+    ----------
+    module : torch.nn.Module
+        The model; its buffers are held fixed.
+    x : torch.Tensor
+        Inputs, shape (n, k_in).
+    y : torch.Tensor
+        Targets in the space of ``getattr(module, forward)``, shape (n, k_out).
+    forward : str
+        Name of the method that maps ``x`` to the predictions (for example
+        ``"forward_scaled"`` to fit in the scaled output space).
+
+    Returns
+    -------
+    residual_fn : callable
+        ``p -> (prediction - y).reshape(-1)``, shape (n * k_out,).
+    jacobian_fn : callable
+        ``p -> J``, shape (n * k_out, n_params), from per-sample ``vmap(jacrev)``: each
+        sample's few outputs need few vector-Jacobian products.
+    """
+    adapter = _MethodAdapter(module, getattr(type(module), forward))
+    buffers = {f"inner.{k}": v for k, v in module.named_buffers()}
+
+    def predict(p: torch.Tensor, inputs: torch.Tensor) -> torch.Tensor:
+        params = {f"inner.{k}": v for k, v in _unflatten(module, p).items()}
+        return functional_call(adapter, {**params, **buffers}, (inputs,))
+
+    def residual_fn(p: torch.Tensor) -> torch.Tensor:
+        return (predict(p, x) - y).reshape(-1)
+
+    def one_sample(p: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
+        return predict(p, xi[None, :])[0]
+
+    per_sample = vmap(jacrev(one_sample), in_dims=(None, 0))
+
+    def jacobian_fn(p: torch.Tensor) -> torch.Tensor:
+        return per_sample(p, x).reshape(-1, p.numel())
+
+    return residual_fn, jacobian_fn
+
+
+class _MethodAdapter(nn.Module):
+    """Wraps ``module`` so that ``forward`` calls one of its other methods."""
+
+    def __init__(self, module: nn.Module, method: Callable) -> None:
+        super().__init__()
+        self.inner = module
+        self.method = method
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        return self.method(self.inner, inputs)

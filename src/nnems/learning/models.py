@@ -1,0 +1,320 @@
+"""The learned controllers: two-layer feed-forward networks with their scaling built in.
+
+The paper trains MATLAB's fitting network: inputs -> ``hidden`` tanh neurons -> linear
+outputs, with ``mapminmax`` pre- and post-processing, i.e. every input and every target is
+mapped affinely so that its training minimum and maximum land on -1 and +1. The modules
+here hold that scaling as buffers, so they take raw physical inputs and return raw
+no-load frequencies:
+
+- inputs, in this order: ``P_pv_1 .. P_pv_N`` [kW] (PV power used), then ``f`` [p.u.];
+- outputs: ``f_n_1 .. f_n_N`` [p.u. of 50 Hz].
+
+Two formulations of the target (constructor option ``target``):
+
+- ``"f_n"``: the network learns the no-load frequencies directly (the paper);
+- ``"power_setpoint"``: the network learns the power the droop law implies,
+  ``P_set_i = (f_n_i - f) / m_p * S_base`` [kW], and the module converts back,
+  ``f_n_i = f + m_p * P_set_i / S_base``. The f_n labels of the DGs sit within about
+  1e-4 p.u. of each other (6 kW of droop power), so in the f_n formulation the
+  information that matters is a tiny difference between large, nearly equal numbers;
+  the set-point is kW-sized and carries that information at order one. This tests the
+  paper's explanation of its decentralised failure.
+
+Everything is float64: the labels need a resolution of about 1e-7 p.u. (0.6 kW moves
+1e-5 p.u.), float32's spacing at 1.0 is 1.2e-7 p.u. (7.5 W of droop power), and
+Levenberg-Marquardt solves the normal equations, which square the Jacobian's condition
+number.
+
+:class:`NumpyMLP` re-implements a trained module in plain numpy for single decisions,
+where torch's per-call overhead dominates.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = [
+    "DTYPE",
+    "M_P_PU",
+    "S_BASE_KVA",
+    "DecentralisedEMS",
+    "NumpyMLP",
+    "ScaledMLP",
+    "Target",
+    "mapminmax_params",
+]
+
+DTYPE = torch.float64
+S_BASE_KVA = 100.0  # [kVA] MODEL.md "Bases and units"
+M_P_PU = 0.005 * S_BASE_KVA / (2 * math.pi * 50)  # [p.u./p.u.] 1.5915e-3, MODEL.md
+
+Target = Literal["f_n", "power_setpoint"]
+TARGETS: tuple[str, ...] = ("f_n", "power_setpoint")
+
+
+def mapminmax_params(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gain and offset of MATLAB's ``mapminmax`` to [-1, 1], per column.
+
+    ``scaled = gain * (x - x_min) - 1`` with ``gain = 2 / (x_max - x_min)``.
+
+    Parameters
+    ----------
+    values : torch.Tensor
+        Training data, shape (n, k), in physical units.
+
+    Returns
+    -------
+    gain : torch.Tensor
+        Shape (k,) [1/unit]. A constant column gets gain 1 (as MATLAB does), so it maps
+        to ``x - x_min - 1 = -1`` instead of dividing by zero.
+    x_min : torch.Tensor
+        Shape (k,) [unit].
+    """
+    values = torch.as_tensor(values, dtype=DTYPE)
+    x_min = values.min(dim=0).values
+    span = values.max(dim=0).values - x_min
+    gain = torch.where(span > 0, 2.0 / torch.where(span > 0, span, 1.0), 1.0)
+    return gain, x_min
+
+
+class ScaledMLP(nn.Module):
+    """Two-layer network ``inputs -> tanh(hidden) -> linear`` with mapminmax scaling inside.
+
+    Parameters
+    ----------
+    n_inputs : int
+        Number of inputs; the last one must be the measured frequency ``f`` [p.u.]
+        (the ``power_setpoint`` target needs it to convert back).
+    n_outputs : int
+        Number of outputs ``f_n`` [p.u.].
+    hidden : int
+        Hidden tanh neurons (the paper: 10).
+    target : {"f_n", "power_setpoint"}
+        What the network learns; the module returns ``f_n`` [p.u.] in both cases.
+    m_p : float
+        P-f droop slope [p.u./p.u.], used only by ``power_setpoint``.
+    s_base_kva : float
+        Power base [kVA], used only by ``power_setpoint``.
+
+    Notes
+    -----
+    Buffers ``in_gain``, ``in_min`` (inputs) and ``out_gain``, ``out_min`` (learned
+    quantity: f_n [p.u.] or P_set [kW]) are set by :meth:`fit_scaling` and saved with the
+    state dict and with TorchScript.
+    """
+
+    def __init__(
+        self,
+        n_inputs: int,
+        n_outputs: int,
+        hidden: int = 10,
+        *,
+        target: Target = "f_n",
+        m_p: float = M_P_PU,
+        s_base_kva: float = S_BASE_KVA,
+    ) -> None:
+        super().__init__()
+        if target not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+        self.n_inputs = n_inputs
+        self.n_outputs = n_outputs
+        self.hidden_size = hidden
+        self.target = target
+        self.power_setpoint = target == "power_setpoint"
+        self.m_p = float(m_p)
+        self.s_base_kva = float(s_base_kva)
+        self.hidden = nn.Linear(n_inputs, hidden, dtype=DTYPE)
+        self.output = nn.Linear(hidden, n_outputs, dtype=DTYPE)
+        self.register_buffer("in_gain", torch.ones(n_inputs, dtype=DTYPE))
+        self.register_buffer("in_min", -torch.ones(n_inputs, dtype=DTYPE))  # identity map
+        self.register_buffer("out_gain", torch.ones(n_outputs, dtype=DTYPE))
+        self.register_buffer("out_min", -torch.ones(n_outputs, dtype=DTYPE))
+
+    # -- the learned quantity ------------------------------------------------------------
+
+    def learned_target(self, x: torch.Tensor, f_n: torch.Tensor) -> torch.Tensor:
+        """The quantity the network learns, from raw inputs and f_n labels.
+
+        Parameters
+        ----------
+        x : torch.Tensor
+            Raw inputs, shape (n, n_inputs) [kW, ..., p.u.].
+        f_n : torch.Tensor
+            No-load frequencies, shape (n, n_outputs) [p.u.].
+
+        Returns
+        -------
+        torch.Tensor
+            ``f_n`` [p.u.] or ``P_set = (f_n - f) / m_p * S_base`` [kW], shape (n, n_outputs).
+        """
+        if self.power_setpoint:
+            return (f_n - x[:, -1:]) / self.m_p * self.s_base_kva
+        return f_n
+
+    def fit_scaling(self, x: torch.Tensor, f_n: torch.Tensor) -> None:
+        """Set the mapminmax buffers from training inputs and labels.
+
+        Parameters
+        ----------
+        x : torch.Tensor
+            Raw training inputs, shape (n, n_inputs).
+        f_n : torch.Tensor
+            Training labels, shape (n, n_outputs) [p.u.].
+        """
+        x = torch.as_tensor(x, dtype=DTYPE)
+        f_n = torch.as_tensor(f_n, dtype=DTYPE)
+        self.in_gain, self.in_min = mapminmax_params(x)
+        self.out_gain, self.out_min = mapminmax_params(self.learned_target(x, f_n))
+
+    def scale_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw inputs -> [-1, 1] over the training range."""
+        return self.in_gain * (x - self.in_min) - 1.0
+
+    def scale_outputs(self, y: torch.Tensor) -> torch.Tensor:
+        """Learned quantity (f_n [p.u.] or P_set [kW]) -> [-1, 1] over the training range."""
+        return self.out_gain * (y - self.out_min) - 1.0
+
+    def unscale_outputs(self, z: torch.Tensor) -> torch.Tensor:
+        """Inverse of :meth:`scale_outputs`."""
+        return (z + 1.0) / self.out_gain + self.out_min
+
+    def forward_scaled(self, x: torch.Tensor) -> torch.Tensor:
+        """The network's own output on raw inputs, in the scaled space [-1, 1] [-]."""
+        return self.output(torch.tanh(self.hidden(self.scale_inputs(x))))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """No-load frequencies from raw inputs.
+
+        Parameters
+        ----------
+        x : torch.Tensor
+            Shape (n, n_inputs): ``P_pv`` [kW] columns, then ``f`` [p.u.].
+
+        Returns
+        -------
+        torch.Tensor
+            ``f_n`` [p.u.], shape (n, n_outputs).
+        """
+        y = self.unscale_outputs(self.forward_scaled(x))
+        if self.power_setpoint:
+            return x[:, -1:] + self.m_p * y / self.s_base_kva
+        return y
+
+
+class DecentralisedEMS(nn.Module):
+    """One :class:`ScaledMLP` per DG; DG ``i`` sees only ``(P_pv_i, f)``.
+
+    Takes the same (n, N_DG + 1) input as the centralised model and returns the same
+    (n, N_DG) output, so both export to one controller interface.
+
+    Parameters
+    ----------
+    nets : sequence of ScaledMLP
+        Net ``i`` has 2 inputs ``(P_pv_i [kW], f [p.u.])`` and 1 output ``f_n_i`` [p.u.].
+    """
+
+    def __init__(self, nets: list[ScaledMLP]) -> None:
+        super().__init__()
+        for net in nets:
+            if net.n_inputs != 2 or net.n_outputs != 1:
+                raise ValueError("each decentralised net maps (P_pv_i, f) -> f_n_i")
+        self.nets = nn.ModuleList(nets)
+        self.n_dg = len(nets)
+        self.n_inputs = len(nets) + 1
+        self.n_outputs = len(nets)
+
+    def local_inputs(self, x: torch.Tensor, i: int) -> torch.Tensor:
+        """DG ``i``'s own measurements ``(P_pv_i, f)`` from the full input, shape (n, 2)."""
+        return torch.stack((x[:, i], x[:, -1]), dim=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``f_n`` [p.u.], shape (n, N_DG), from ``(P_pv_1..N [kW], f [p.u.])``, shape (n, N+1)."""
+        outputs: list[torch.Tensor] = []
+        for i, net in enumerate(self.nets):
+            outputs.append(net(self.local_inputs(x, i)))
+        return torch.cat(outputs, dim=1)
+
+
+class NumpyMLP:
+    """A trained controller re-implemented in numpy (float64) for single decisions.
+
+    Holds, per sub-network, the weights and scaling of a :class:`ScaledMLP`; a
+    :class:`DecentralisedEMS` becomes one sub-network per DG with its input columns.
+
+    Parameters
+    ----------
+    layers : list of dict
+        One dict per sub-network with keys ``columns`` (input column indices),
+        ``w1``, ``b1``, ``w2``, ``b2``, ``in_gain``, ``in_min``, ``out_gain``,
+        ``out_min`` (arrays) and ``power_setpoint``, ``m_p``, ``s_base_kva``.
+    n_inputs : int
+        Width of the full input (N_DG + 1).
+    """
+
+    def __init__(self, layers: list[dict], n_inputs: int) -> None:
+        self.layers = layers
+        self.n_inputs = n_inputs
+
+    @staticmethod
+    def _layer(net: ScaledMLP, columns: list[int]) -> dict:
+        def arr(t: torch.Tensor) -> np.ndarray:
+            return t.detach().cpu().numpy().astype(np.float64).copy()
+
+        # Folding the input scaling into the first layer would change the rounding; keep
+        # the same operation order as the module so the outputs agree to ~1e-16.
+        return {
+            "columns": np.asarray(columns),
+            "w1t": arr(net.hidden.weight).T.copy(),
+            "b1": arr(net.hidden.bias),
+            "w2t": arr(net.output.weight).T.copy(),
+            "b2": arr(net.output.bias),
+            "in_gain": arr(net.in_gain),
+            "in_min": arr(net.in_min),
+            "out_gain": arr(net.out_gain),
+            "out_min": arr(net.out_min),
+            "power_setpoint": bool(net.power_setpoint),
+            "m_p": float(net.m_p),
+            "s_base_kva": float(net.s_base_kva),
+        }
+
+    @classmethod
+    def from_module(cls, module: ScaledMLP | DecentralisedEMS) -> NumpyMLP:
+        """Copy the weights and scaling of a trained module.
+
+        Parameters
+        ----------
+        module : ScaledMLP or DecentralisedEMS
+
+        Returns
+        -------
+        NumpyMLP
+        """
+        if isinstance(module, DecentralisedEMS):
+            n = module.n_inputs
+            layers = [cls._layer(net, [i, n - 1]) for i, net in enumerate(module.nets)]
+            return cls(layers, n)
+        if isinstance(module, ScaledMLP):
+            return cls([cls._layer(module, list(range(module.n_inputs)))], module.n_inputs)
+        raise TypeError(f"expected ScaledMLP or DecentralisedEMS, got {type(module).__name__}")
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``f_n`` [p.u.] from raw inputs, shape (n, N+1) -> (n, N) or (N+1,) -> (N,)."""
+        x = np.asarray(x, dtype=np.float64)
+        single = x.ndim == 1
+        batch = x[None, :] if single else x
+        out = []
+        for layer in self.layers:
+            xi = batch[:, layer["columns"]]
+            z = layer["in_gain"] * (xi - layer["in_min"]) - 1.0
+            h = np.tanh(z @ layer["w1t"] + layer["b1"])
+            y = (h @ layer["w2t"] + layer["b2"] + 1.0) / layer["out_gain"] + layer["out_min"]
+            if layer["power_setpoint"]:
+                y = batch[:, -1:] + layer["m_p"] * y / layer["s_base_kva"]
+            out.append(y)
+        result = out[0] if len(out) == 1 else np.concatenate(out, axis=1)
+        return result[0] if single else result

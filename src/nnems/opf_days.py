@@ -1,0 +1,324 @@
+"""The month of OPF steps: sequential in time, parallel over days, SoC carried across days.
+
+Each day is solved step by step from a starting SoC; the last step's SoC is the next day's
+start. To solve days at once, a cheap sequential pre-pass of the aggregate energy balance
+(:func:`plan_day_starts`) assumes every day's start; days are then solved independently
+(Snakemake jobs), and :func:`reconcile_days` walks them in order against the true starts:
+
+- a day whose true start equals the assumed one is kept;
+- a day whose true start differs only by a common offset ``c`` (every battery shifted
+  alike) is kept with its SoC shifted by ``c``, provided no SoC came within a margin of its
+  limits, shifted or not: the step OPF's objective and constraints depend on SoC only
+  through differences, except the SoC limits, so away from them its optimum is
+  shift-equivariant;
+- any other day is re-solved from its true start.
+
+The result equals a purely sequential solve (:func:`solve_month_sequential`); a test
+proves it. Every step restarts the linearisation of the network model at the band's centre
+on the first step of a day, so that a day's result depends on its start SoC only.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from nnems.opf import OpfInfeasible, OpfSettings, OpfSolverFailure, StepInputs, StepSolver, fn_band
+
+logger = logging.getLogger(__name__)
+
+
+class OpfDayFailed(RuntimeError):
+    """A step of a day could not be solved; the message names the day, step and reason."""
+
+
+def day_labels(times: pd.Series) -> list[str]:
+    """The distinct days (UTC, ``YYYY-MM-DD``) of a time column, in order."""
+    return list(dict.fromkeys(pd.DatetimeIndex(times).tz_convert("UTC").strftime("%Y-%m-%d")))
+
+
+def step_bands(
+    load_pu: np.ndarray, steps: int, band: Mapping[str, float | bool]
+) -> tuple[np.ndarray, np.ndarray]:
+    """f_n band of every step of the horizon: load normalised by its horizon maximum."""
+    load = np.asarray(load_pu, dtype=float)
+    return fn_band(
+        load / load.max(),
+        steps,
+        low_pu=float(band["low_pu"]),
+        high_pu=float(band["high_pu"]),
+        higher_load_lower_band=bool(band["higher_load_lower_band"]),
+    )
+
+
+def plan_day_starts(
+    profiles: pd.DataFrame,
+    *,
+    soc_initial: Sequence[float],
+    settings: OpfSettings,
+    rated_load_kw: float,
+    loss_frac: float,
+) -> dict[str, list[float]]:
+    """Assumed starting SoC of every day from the aggregate energy balance.
+
+    Perfect balancing gives every battery the same power,
+    ``P_bat = (P_load (1 + loss_frac) - sum_i P_pv_i) / N_DG``, so one common SoC is
+    integrated with the efficiencies and clipped at the limits (curtailment or shedding).
+    Only the day-to-day common level matters; the reconciliation corrects its error.
+    """
+    soc0 = np.asarray(soc_initial, dtype=float)
+    n_dg = len(soc0)
+    p_pv = profiles[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy().sum(axis=1)
+    p_bat = (profiles["load_pu"].to_numpy() * rated_load_kw * (1 + loss_frac) - p_pv) / n_dg
+    per_kw = 100.0 * settings.step_hours / settings.energy_kwh
+    change = np.where(
+        p_bat > 0, -p_bat / settings.eta_discharge, -p_bat * settings.eta_charge
+    ) * per_kw
+    offset = soc0 - soc0.mean()  # the configured initial deviations persist in the plan
+    level = float(soc0.mean())
+    starts: dict[str, list[float]] = {}
+    days = pd.DatetimeIndex(profiles["time"]).tz_convert("UTC").strftime("%Y-%m-%d")
+    for day, delta in zip(days, change, strict=True):
+        if day not in starts:
+            starts[day] = (level + offset).tolist()
+        level = min(max(level + delta, settings.soc_min_pct), settings.soc_max_pct)
+    return starts
+
+
+@dataclass
+class DayProblem:
+    """The inputs of one day: its rows of the profiles and its f_n bands."""
+
+    day: str
+    profiles: pd.DataFrame  # rows of this day
+    fn_lower: np.ndarray
+    fn_upper: np.ndarray
+
+
+def day_problems(
+    profiles: pd.DataFrame, steps: int, band: Mapping[str, float | bool]
+) -> dict[str, DayProblem]:
+    """Split the horizon into days, each with the bands of its steps."""
+    lower, upper = step_bands(profiles["load_pu"].to_numpy(), steps, band)
+    days = pd.DatetimeIndex(profiles["time"]).tz_convert("UTC").strftime("%Y-%m-%d")
+    problems = {}
+    for day in dict.fromkeys(days):
+        mask = np.asarray(days == day)
+        problems[day] = DayProblem(
+            day, profiles.loc[mask].reset_index(drop=True), lower[mask], upper[mask]
+        )
+    return problems
+
+
+def solve_day(
+    solver: StepSolver,
+    problem: DayProblem,
+    soc_start: Sequence[float],
+    *,
+    progress_every: int = 72,
+) -> pd.DataFrame:
+    """Solve a day's steps in order from ``soc_start``; one row per step.
+
+    Raises
+    ------
+    OpfDayFailed
+        Naming the day, the step (index and time) and what failed (the binding constraint
+        families of an infeasible step, or the solver's status).
+    """
+    net = solver.net
+    n_dg = net.n_dg
+    s_base = net.s_base_kva
+    frame = problem.profiles
+    p_pv_avail = frame[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy() / s_base
+    soc = np.asarray(soc_start, dtype=float)
+    previous = None
+    rows = []
+    started = time.perf_counter()
+    for k in range(len(frame)):
+        inputs = StepInputs(
+            p_pv_avail=p_pv_avail[k],
+            load_pu=float(frame["load_pu"].iloc[k]),
+            soc_prev=soc,
+            fn_lower=float(problem.fn_lower[k]),
+            fn_upper=float(problem.fn_upper[k]),
+        )
+        try:
+            result = solver.solve(inputs, previous)
+        except (OpfInfeasible, OpfSolverFailure) as error:
+            raise OpfDayFailed(
+                f"day {problem.day}, step {k} ({frame['time'].iloc[k]}): "
+                f"{type(error).__name__}: {error}"
+            ) from None
+        rows.append(_row(frame, k, inputs, result, net))
+        soc = result.soc
+        previous = result.exact
+        if progress_every and (k + 1) % progress_every == 0:
+            elapsed = time.perf_counter() - started
+            rate = (k + 1) / elapsed
+            logger.info(
+                "day %s: %d/%d steps, %.0f steps/s, ETA %.1f s",
+                problem.day,
+                k + 1,
+                len(frame),
+                rate,
+                (len(frame) - k - 1) / rate,
+            )
+    return pd.DataFrame(rows)
+
+
+def _row(frame: pd.DataFrame, k: int, inputs: StepInputs, result, net) -> dict:
+    n_dg, s_base = net.n_dg, net.s_base_kva
+    exact = result.exact
+    row = {"time": frame["time"].iloc[k]}
+    for i in range(n_dg):
+        row[f"irr_{i + 1}"] = float(frame[f"irr_{i + 1}"].iloc[k]) if f"irr_{i + 1}" in frame else np.nan
+        row[f"P_pv_avail_{i + 1}"] = float(inputs.p_pv_avail[i] * s_base)
+    for i in range(n_dg):
+        row[f"P_pv_{i + 1}"] = float(result.p_pv[i])
+    row["load_pu"] = inputs.load_pu
+    row["P_load"] = float(net.p_load_rated_pu.sum() * inputs.load_pu * s_base)
+    row["fn_lower"], row["fn_upper"] = inputs.fn_lower, inputs.fn_upper
+    row["f"] = result.f
+    for name, values in (
+        ("f_n", result.f_n),
+        ("P_inv", result.p_inv),
+        ("Q_inv", result.q_inv),
+        ("P_bat", result.p_bat),
+        ("SoC", result.soc),
+    ):
+        for i in range(n_dg):
+            row[f"{name}_{i + 1}"] = float(values[i])
+    row["P_loss"] = result.p_loss
+    row["V_min"], row["V_max"] = result.v_min, result.v_max
+    row["curtail_kW"], row["shed_kW"] = result.curtail_kw, result.shed_kw
+    row["status"] = result.status
+    row["solved_as"] = result.solved_as
+    row["mip_gap"] = result.mip_gap
+    row["solve_time_s"] = result.solve_time_s
+    row["objective"] = result.objective
+    row["lin_iterations"] = result.lin_iterations
+    row["lin_converged"] = result.lin_converged
+    row["f_exact"] = float(exact.f)
+    for i in range(n_dg):
+        row[f"P_inv_exact_{i + 1}"] = float(exact.p_inv[i] * s_base)
+    for i in range(n_dg):
+        row[f"Q_inv_exact_{i + 1}"] = float(exact.q_inv[i] * s_base)
+    row["V_min_exact"], row["V_max_exact"] = float(exact.v.min()), float(exact.v.max())
+    row["P_loss_exact"] = float(exact.p_loss * s_base)
+    return row
+
+
+def soc_columns(frame: pd.DataFrame) -> list[str]:
+    return [c for c in frame.columns if c.startswith("SoC_")]
+
+
+def shift_if_valid(
+    frame: pd.DataFrame,
+    assumed_start: np.ndarray,
+    true_start: np.ndarray,
+    settings: OpfSettings,
+    *,
+    deviation_tol_pct: float,
+    limit_margin_pct: float,
+) -> pd.DataFrame | None:
+    """The day shifted to its true start, or None when a shift is not the sequential result."""
+    delta = np.asarray(true_start, dtype=float) - np.asarray(assumed_start, dtype=float)
+    offset = float(delta.mean())
+    if np.max(np.abs(delta - offset)) > deviation_tol_pct:
+        return None
+    columns = soc_columns(frame)
+    soc = frame[columns].to_numpy()
+    low, high = settings.soc_min_pct + limit_margin_pct, settings.soc_max_pct - limit_margin_pct
+    for trajectory in (soc, soc + offset):
+        if trajectory.min() < low or trajectory.max() > high:
+            return None
+    shifted = frame.copy()
+    shifted[columns] = soc + offset
+    return shifted
+
+
+@dataclass
+class Reconciliation:
+    """How each day of the month was obtained."""
+
+    kept: list[str]
+    shifted: list[str]
+    resolved: list[str]
+
+    def as_dict(self) -> dict[str, int | list[str]]:
+        return {
+            "days_kept": len(self.kept),
+            "days_shifted": len(self.shifted),
+            "days_resolved": len(self.resolved),
+            "resolved": self.resolved,
+        }
+
+
+def reconcile_days(
+    day_frames: Mapping[str, pd.DataFrame],
+    assumed_starts: Mapping[str, Sequence[float]],
+    soc_initial: Sequence[float],
+    resolve: Callable[[str, np.ndarray], pd.DataFrame],
+    settings: OpfSettings,
+    *,
+    deviation_tol_pct: float,
+    limit_margin_pct: float,
+) -> tuple[pd.DataFrame, Reconciliation]:
+    """Chain independently solved days into the sequential month (see the module docstring).
+
+    Parameters
+    ----------
+    day_frames : mapping of day to frame, in time order
+        Each day solved from ``assumed_starts[day]``.
+    resolve : callable
+        ``resolve(day, soc_start) -> frame`` solves a day again from its true start.
+    """
+    true_start = np.asarray(soc_initial, dtype=float)
+    report = Reconciliation([], [], [])
+    chained = []
+    for day, frame in day_frames.items():
+        assumed = np.asarray(assumed_starts[day], dtype=float)
+        if np.max(np.abs(assumed - true_start)) <= deviation_tol_pct:
+            accepted = frame
+            report.kept.append(day)
+        else:
+            accepted = shift_if_valid(
+                frame,
+                assumed,
+                true_start,
+                settings,
+                deviation_tol_pct=deviation_tol_pct,
+                limit_margin_pct=limit_margin_pct,
+            )
+            if accepted is not None:
+                report.shifted.append(day)
+            else:
+                logger.info(
+                    "day %s: assumed start %s, true start %s: solving it again",
+                    day,
+                    np.round(assumed, 6),
+                    np.round(true_start, 6),
+                )
+                accepted = resolve(day, true_start)
+                report.resolved.append(day)
+        chained.append(accepted)
+        true_start = accepted[soc_columns(accepted)].to_numpy()[-1]
+    return pd.concat(chained, ignore_index=True), report
+
+
+def solve_month_sequential(
+    solver: StepSolver, problems: Mapping[str, DayProblem], soc_initial: Sequence[float]
+) -> pd.DataFrame:
+    """The reference: every day in order, each from the previous day's last SoC."""
+    soc = np.asarray(soc_initial, dtype=float)
+    frames = []
+    for problem in problems.values():
+        frame = solve_day(solver, problem, soc, progress_every=0)
+        frames.append(frame)
+        soc = frame[soc_columns(frame)].to_numpy()[-1]
+    return pd.concat(frames, ignore_index=True)
