@@ -12,9 +12,15 @@ configfile: "config.yaml"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/tracking.smk"
 include: "workflow/rules/inputs.smk"
+include: "workflow/rules/opf.smk"
 
 
 rule all:
     input:
         all_outputs(),
     default_target: True
+
+
+rule opf:
+    input:
+        [path for run in RUNS for path in stage_outputs_opf(run)],

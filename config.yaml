@@ -98,7 +98,7 @@ power_flow:
 battery:
   v_bat_v: 550.0
   capacity_ah: 4500.0 # per DG (the paper's commented-out value)
-  soc_initial_pct: [50.0, 50.0, 50.0] # the paper does not state it
+  soc_initial_pct: [80.0, 80.0, 80.0] # the paper does not state it; see README "Data"
   soc_min_pct: 10.0
   soc_max_pct: 90.0
   dsoc_max_pct: 10.0 # pairwise |SoC_i - SoC_j| limit
@@ -145,8 +145,13 @@ opf:
     start_deviation_tol_pct: 1.0e-9
     soc_limit_margin_pct: 1.0
     # Loss estimate of the aggregate-energy pre-pass that assumes each day's start [-].
-    prepass_loss_frac: 0.02
+    prepass_loss_frac: 0.004
   # Acceptance of the labels against the exact droop power flow (reported, not enforced).
   label_check:
     p_inv_tol_kw: 0.05
     f_tol_pu: 1.0e-6
+
+# --- Figures -------------------------------------------------------------------------------
+figures:
+  # Band counts K whose OPF figures are drawn (month, f vs P_inv, f_n surface).
+  opf_steps: [1, 20]

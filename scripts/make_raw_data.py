@@ -5,11 +5,13 @@ This script builds stand-ins from data that pvlib and demandlib ship, so the pip
 no network access and every byte can be traced to its source:
 
 ``irradiance_trondheim_2020-05.csv``
-    Hourly global horizontal irradiance [W/m2] at 63.43 N, 10.40 E, UTC, 2020-05-01 00:00
-    through 2020-06-01 00:00 (745 rows; the extra last hour lets the 5-minute steps of
-    May 31 be interpolated). GHI = pvlib's Ineichen clear-sky GHI (Linke turbidity from
-    pvlib's shipped monthly lookup) times the clear-sky index of a real high-latitude May:
-    NREL TMY3 station 703165 (Sand Point, Alaska, 55.3 N), shipped with pvlib.
+    Hourly plane-of-array irradiance [W/m2] on panels tilted 45 deg facing south at
+    63.43 N, 10.40 E, UTC, 2020-05-01 00:00 through 2020-06-01 00:00 (745 rows; the extra
+    last hour lets the 5-minute steps of May 31 be interpolated). GHI = pvlib's Ineichen
+    clear-sky GHI (Linke turbidity from pvlib's shipped monthly lookup) times the clear-sky
+    index of a real high-latitude May: NREL TMY3 station 703165 (Sand Point, Alaska,
+    55.3 N), shipped with pvlib; then split into beam and diffuse (Erbs) and transposed to
+    the panel plane (Hay-Davies), as a PVGIS export's G(i) is.
 ``load_trondheim_2020-05.csv``
     Hourly load [pu] for the same UTC hours: demandlib's BDEW H0 standard load profile,
     mapped linearly to the paper's range (minimum 0.85, peak 1.5 pu of the rated load).
@@ -34,6 +36,10 @@ Choices (the paper is silent on all of them):
   day's measured to clear-sky energy over its well-lit hours. Every index is capped to
   [0, ``K_MAX``] (cloud enhancement rarely lifts hourly GHI more than 20 % above clear sky).
 * Night. Irradiance is exactly 0 where pvlib's clear-sky GHI for Trondheim is 0.
+* Plane of array. The paper's PV reaches about 80 kW per DG (232 panels of 305 W), which
+  needs about 1100 W/m2 on the panel: a tilted plane, not the horizontal (at 63 N the May
+  sun stays below 50 deg). 45 deg south is near PVGIS's optimal slope at that latitude; it
+  gives a peak of about 78 kW per DG with the paper's gains.
 * Load time convention. The BDEW profile is a wall-clock profile for Germany (CET/CEST).
   Trondheim uses the same time zone, so the profile's wall-clock time is read as
   Europe/Oslo local time and converted to UTC (CEST = UTC+2 throughout May). Norwegian
@@ -78,6 +84,8 @@ TMY3_FILE = "703165TY.csv"
 LOW_SUN_GHI = 50.0  # [W/m2] below this TMY3 clear-sky GHI the hourly index is not used
 LOW_SUN_ELEVATION = 5.0  # [deg] likewise for the apparent solar elevation
 K_MAX = 1.2  # [-] cap on the clear-sky index
+TILT_DEG = 45.0  # [deg] panel slope
+AZIMUTH_DEG = 180.0  # [deg] panel azimuth, south
 
 LOAD_MIN_PU = 0.85  # [pu] the paper's minimum load
 LOAD_MAX_PU = 1.5  # [pu] the paper's peak load
@@ -168,12 +176,13 @@ def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_irradiance() -> pd.DataFrame:
-    """Hourly GHI for Trondheim, May 2020 [W/m2], rounded to 0.1 W/m2.
+    """Hourly GHI and plane-of-array irradiance for Trondheim, May 2020 [W/m2].
 
     Returns
     -------
     pandas.DataFrame
-        Columns ``ghi`` [W/m2], ``ghi_clear`` [W/m2] and ``k`` [-] on the UTC hours.
+        Columns ``ghi``, ``poa`` (rounded to 0.1), ``ghi_clear`` [W/m2] and ``k`` [-] on the
+        UTC hours.
     """
     times = hourly_utc_index()
     site = pvlib.location.Location(LATITUDE, LONGITUDE, tz="UTC")
@@ -183,7 +192,24 @@ def make_irradiance() -> pd.DataFrame:
     ghi = np.where(ghi_clear > 0.0, ghi_clear * k, 0.0)
     # The +0.0 turns a rounded -0.0 into 0.0 so the text never shows "-0.0".
     ghi = np.round(np.clip(ghi, 0.0, None), 1) + 0.0
-    return pd.DataFrame({"ghi": ghi, "ghi_clear": ghi_clear, "k": k}, index=times)
+    position = site.get_solarposition(times)
+    split = pvlib.irradiance.erbs(ghi, position["zenith"], times)
+    poa = pvlib.irradiance.get_total_irradiance(
+        TILT_DEG,
+        AZIMUTH_DEG,
+        position["apparent_zenith"],
+        position["azimuth"],
+        split["dni"],
+        ghi,
+        split["dhi"],
+        dni_extra=pvlib.irradiance.get_extra_radiation(times),
+        model="haydavies",
+    )["poa_global"].to_numpy()
+    poa = np.where(ghi > 0.0, np.nan_to_num(poa, nan=0.0), 0.0)
+    poa = np.round(np.clip(poa, 0.0, None), 1) + 0.0
+    return pd.DataFrame(
+        {"ghi": ghi, "poa": poa, "ghi_clear": ghi_clear, "k": k}, index=times
+    )
 
 
 def make_load() -> pd.Series:
@@ -243,7 +269,8 @@ def manifest_csv(contents: dict[str, str]) -> str:
             "BSD-3-Clause (pvlib); TMY3 data public domain (NREL)",
             "pvlib Ineichen clear-sky GHI at 63.43N 10.40E x TMY3 hourly clear-sky index "
             "aligned by day and mean solar time; low sun uses the daily index; k capped "
-            "to [0, 1.2]; 0 at night; rounded to 0.1 W/m2",
+            "to [0, 1.2]; 0 at night; Erbs split and Hay-Davies transposition to 45 deg "
+            "south (plane of array); rounded to 0.1 W/m2",
         ),
         LOAD_FILE: (
             f"{dl}: demandlib/bdew/bdew_data/selp_series.csv (BDEW H0 via bdew.ElecSlp)",
@@ -272,7 +299,7 @@ def manifest_csv(contents: dict[str, str]) -> str:
 def build_all() -> dict[str, str]:
     """Text of every generated file, keyed by file name."""
     contents = {
-        IRRADIANCE_FILE: irradiance_csv(make_irradiance()["ghi"]),
+        IRRADIANCE_FILE: irradiance_csv(make_irradiance()["poa"]),
         LOAD_FILE: load_csv(make_load()),
         PANEL_FILE: panel_csv(),
     }

@@ -165,9 +165,10 @@ def test_committed_irradiance_passes_validation_for_may() -> None:
     series, repairs = validate_committed("irradiance_trondheim_2020-05.csv", "irradiance")
     assert repairs == []
     assert len(series) == 745
-    # Trondheim in May: dark around local midnight, daylight peaks of several hundred W/m2.
+    # Trondheim in May: dark around local midnight; on a 45 deg south plane the clear noons
+    # reach about 1000 W/m2, which the paper's "about 80 kW" per DG needs.
     assert series["2020-05-15T23:00Z"] == 0.0
-    assert 400.0 < series.max() < 1000.0
+    assert 900.0 < series.max() < 1200.0
 
 
 def test_committed_load_passes_validation_with_the_papers_range() -> None:

@@ -134,6 +134,11 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "the f_n band must not start below f_min_pu (no f_n there could give an f in band)",
     ),
     (
+        "figures.opf_steps",
+        lambda c: set(c["figures"]["opf_steps"]) <= set(c["opf"]["fn_band"]["steps"]),
+        "every K drawn must be one of opf.fn_band.steps",
+    ),
+    (
         "period.end",
         lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
         "the period must end after it starts",

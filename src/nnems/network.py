@@ -32,6 +32,8 @@ __all__ = [
     "cigre_lv_microgrid",
     "downstream_buses",
     "incidence",
+    "network_from_dict",
+    "network_to_dict",
     "parent_of",
     "path_lines",
     "to_pandapower",
@@ -490,3 +492,25 @@ def to_pandapower(
             q_mvar=(q_load[loaded] * s_base_mva).tolist(),
         )
     return pp_net
+
+
+def network_to_dict(net: Network) -> dict[str, object]:
+    """Plain data of a network (JSON-able), for jobs that should not import pandapower."""
+    return {
+        "bus_names": list(net.bus_names),
+        "from_bus": net.from_bus.tolist(),
+        "to_bus": net.to_bus.tolist(),
+        "r_pu": net.r_pu.tolist(),
+        "x_pu": net.x_pu.tolist(),
+        "p_load_rated_pu": net.p_load_rated_pu.tolist(),
+        "q_load_rated_pu": net.q_load_rated_pu.tolist(),
+        "dg_bus": net.dg_bus.tolist(),
+        "s_base_kva": net.s_base_kva,
+        "v_base_kv": net.v_base_kv,
+        "f_base_hz": net.f_base_hz,
+    }
+
+
+def network_from_dict(data: Mapping[str, object]) -> Network:
+    """The inverse of :func:`network_to_dict` (validated like any ``Network``)."""
+    return Network(**data)

@@ -211,6 +211,13 @@ class LinearisationPoint:
     load_factor_q: np.ndarray
 
     @classmethod
+    def no_load(cls, net: Network) -> LinearisationPoint:
+        """The unloaded network (V = 1, no flows, no losses): the expansion point of last
+        resort, where shedding every load is feasible in the linear model too."""
+        zeros_line, ones_bus = np.zeros(net.n_line), np.ones(net.n_bus)
+        return cls(1.0, ones_bus, zeros_line, zeros_line, zeros_line, zeros_line, ones_bus, ones_bus)
+
+    @classmethod
     def from_solution(
         cls, net: Network, solution: DroopSolution, load_model: LoadModel
     ) -> LinearisationPoint:
@@ -263,8 +270,8 @@ class StepResult:
     v_min: float
     v_max: float
     curtail_kw: float
-    shed_kw: float
-    shed_bus_pu: np.ndarray
+    shed_kw: float  # nominal load not served [kW]
+    served: float  # served share of every load [-]
     mip_gap: float
     solve_time_s: float
     objective: float
@@ -324,11 +331,6 @@ class StepOpf:
             self.path[bus, lines] = 1.0
         self.G = np.zeros((n_bus, n_dg))
         self.G[net.dg_bus, np.arange(n_dg)] = 1.0
-        rated_p = net.p_load_rated_pu
-        # All loads follow one profile, so each bus keeps its rated power factor when shed.
-        self.q_per_p = np.divide(
-            net.q_load_rated_pu, rated_p, out=np.zeros(n_bus), where=rated_p > 0
-        )
         self.v_n = np.broadcast_to(np.asarray(droop.v_n, dtype=float), (n_dg,)).copy()
         self.soc_per_pu = (
             100.0 * settings.step_hours * self.s_base / settings.energy_kwh
@@ -342,22 +344,22 @@ class StepOpf:
         net, n_bus, n_line, n_dg = self.net, self.net.n_bus, self.net.n_line, self.net.n_dg
         p = {
             "p_pv_avail": cp.Parameter(n_dg, nonneg=True, name="p_pv_avail"),
-            "p_load": cp.Parameter(n_bus, nonneg=True, name="p_load"),
-            "q_load": cp.Parameter(n_bus, name="q_load"),
+            "p_load_total": cp.Parameter(nonneg=True, name="p_load_total"),
+            "q_load_total": cp.Parameter(name="q_load_total"),
             "soc_prev": cp.Parameter(n_dg, name="soc_prev"),
             "fn_lower": cp.Parameter(name="fn_lower"),
             "fn_upper": cp.Parameter(name="fn_upper"),
             "fn_centre": cp.Parameter(name="fn_centre"),
             "alpha": cp.Parameter(n_line, nonneg=True, name="alpha"),
             "beta": cp.Parameter(n_line, nonneg=True, name="beta"),
+            "drop_load": cp.Parameter(n_line, name="drop_load"),
             "drop_const": cp.Parameter(n_line, name="drop_const"),
-            "loss_p_wp": cp.Parameter(n_bus, name="loss_p_wp"),
-            "loss_p_wq": cp.Parameter(n_bus, name="loss_p_wq"),
-            "loss_p_const": cp.Parameter(name="loss_p_const"),
-            "loss_q_wp": cp.Parameter(n_bus, name="loss_q_wp"),
-            "loss_q_wq": cp.Parameter(n_bus, name="loss_q_wq"),
-            "loss_q_const": cp.Parameter(name="loss_q_const"),
         }
+        for kind in ("p", "q"):
+            p[f"loss_{kind}_served"] = cp.Parameter(name=f"loss_{kind}_served")
+            p[f"loss_{kind}_wp"] = cp.Parameter(n_dg, name=f"loss_{kind}_wp")
+            p[f"loss_{kind}_wq"] = cp.Parameter(n_dg, name=f"loss_{kind}_wq")
+            p[f"loss_{kind}_const"] = cp.Parameter(name=f"loss_{kind}_const")
         v = {
             "f": cp.Variable(name="f"),
             "f_n": cp.Variable(n_dg, name="f_n"),
@@ -368,28 +370,35 @@ class StepOpf:
             "p_discharge": cp.Variable(n_dg, nonneg=True, name="p_discharge"),
             "charging": cp.Variable(n_dg, boolean=self.integral, bounds=[0, 1], name="charging"),
             "p_pv": cp.Variable(n_dg, nonneg=True, name="p_pv"),
-            "shed": cp.Variable(n_bus, nonneg=True, name="shed"),
+            # Served share of every load: shedding is proportional, all buses alike, so that
+            # the label does not hop between equally cheap buses from one iterate to the next.
+            "served": cp.Variable(bounds=[0, 1], name="served"),
             "soc": cp.Variable(n_dg, name="soc"),
             "soc_pair_abs": cp.Variable(len(list(combinations(range(n_dg), 2))), name="dsoc"),
             "tie_break_abs": cp.Variable(nonneg=True, name="tie_break"),
         }
-        # Affine expressions of the linear network model.
-        injection_p = self.G @ v["p_inv"]
-        injection_q = self.G @ v["q_inv"]
-        p_flow_var = -(self.D @ (v["shed"] + injection_p))
-        q_flow_var = -(self.D @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q))
+        # The linear network model. A line's sending-end flow is the served load below it,
+        # plus the losses below it (constants of the expansion point), minus the inverters
+        # below it; every product of a parameter with a decision is precomputed as one
+        # parameter (``set_parameters``), which keeps the problem DPP.
+        below_dg = self.D @ self.G  # (n_line, n_dg): 1 if DG j feeds in below line l
+        p_inj_below = below_dg @ v["p_inv"]
+        q_inj_below = below_dg @ v["q_inv"]
         drop = (
-            cp.multiply(p["alpha"], p_flow_var)
-            + cp.multiply(p["beta"], q_flow_var)
+            p["drop_load"] * v["served"]
+            - cp.multiply(p["alpha"], p_inj_below)
+            - cp.multiply(p["beta"], q_inj_below)
             + p["drop_const"]
         )
         e = {
             "v_bus": v["v_root"] - self.path @ drop,
-            "p_loss": p["loss_p_wp"] @ (v["shed"] + injection_p)
-            + p["loss_p_wq"] @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q)
+            "p_loss": p["loss_p_served"] * v["served"]
+            + p["loss_p_wp"] @ v["p_inv"]
+            + p["loss_p_wq"] @ v["q_inv"]
             + p["loss_p_const"],
-            "q_loss": p["loss_q_wp"] @ (v["shed"] + injection_p)
-            + p["loss_q_wq"] @ (cp.multiply(self.q_per_p, v["shed"]) + injection_q)
+            "q_loss": p["loss_q_served"] * v["served"]
+            + p["loss_q_wp"] @ v["p_inv"]
+            + p["loss_q_wq"] @ v["q_inv"]
             + p["loss_q_const"],
         }
         self.par, self.var, self.expr = p, v, e
@@ -413,7 +422,7 @@ class StepOpf:
             self.constraints_by_family[family] = family_constraints
             constraints += family_constraints
         # The slacks' own bounds belong to no family: they must always hold.
-        constraints += [v["p_pv"] <= p["p_pv_avail"], v["shed"] <= p["p_load"]]
+        constraints += [v["p_pv"] <= p["p_pv_avail"]]
         objective, tie_break_constraints = define_objective(self)
         constraints += tie_break_constraints
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
@@ -428,17 +437,17 @@ class StepOpf:
         p_load = net.p_load_rated_pu * inputs.load_pu * lin.load_factor_p
         q_load = net.q_load_rated_pu * inputs.load_pu * lin.load_factor_q
         p["p_pv_avail"].value = np.maximum(np.asarray(inputs.p_pv_avail, dtype=float), 0.0)
-        p["p_load"].value = p_load
-        p["q_load"].value = q_load
+        p["p_load_total"].value = float(p_load.sum())
+        p["q_load_total"].value = float(q_load.sum())
         p["soc_prev"].value = np.asarray(inputs.soc_prev, dtype=float)
         p["fn_lower"].value = float(inputs.fn_lower)
         p["fn_upper"].value = float(inputs.fn_upper)
         p["fn_centre"].value = 0.5 * (inputs.fn_lower + inputs.fn_upper)
 
-        # Line flows split into a constant part (loads, losses at the expansion point) and
-        # the decision part built in _build; here only the constant part is evaluated.
-        p_const = self.D @ p_load + self.D_lines @ lin.p_loss_line
-        q_const = self.D @ q_load + self.D_lines @ lin.q_loss_line
+        # Flow of line l = served * load_below + loss_below - injections_below.
+        load_below_p, load_below_q = self.D @ p_load, self.D @ q_load
+        loss_below_p = self.D_lines @ lin.p_loss_line
+        loss_below_q = self.D_lines @ lin.q_loss_line
         v_recv = lin.v[net.to_bus]
         v_send = lin.v[net.from_bus]
         alpha = net.r_pu / v_recv
@@ -446,20 +455,26 @@ class StepOpf:
         p["alpha"].value = alpha
         p["beta"].value = beta
         # V_a - V_b = (V_a0 - V_b0) + (r dP + x f0 dQ) / V_b0: exact at the expansion point.
+        p["drop_load"].value = alpha * load_below_p + beta * load_below_q
         p["drop_const"].value = (
-            (v_send - v_recv) + alpha * (p_const - lin.p_send) + beta * (q_const - lin.q_send)
+            (v_send - v_recv)
+            + alpha * (loss_below_p - lin.p_send)
+            + beta * (loss_below_q - lin.q_send)
         )
         # Losses: first-order Taylor of r (P^2 + Q^2) / V_a^2 in the sending-end flows.
-        # The decision part of each flow is -D @ (injection + shed): hence the -D.T below.
         v2 = v_send**2
+        below_dg = self.D @ self.G
         for kind, resistance in (("p", net.r_pu), ("q", net.x_pu * lin.f)):
             grad_p = 2 * resistance * lin.p_send / v2
             grad_q = 2 * resistance * lin.q_send / v2
             loss0 = lin.p_loss_line if kind == "p" else lin.q_loss_line
-            p[f"loss_{kind}_wp"].value = -(self.D.T @ grad_p)
-            p[f"loss_{kind}_wq"].value = -(self.D.T @ grad_q)
+            p[f"loss_{kind}_served"].value = float(grad_p @ load_below_p + grad_q @ load_below_q)
+            p[f"loss_{kind}_wp"].value = -(below_dg.T @ grad_p)
+            p[f"loss_{kind}_wq"].value = -(below_dg.T @ grad_q)
             p[f"loss_{kind}_const"].value = float(
-                loss0.sum() + grad_p @ (p_const - lin.p_send) + grad_q @ (q_const - lin.q_send)
+                loss0.sum()
+                + grad_p @ (loss_below_p - lin.p_send)
+                + grad_q @ (loss_below_q - lin.q_send)
             )
 
     def solve_milp(self) -> tuple[str, float, float]:
@@ -542,16 +557,17 @@ def define_soc_balance_constraints(opf: StepOpf) -> list[cp.Constraint]:
 def define_power_balance_constraints(opf: StepOpf) -> list[cp.Constraint]:
     """Network-wide active and reactive balance with the linearised losses.
 
-    .. math:: \\sum_i P_{inv,i} = \\sum_k (P_{L,k} - P_{shed,k}) + P_{loss}, \\quad
-              \\sum_i Q_{inv,i} = \\sum_k (Q_{L,k} - Q_{shed,k}) + Q_{loss}
+    .. math:: \\sum_i P_{inv,i} = \\sigma \\sum_k P_{L,k} + P_{loss}, \\quad
+              \\sum_i Q_{inv,i} = \\sigma \\sum_k Q_{L,k} + Q_{loss}
+
+    ``sigma`` in [0, 1] is the served share of every load (1 - sigma is shed).
 
     Line flows and voltages follow from the bus balances through the tree (see ``_build``).
     """
     v, p, e = opf.var, opf.par, opf.expr
     return [
-        cp.sum(v["p_inv"]) == cp.sum(p["p_load"] - v["shed"]) + e["p_loss"],
-        cp.sum(v["q_inv"])
-        == cp.sum(p["q_load"] - cp.multiply(opf.q_per_p, v["shed"])) + e["q_loss"],
+        cp.sum(v["p_inv"]) == p["p_load_total"] * v["served"] + e["p_loss"],
+        cp.sum(v["q_inv"]) == p["q_load_total"] * v["served"] + e["q_loss"],
     ]
 
 
@@ -608,7 +624,7 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
 
     .. math::
         \\min \\sum_{i<j} |SoC_i - SoC_j| + w_c \\sum_i (P^{avail}_{pv,i} - P_{pv,i})
-        + w_s \\sum_k P_{shed,k} + w_t\\, T
+        + w_s (1 - \\sigma) \\sum_k P_{L,k} + w_t\\, T
 
     ``T`` is ``|mean(f_n) - centre of the band|`` (``band_centre``) or the power-sharing
     error ``sum_i |P_inv,i - P_avg|`` (``power_sharing``). Once the SoCs are equal the f_n
@@ -617,7 +633,7 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
     """
     v, p, s = opf.var, opf.par, opf.settings
     curtail_kw = opf.s_base * cp.sum(p["p_pv_avail"] - v["p_pv"])
-    shed_kw = opf.s_base * cp.sum(v["shed"])
+    shed_kw = opf.s_base * p["p_load_total"] * (1 - v["served"])
     objective = (
         cp.sum(v["soc_pair_abs"])
         + s.curtailment_penalty_per_kw * curtail_kw
@@ -716,8 +732,10 @@ class StepSolver:
         q_nominal = net.q_load_rated_pu * inputs.load_pu
         total_time = 0.0
         converged = False
+        lin = LinearisationPoint.from_solution(net, point, self.load_model)
+        tried_no_load = False
+        exact = None
         for iteration in range(1, s.linearisation_max_iterations + 1):
-            lin = LinearisationPoint.from_solution(net, point, self.load_model)
             opf = self.relaxed
             opf.set_parameters(inputs, lin)
             status, gap, run_time = opf.solve_milp()
@@ -730,6 +748,12 @@ class StepSolver:
                 status, gap, run_time = opf.solve_milp()
                 total_time += run_time
                 solved_as = "milp"
+            if status in ("infeasible", "infeasible_or_unbounded") and not tried_no_load:
+                # Far from the expansion point (most load shed, say) the tangent of the
+                # losses turns negative and the linear model can be infeasible where the
+                # network is not: expand at the unloaded network once and go on from there.
+                lin, tried_no_load = LinearisationPoint.no_load(net), True
+                continue
             if status in ("infeasible", "infeasible_or_unbounded"):
                 families = diagnose_infeasibility(
                     net, self.droop, s, self.load_model, inputs, lin
@@ -742,14 +766,9 @@ class StepSolver:
             if status not in ACCEPTED_STATUSES or values["f_n"].value is None:
                 raise OpfSolverFailure(f"HiGHS returned status {status!r} without a solution")
             f_n = np.array(values["f_n"].value, dtype=float)
-            # The MILP sheds effective load; the exact flow takes nominal load at V = f = 1.
-            shed = np.clip(np.asarray(values["shed"].value, dtype=float), 0.0, None)
-            p_served = np.clip(p_nominal - shed / lin.load_factor_p, 0.0, None)
-            q_served = q_nominal * np.divide(
-                p_served, p_nominal, out=np.ones_like(p_nominal), where=p_nominal > 0
-            )
+            served = float(np.clip(values["served"].value, 0.0, 1.0))
             try:
-                exact = self.exact(f_n, p_served, q_served, x0=point)
+                exact = self.exact(f_n, p_nominal * served, q_nominal * served, x0=point)
             except PowerFlowDidNotConverge as error:
                 raise OpfSolverFailure(f"exact re-solve of the label failed: {error}") from None
             diff_f = abs(float(values["f"].value) - exact.f)
@@ -758,6 +777,9 @@ class StepSolver:
             if diff_f <= s.linearisation_tol_f_pu and diff_p_kw <= s.linearisation_tol_p_kw:
                 converged = True
                 break
+            lin = LinearisationPoint.from_solution(net, point, self.load_model)
+        if exact is None:
+            raise OpfInfeasible("the linear model stayed infeasible at every expansion point")
         v_bus = np.asarray(opf.expr["v_bus"].value, dtype=float)
         p_bat = (values["p_discharge"].value - values["p_charge"].value) * net.s_base_kva
         p_pv = np.asarray(values["p_pv"].value, dtype=float) * net.s_base_kva
@@ -777,8 +799,8 @@ class StepSolver:
             v_min=float(v_bus.min()),
             v_max=float(v_bus.max()),
             curtail_kw=float(np.clip(avail - p_pv, 0.0, None).sum()),
-            shed_kw=float(shed.sum()) * net.s_base_kva,
-            shed_bus_pu=shed,
+            shed_kw=(1.0 - served) * float(p_nominal.sum()) * net.s_base_kva,
+            served=served,
             mip_gap=gap,
             solve_time_s=total_time,
             objective=float(opf.problem.value),

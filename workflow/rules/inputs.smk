@@ -62,3 +62,20 @@ rule build_profiles:
         "results/{run}/benchmarks/build_profiles.tsv"
     script:
         "../scripts/build_profiles.py"
+
+
+rule build_network:
+    message:
+        "Building the islanded CIGRE LV residential feeder in per unit ({wildcards.run})"
+    params:
+        model=microgrid_params,
+    input:
+        tracking=tracking_parent,
+    output:
+        network="results/{run}/network/network.json",
+    log:
+        "results/{run}/logs/build_network.log",
+    benchmark:
+        "results/{run}/benchmarks/build_network.tsv"
+    script:
+        "../scripts/build_network.py"

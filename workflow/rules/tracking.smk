@@ -9,8 +9,9 @@ rule start_tracking:
     message:
         "Opening the MLflow parent run of scenario {wildcards.run}"
     params:
+        # Only the tracking settings: the parent run is created once per scenario (its
+        # children carry the hash of the configuration they ran with).
         tracking=config_section("tracking"),
-        scenario_config=config_section(),
     output:
         parent="results/{run}/tracking/parent_run.json",
     log:

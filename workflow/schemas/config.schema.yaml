@@ -5,7 +5,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 type: object
 additionalProperties: false
 required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery,
-           opf]
+           opf, figures]
 $defs:
   positive: {type: number, exclusiveMinimum: 0}
   nonnegative: {type: number, minimum: 0}
@@ -226,3 +226,11 @@ properties:
         properties:
           p_inv_tol_kw: {$ref: "#/$defs/positive"}
           f_tol_pu: {$ref: "#/$defs/positive"}
+  figures:
+    type: object
+    additionalProperties: false
+    required: [opf_steps]
+    properties:
+      opf_steps:
+        type: array
+        items: {type: integer, minimum: 1}

@@ -1,3 +1,4 @@
+from nnems.config import scenario_config
 from nnems.stages.job import configure_logging
 from nnems.tracking import TrackingSettings, start_parent_run
 
@@ -6,6 +7,6 @@ if __name__ == "__main__":
     start_parent_run(
         settings=TrackingSettings.from_config(snakemake.params.tracking),
         scenario=snakemake.wildcards.run,
-        scenario_config=snakemake.params.scenario_config,
+        scenario_config=scenario_config(snakemake.config, snakemake.wildcards.run),
         out=snakemake.output.parent,
     )

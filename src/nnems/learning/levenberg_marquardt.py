@@ -166,8 +166,9 @@ def lm_step(
                 r_new = residual_fn(candidate).reshape(-1)
             sse_new = float(r_new @ r_new)
             if sse_new < sse:
-                return LMStep(candidate.detach(), sse_new, mu * mu_dec, True, solves,
-                              float(grad.norm()))
+                return LMStep(
+                    candidate.detach(), sse_new, mu * mu_dec, True, solves, float(grad.norm())
+                )
         mu *= mu_inc
     return LMStep(params, sse, mu, False, solves, float(grad.norm()))
 

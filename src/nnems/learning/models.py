@@ -241,80 +241,106 @@ class DecentralisedEMS(nn.Module):
 
 
 class NumpyMLP:
-    """A trained controller re-implemented in numpy (float64) for single decisions.
+    """A trained controller as one folded two-layer network in numpy (float64).
 
-    Holds, per sub-network, the weights and scaling of a :class:`ScaledMLP`; a
-    :class:`DecentralisedEMS` becomes one sub-network per DG with its input columns.
+    ``f_n = W2 tanh(W1 x + b1) + b2 + c * f``, with the mapminmax scaling folded into the
+    weights and biases, ``c_i = 1`` for outputs learned as power set-points (their
+    ``m_p / S_base`` folded into ``W2``, ``b2``) and 0 otherwise. A
+    :class:`DecentralisedEMS` becomes one block-structured network: DG ``i``'s hidden
+    rows have non-zero weights only on ``P_pv_i`` and ``f``, so a single decision costs
+    the same few numpy calls as the centralised model. The folding changes the rounding
+    only: outputs agree with the module to about 1e-15 p.u.
 
     Parameters
     ----------
-    layers : list of dict
-        One dict per sub-network with keys ``columns`` (input column indices),
-        ``w1``, ``b1``, ``w2``, ``b2``, ``in_gain``, ``in_min``, ``out_gain``,
-        ``out_min`` (arrays) and ``power_setpoint``, ``m_p``, ``s_base_kva``.
-    n_inputs : int
-        Width of the full input (N_DG + 1).
+    w1 : numpy.ndarray
+        Hidden weights on raw inputs, shape (H, N+1) [1/kW, 1/p.u.].
+    b1 : numpy.ndarray
+        Hidden biases, shape (H,) [-].
+    w2 : numpy.ndarray
+        Output weights, shape (N, H) [p.u.].
+    b2 : numpy.ndarray
+        Output biases, shape (N,) [p.u.].
+    f_coeff : numpy.ndarray
+        Coefficient of the input ``f`` added to each output, shape (N,) [-].
     """
 
-    def __init__(self, layers: list[dict], n_inputs: int) -> None:
-        self.layers = layers
-        self.n_inputs = n_inputs
+    def __init__(
+        self, w1: np.ndarray, b1: np.ndarray, w2: np.ndarray, b2: np.ndarray, f_coeff: np.ndarray
+    ) -> None:
+        self.w1, self.b1, self.w2, self.b2 = w1, b1, w2, b2
+        self.f_coeff = f_coeff
+        self.n_inputs = w1.shape[1]
+        self.n_outputs = w2.shape[0]
+        # Skip the f term when no output needs it (the "f_n" target).
+        self._uses_f = bool(np.any(f_coeff != 0))
 
     @staticmethod
-    def _layer(net: ScaledMLP, columns: list[int]) -> dict:
+    def _fold(net: ScaledMLP) -> tuple[np.ndarray, ...]:
         def arr(t: torch.Tensor) -> np.ndarray:
-            return t.detach().cpu().numpy().astype(np.float64).copy()
+            return t.detach().cpu().numpy().astype(np.float64)
 
-        # Folding the input scaling into the first layer would change the rounding; keep
-        # the same operation order as the module so the outputs agree to ~1e-16.
-        return {
-            "columns": np.asarray(columns),
-            "w1t": arr(net.hidden.weight).T.copy(),
-            "b1": arr(net.hidden.bias),
-            "w2t": arr(net.output.weight).T.copy(),
-            "b2": arr(net.output.bias),
-            "in_gain": arr(net.in_gain),
-            "in_min": arr(net.in_min),
-            "out_gain": arr(net.out_gain),
-            "out_min": arr(net.out_min),
-            "power_setpoint": bool(net.power_setpoint),
-            "m_p": float(net.m_p),
-            "s_base_kva": float(net.s_base_kva),
-        }
+        w1, b1 = arr(net.hidden.weight), arr(net.hidden.bias)
+        w2, b2 = arr(net.output.weight), arr(net.output.bias)
+        g_in, m_in = arr(net.in_gain), arr(net.in_min)
+        g_out, m_out = arr(net.out_gain), arr(net.out_min)
+        # z = g_in (x - m_in) - 1  =>  W1 z + b1 = (W1 g_in) x + b1 - W1 (g_in m_in + 1)
+        w1_raw = w1 * g_in
+        b1_raw = b1 - w1 @ (g_in * m_in + 1.0)
+        # y = (u + 1) / g_out + m_out, u = W2 h + b2
+        w2_raw = w2 / g_out[:, None]
+        b2_raw = (b2 + 1.0) / g_out + m_out
+        coeff = np.zeros(w2.shape[0])
+        if net.power_setpoint:  # f_n = f + m_p / S_base * y
+            scale = float(net.m_p) / float(net.s_base_kva)
+            w2_raw, b2_raw, coeff = scale * w2_raw, scale * b2_raw, np.ones(w2.shape[0])
+        return w1_raw, b1_raw, w2_raw, b2_raw, coeff
 
     @classmethod
     def from_module(cls, module: ScaledMLP | DecentralisedEMS) -> NumpyMLP:
-        """Copy the weights and scaling of a trained module.
+        """Fold the weights and scaling of a trained module.
 
         Parameters
         ----------
         module : ScaledMLP or DecentralisedEMS
+            Or either of them loaded from TorchScript.
 
         Returns
         -------
         NumpyMLP
         """
-        if isinstance(module, DecentralisedEMS):
-            n = module.n_inputs
-            layers = [cls._layer(net, [i, n - 1]) for i, net in enumerate(module.nets)]
-            return cls(layers, n)
-        if isinstance(module, ScaledMLP):
-            return cls([cls._layer(module, list(range(module.n_inputs)))], module.n_inputs)
+        # Duck-typed so that a loaded TorchScript module (which is neither class) works too.
+        if hasattr(module, "nets"):
+            n_in = int(module.n_inputs)
+            parts = [cls._fold(net) for net in module.nets]
+            hidden = [p[0].shape[0] for p in parts]
+            w1 = np.zeros((sum(hidden), n_in))
+            w2 = np.zeros((len(parts), sum(hidden)))
+            start = 0
+            for i, (part, h) in enumerate(zip(parts, hidden, strict=True)):
+                w1[start : start + h, [i, n_in - 1]] = part[0]  # (P_pv_i, f) only
+                w2[i, start : start + h] = part[2][0]
+                start += h
+            b1 = np.concatenate([p[1] for p in parts])
+            b2 = np.concatenate([p[3] for p in parts])
+            return cls(w1, b1, w2, b2, np.concatenate([p[4] for p in parts]))
+        if hasattr(module, "hidden") and hasattr(module, "in_gain"):
+            return cls(*cls._fold(module))
         raise TypeError(f"expected ScaledMLP or DecentralisedEMS, got {type(module).__name__}")
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``f_n`` [p.u.] from raw inputs, shape (n, N+1) -> (n, N) or (N+1,) -> (N,)."""
         x = np.asarray(x, dtype=np.float64)
-        single = x.ndim == 1
-        batch = x[None, :] if single else x
-        out = []
-        for layer in self.layers:
-            xi = batch[:, layer["columns"]]
-            z = layer["in_gain"] * (xi - layer["in_min"]) - 1.0
-            h = np.tanh(z @ layer["w1t"] + layer["b1"])
-            y = (h @ layer["w2t"] + layer["b2"] + 1.0) / layer["out_gain"] + layer["out_min"]
-            if layer["power_setpoint"]:
-                y = batch[:, -1:] + layer["m_p"] * y / layer["s_base_kva"]
-            out.append(y)
-        result = out[0] if len(out) == 1 else np.concatenate(out, axis=1)
-        return result[0] if single else result
+        if x.ndim == 1:
+            return self.single(x)
+        y = np.tanh(x @ self.w1.T + self.b1) @ self.w2.T + self.b2
+        return y + self.f_coeff * x[:, -1:] if self._uses_f else y
+
+    def single(self, x: np.ndarray) -> np.ndarray:
+        """One decision: ``(N+1,)`` float64 raw inputs -> ``(N,)`` f_n [p.u.].
+
+        No conversion or reshaping, for the few microseconds a controller spends per
+        decision.
+        """
+        y = self.w2 @ np.tanh(self.w1 @ x + self.b1) + self.b2
+        return y + self.f_coeff * x[-1] if self._uses_f else y

@@ -1,0 +1,102 @@
+"""Time one 40 s closed-loop case of the reduced-order droop-inverter model.
+
+Usage::
+
+    python benchmarks/bench_dynamics.py [--case charging|discharging]
+                                        [--out results/benchmarks/dynamics.json]
+
+Two runs of the same case (40,000 RK4 steps of 1 ms): fixed droop throughout, and a
+``SampledController`` (T_s = 0.1 s, 20 ms delay) around a cheap policy, the SoC-adaptive
+droop, enabled at the case's 6 s. The JSON report holds the wall times, the steps per
+second and the balancing metrics of both runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nnems.controllers import Controller, FixedDroop, SampledController, SocAdaptiveDroop
+from nnems.dynamics import Case, SimulationParameters, charging_case, discharging_case, simulate
+from nnems.network import cigre_lv_microgrid
+from nnems.sim_metrics import balancing_metrics
+
+
+def time_case(
+    case: Case, controller: Controller, params: SimulationParameters
+) -> dict[str, object]:
+    """Simulate ``case`` once; wall time [s], steps per second and the metrics."""
+    net = cigre_lv_microgrid()
+    start = time.perf_counter()
+    frame = simulate(case, controller, params, net)
+    wall_s = time.perf_counter() - start
+    n_steps = int(round(case.duration_s / params.dt_s))
+    return {
+        "wall_s": wall_s,
+        "n_steps": n_steps,
+        "steps_per_s": n_steps / wall_s,
+        "us_per_step": wall_s / n_steps * 1e6,
+        "metrics": balancing_metrics(frame),
+    }
+
+
+def run_benchmark(*, case_name: str, out: Path) -> dict[str, object]:
+    """Run both controllers on the case, write the JSON report to ``out`` and return it."""
+    case = {"charging": charging_case, "discharging": discharging_case}[case_name]()
+    params = SimulationParameters()
+    f_n_fixed = float(np.mean(case.f_n))
+    enable = case.enable_t_s if case.enable_t_s is not None else 0.0
+    controllers: dict[str, Controller] = {
+        "fixed_droop": FixedDroop(f_n_fixed),
+        "sampled_soc_adaptive": SampledController(
+            SocAdaptiveDroop(f_n_fixed, soc_ref_pct=float(np.mean(case.soc_pct))),
+            sample_period_s=0.1,
+            delay_s=0.02,
+            enable_t_s=enable,
+        ),
+    }
+    report: dict[str, object] = {
+        "case": case.name,
+        "duration_s": case.duration_s,
+        "dt_s": params.dt_s,
+        "method": params.method,
+        "capacity_ah": case.capacity_ah,
+        "machine": {
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+        },
+        "runs": {name: time_case(case, ctrl, params) for name, ctrl in controllers.items()},
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", choices=("charging", "discharging"), default="charging")
+    parser.add_argument("--out", type=Path, default=Path("results/benchmarks/dynamics.json"))
+    arguments = parser.parse_args()
+    report = run_benchmark(case_name=arguments.case, out=arguments.out)
+    runs = report["runs"]
+    assert isinstance(runs, dict)
+    for name, run in runs.items():
+        metrics = run["metrics"]
+        print(
+            f"{name}: {run['wall_s']:.2f} s wall for {run['n_steps']} steps "
+            f"({run['us_per_step']:.0f} us/step); P_bat spread {metrics['spread_before_kw']:.2f}"
+            f" -> {metrics['spread_after_kw']:.2f} kW"
+        )
+    print(f"written to {arguments.out}")
+
+
+if __name__ == "__main__":
+    main()

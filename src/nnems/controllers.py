@@ -1,0 +1,321 @@
+"""Set-point controllers of the closed-loop simulations: who chooses the DGs' f_n.
+
+Every controller follows one interface, ``Controller``: ``reset(n_dg)`` before a run, then
+``setpoints(t, measurement)`` once per integration step, returning the no-load frequency
+set-point ``f_n`` of each DG [p.u.]. The plug-ins:
+
+- ``FixedDroop``: conventional droop, constant ``f_n``.
+- ``PolicyFromCallable``: the learned controller, a function of the NN-EMS inputs
+  (centralised ``f_n_1..3 = F(P_pv_1..3, f)``, decentralised ``f_n_i = F_i(P_pv_i, f)``).
+- ``SampledController``: wraps any stateless policy in a sampler with zero-order hold and an
+  optional communication delay, as a central EMS would run it.
+- ``SocAdaptiveDroop``: a communication-free SoC-based droop baseline.
+
+A *policy* is a stateless callable ``policy(measurement) -> f_n``; ``PolicyFromCallable``
+and ``SocAdaptiveDroop`` are policies and controllers both (used directly, they act at every
+step).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "Controller",
+    "FixedDroop",
+    "Measurement",
+    "Policy",
+    "PolicyFromCallable",
+    "SampledController",
+    "SocAdaptiveDroop",
+]
+
+# Sample and arrival instants are compared with this slack, so that k * T_s computed in
+# floating point does not miss the integration step that falls on it [s].
+_T_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What a local or central controller can measure at one instant.
+
+    Attributes
+    ----------
+    f : float
+        Common network frequency [p.u.].
+    f_local : numpy.ndarray, shape (n_dg,)
+        Frequency at each DG (its inverter's own frequency) [p.u.].
+    p_pv_kw : numpy.ndarray, shape (n_dg,)
+        PV power of each DG [kW].
+    p_inv_kw : numpy.ndarray, shape (n_dg,)
+        Measured (low-pass filtered) inverter active power [kW].
+    soc_pct : numpy.ndarray, shape (n_dg,)
+        Battery state of charge [%].
+    f_n : numpy.ndarray, shape (n_dg,)
+        Set-points the inverters currently apply [p.u.].
+    """
+
+    f: float
+    f_local: np.ndarray
+    p_pv_kw: np.ndarray
+    p_inv_kw: np.ndarray
+    soc_pct: np.ndarray
+    f_n: np.ndarray
+
+
+#: A stateless set-point policy: measurement -> f_n [p.u.], shape (n_dg,).
+Policy = Callable[[Measurement], np.ndarray]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The interface of every set-point controller."""
+
+    def reset(self, n_dg: int) -> None:
+        """Forget all state before a run with ``n_dg`` DGs."""
+        ...
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """Set-points ``f_n`` [p.u.], shape (n_dg,), to apply from time ``t`` [s] on."""
+        ...
+
+
+def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, what: str) -> np.ndarray:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 0:
+        return np.full(n_dg, float(array))
+    if array.shape != (n_dg,):
+        raise ValueError(f"{what} needs one value or {n_dg} values (one per DG), got {array}")
+    return array.copy()
+
+
+class FixedDroop:
+    """Conventional droop: constant set-points.
+
+    Parameters
+    ----------
+    f_n : float or sequence of float
+        No-load frequency, one for all DGs or one per DG [p.u.].
+    """
+
+    def __init__(self, f_n: float | Sequence[float]) -> None:
+        self.f_n = f_n
+        self._f_n: np.ndarray | None = None
+
+    def reset(self, n_dg: int) -> None:
+        """Broadcast the set-points to ``n_dg`` DGs."""
+        self._f_n = _per_dg(self.f_n, n_dg, "f_n")
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The constant set-points [p.u.]."""
+        if self._f_n is None:
+            self.reset(np.size(measurement.f_n))
+        assert self._f_n is not None
+        return self._f_n.copy()
+
+
+class PolicyFromCallable:
+    """Adapt a function of the NN-EMS inputs to a policy and a controller.
+
+    Parameters
+    ----------
+    fn : callable or sequence of callables
+        ``inputs="central"``: one callable mapping ``[P_pv_1..n [kW], f [p.u.]]`` (a 1-D
+        array of ``n_dg + 1`` floats) to ``f_n`` (``n_dg`` values). ``inputs="decentral"``:
+        either one callable mapping an ``(n_dg, 2)`` array of rows ``[P_pv_i, f_i]`` to
+        ``n_dg`` values (one shared network evaluated as a batch), or one callable per DG
+        mapping ``[P_pv_i, f_i]`` to that DG's ``f_n_i``. ``f_i`` is the frequency measured
+        at DG ``i``.
+    inputs : {"central", "decentral"}
+        Which of the paper's two controller structures ``fn`` is.
+    """
+
+    def __init__(
+        self,
+        fn: Callable[[np.ndarray], object] | Sequence[Callable[[np.ndarray], object]],
+        inputs: Literal["central", "decentral"] = "central",
+    ) -> None:
+        if inputs not in ("central", "decentral"):
+            raise ValueError(f"inputs must be 'central' or 'decentral', got {inputs!r}")
+        if inputs == "central" and not callable(fn):
+            raise ValueError("a central policy is one callable")
+        self.fn = fn
+        self.inputs = inputs
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """Set-points [p.u.] from the measurement's P_pv [kW] and f [p.u.]."""
+        p_pv = np.asarray(measurement.p_pv_kw, dtype=float)
+        n_dg = p_pv.size
+        if self.inputs == "central":
+            assert callable(self.fn)
+            values = self.fn(np.append(p_pv, measurement.f))
+        elif callable(self.fn):
+            rows = np.column_stack([p_pv, np.asarray(measurement.f_local, dtype=float)])
+            values = self.fn(rows)
+        else:
+            if len(self.fn) != n_dg:
+                raise ValueError(f"{len(self.fn)} decentral policies for {n_dg} DGs")
+            values = [
+                np.asarray(policy(np.array([p_pv[i], measurement.f_local[i]]))).item()
+                for i, policy in enumerate(self.fn)
+            ]
+        f_n = np.asarray(values, dtype=float).reshape(-1)
+        if f_n.shape != (n_dg,):
+            raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
+        return f_n
+
+    def reset(self, n_dg: int) -> None:
+        """Nothing to reset: the policy is stateless."""
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The policy's set-points at every call [p.u.]."""
+        return self(measurement)
+
+
+class SampledController:
+    """Run a stateless policy as a sampled controller with zero-order hold and delay.
+
+    The policy is evaluated at the sample instants ``t_k = enable_t_s + k T_s``
+    (``k = 0, 1, ...``; at the first call at or after ``t_k``); the set-point computed at
+    ``t_k`` reaches the inverters at ``t_k + delay_s`` and is held until the next one
+    arrives. Before ``enable_t_s``, and after it until the first set-point arrives, the
+    inverters keep the fixed droop set-points.
+
+    Parameters
+    ----------
+    inner : Policy
+        ``inner(measurement) -> f_n`` [p.u.].
+    sample_period_s : float
+        Sample period ``T_s`` [s].
+    delay_s : float
+        Communication delay from sample to inverters [s].
+    enable_t_s : float
+        First sample instant [s].
+    fixed_f_n : float or sequence of float, optional
+        Set-points before the first arrival [p.u.]; default the measurement's applied
+        ``f_n`` at the call (in ``simulate``, the case's fixed droop ``f_n``).
+    """
+
+    def __init__(
+        self,
+        inner: Policy,
+        sample_period_s: float,
+        delay_s: float = 0.0,
+        enable_t_s: float = 0.0,
+        fixed_f_n: float | Sequence[float] | None = None,
+    ) -> None:
+        if not sample_period_s > 0:
+            raise ValueError(f"sample_period_s must be positive, got {sample_period_s}")
+        if delay_s < 0:
+            raise ValueError(f"delay_s must not be negative, got {delay_s}")
+        self.inner = inner
+        self.sample_period_s = float(sample_period_s)
+        self.delay_s = float(delay_s)
+        self.enable_t_s = float(enable_t_s)
+        self.fixed_f_n = fixed_f_n
+        self.reset(0)
+
+    def reset(self, n_dg: int) -> None:
+        """Forget held and in-flight set-points; the next sample is at ``enable_t_s``."""
+        self._next_k = 0
+        self._in_flight: deque[tuple[float, np.ndarray]] = deque()
+        self._held: np.ndarray | None = None
+        self._n_dg = n_dg
+        #: Sample instants [s] and the set-points computed there, for inspection.
+        self.samples: list[tuple[float, np.ndarray]] = []
+
+    def _fixed(self, measurement: Measurement) -> np.ndarray:
+        if self.fixed_f_n is None:
+            return np.array(measurement.f_n, dtype=float)
+        return _per_dg(self.fixed_f_n, np.size(measurement.f_n), "fixed_f_n")
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """Set-points to apply at ``t`` [s]: the last arrived sample, or the fixed ones."""
+        if t < self.enable_t_s - _T_EPS:
+            return self._fixed(measurement)
+        t_k = self.enable_t_s + self._next_k * self.sample_period_s
+        if t >= t_k - _T_EPS:
+            value = np.asarray(self.inner(measurement), dtype=float).reshape(-1)
+            self._in_flight.append((t_k + self.delay_s, value))
+            self.samples.append((t_k, value.copy()))
+            # A sparse caller may skip sample instants; the next one is the first after t.
+            self._next_k = int(np.floor((t - self.enable_t_s) / self.sample_period_s + _T_EPS))
+            self._next_k += 1
+        while self._in_flight and self._in_flight[0][0] <= t + _T_EPS:
+            self._held = self._in_flight.popleft()[1]
+        if self._held is None:
+            return self._fixed(measurement)
+        return self._held.copy()
+
+
+class SocAdaptiveDroop:
+    """Communication-free SoC-based droop: each DG shifts its f_n with its own SoC.
+
+    ``f_n_i = f_n0 + k_soc (SoC_i - SoC_ref)``, clipped to ``[f_n_min, f_n_max]``.
+
+    The law is the constant-gain, small-signal form of the double-quadrant SoC-based droop
+    of Lu, Sun, Guerrero, Vasquez & Huang (2015), "Double-quadrant state-of-charge-based
+    droop control method for distributed energy storage systems in autonomous DC
+    microgrids", IEEE Trans. Smart Grid 6(1), 147-157. There the droop coefficient is
+    scaled by ``SoC^-n`` when discharging and by ``SoC^n`` when charging; with a fixed
+    slope ``m_p`` the same first-order change of the power share is a shift of ``f_n``
+    proportional to the SoC deviation, of the same sign in both quadrants: a fuller battery
+    raises its f_n, so its inverter takes more of the load, and its battery discharges more
+    or charges less. ``SoC_ref`` only shifts all f_n together (the frequency), not the
+    sharing.
+
+    Gain: a set-point difference of ``k_soc dSoC`` moves ``k_soc dSoC / m_p`` p.u. between
+    DGs; the default 1e-4 p.u./% moves about 6.3 kW per % of SoC difference (m_p =
+    1.5915e-3). With battery energy ``E`` [kWh] the SoC differences decay with the time
+    constant ``tau = 0.36 E m_p / k_soc`` [s] (lossless), 16 s for the
+    cases' 2.75 kWh and 3.9 h for 2475 kWh; a persistent PV difference ``dP_pv`` [p.u.] leaves
+    a SoC difference of ``m_p dP_pv / k_soc`` [%].
+
+    Parameters
+    ----------
+    f_n0 : float or sequence of float
+        Set-point at ``SoC = SoC_ref`` [p.u.].
+    k_soc_pu_per_pct : float
+        Gain [p.u. per %].
+    soc_ref_pct : float
+        Reference SoC [%].
+    f_n_min, f_n_max : float
+        Set-point limits [p.u.].
+    """
+
+    def __init__(
+        self,
+        f_n0: float | Sequence[float],
+        k_soc_pu_per_pct: float = 1e-4,
+        soc_ref_pct: float = 50.0,
+        f_n_min: float = 0.98,
+        f_n_max: float = 1.02,
+    ) -> None:
+        if k_soc_pu_per_pct < 0:
+            raise ValueError(f"k_soc_pu_per_pct must not be negative, got {k_soc_pu_per_pct}")
+        if not f_n_min < f_n_max:
+            raise ValueError(f"need f_n_min < f_n_max, got {f_n_min}, {f_n_max}")
+        self.f_n0 = f_n0
+        self.k_soc_pu_per_pct = float(k_soc_pu_per_pct)
+        self.soc_ref_pct = float(soc_ref_pct)
+        self.f_n_min = float(f_n_min)
+        self.f_n_max = float(f_n_max)
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """Set-points from each DG's own SoC [p.u.]."""
+        soc = np.asarray(measurement.soc_pct, dtype=float)
+        f_n0 = _per_dg(self.f_n0, soc.size, "f_n0")
+        f_n = f_n0 + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
+        return np.clip(f_n, self.f_n_min, self.f_n_max)
+
+    def reset(self, n_dg: int) -> None:
+        """Nothing to reset: the law is static."""
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The law's set-points at every call [p.u.]."""
+        return self(measurement)

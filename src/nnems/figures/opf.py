@@ -1,0 +1,102 @@
+"""The paper's OPF figures, regenerated from the datasets.
+
+- :func:`plot_opf_month`: "The inputs and outputs of the OPF for 8928 sequential runs"
+  (irradiation, P_pv, load, P_bat, f and P_inv, SoC);
+- :func:`plot_droop_effect`: f against P_inv ("Droop effect lost" for K = 1, "Droop effect
+  preserved" for K = 20);
+- :func:`plot_fn_surface`: f_n of DG 1 over (P_pv_1, f) ("Plot of f_n vs P_pv1 and f").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from nnems.outputs import savefig_atomic
+
+COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+
+
+def _n_dg(frame: pd.DataFrame) -> int:
+    return sum(1 for c in frame.columns if c.startswith("SoC_"))
+
+
+def _days(frame: pd.DataFrame) -> np.ndarray:
+    time = pd.DatetimeIndex(frame["time"])
+    return np.asarray((time - time[0]).total_seconds() / 86400.0)
+
+
+def plot_opf_month(frame: pd.DataFrame, *, out: str | Path, title: str = "") -> None:
+    """Six panels over the month: (a) Irr_i, (b) P_pv_i, (c) load, (d) P_bat_i, (e) f and
+    P_inv_i, (f) SoC_i."""
+    n_dg = _n_dg(frame)
+    days = _days(frame)
+    figure = Figure(figsize=(12.0, 9.0), layout="constrained")
+    axes = figure.subplots(3, 2, sharex=True).ravel()
+    panels = [
+        ("irr", "(a) irradiation [W/m$^2$]"),
+        ("P_pv", "(b) $P_{pv}$ [kW]"),
+        (None, "(c) load [kW]"),
+        ("P_bat", "(d) $P_{bat}$ [kW]"),
+        ("P_inv", "(e) $P_{inv}$ [kW] (left), $f$ [Hz] (right)"),
+        ("SoC", "(f) SoC [%]"),
+    ]
+    for ax, (name, label) in zip(axes, panels, strict=True):
+        if name is None:
+            ax.plot(days, frame["P_load"], color="black", lw=0.6)
+        else:
+            for i in range(n_dg):
+                column = f"{name}_{i + 1}"
+                if column in frame:
+                    ax.plot(days, frame[column], color=COLOURS[i], lw=0.5, label=f"DG{i + 1}")
+        ax.set_title(label, loc="left", fontsize=10)
+        ax.grid(alpha=0.3)
+    twin = axes[4].twinx()
+    twin.plot(days, 50.0 * frame["f"], color="black", lw=0.4, alpha=0.6)
+    twin.set_ylabel("f [Hz]")
+    axes[0].legend(loc="upper right", fontsize=8, ncol=n_dg)
+    for ax in axes[-2:]:
+        ax.set_xlabel("day of the period")
+    if title:
+        figure.suptitle(title)
+    savefig_atomic(figure, out)
+
+
+def plot_droop_effect(frame: pd.DataFrame, *, steps: int, out: str | Path) -> None:
+    """Optimal f against P_inv of every DG: the droop line survives only in spread labels."""
+    n_dg = _n_dg(frame)
+    figure = Figure(figsize=(6.0, 4.5), layout="constrained")
+    ax = figure.subplots()
+    for i in range(n_dg):
+        ax.scatter(
+            frame[f"P_inv_{i + 1}"], frame["f"], s=2, color=COLOURS[i], alpha=0.5, label=f"DG{i + 1}"
+        )
+    ax.set_xlabel("$P_{inv}$ [kW]")
+    ax.set_ylabel("$f$ [p.u.]")
+    spread = frame["f"].max() - frame["f"].min()
+    correlation = np.corrcoef(frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].mean(axis=1), frame["f"])[0, 1]
+    ax.set_title(
+        f"K = {steps}: f spans {spread:.4f} p.u., corr(mean P_inv, f) = {correlation:.2f}",
+        fontsize=10,
+    )
+    ax.legend(markerscale=4)
+    ax.grid(alpha=0.3)
+    savefig_atomic(figure, out)
+
+
+def plot_fn_surface(frame: pd.DataFrame, *, steps: int, out: str | Path, dg: int = 1) -> None:
+    """f_n of one DG over its PV power and the frequency (3-D scatter)."""
+    figure = Figure(figsize=(6.5, 5.0), layout="constrained")
+    ax = figure.add_subplot(projection="3d")
+    points = ax.scatter(
+        frame[f"P_pv_{dg}"], frame["f"], frame[f"f_n_{dg}"], c=frame[f"f_n_{dg}"], s=2, cmap="viridis"
+    )
+    ax.set_xlabel(f"$P_{{pv{dg}}}$ [kW]")
+    ax.set_ylabel("$f$ [p.u.]")
+    ax.set_zlabel(f"$f_{{n{dg}}}$ [p.u.]")
+    ax.set_title(f"$f_{{n{dg}}}$ vs $P_{{pv{dg}}}$ and $f$: K = {steps}", fontsize=10)
+    figure.colorbar(points, ax=ax, shrink=0.6, label="$f_n$ [p.u.]")
+    savefig_atomic(figure, out)

@@ -1,0 +1,189 @@
+"""Export a trained controller (TorchScript), load it back as a numpy callable, model card.
+
+The exported file holds the weights and the mapminmax buffers, so a loaded controller
+takes raw ``(P_pv_1..N [kW], f [p.u.])`` and returns raw ``f_n_1..N`` [p.u.], with no
+pre- or post-processing outside it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+import torch
+
+from nnems.learning.models import DecentralisedEMS, NumpyMLP, ScaledMLP
+
+__all__ = ["Controller", "export_torchscript", "load_controller", "write_model_card"]
+
+
+def export_torchscript(module: ScaledMLP | DecentralisedEMS, path: str | Path) -> Path:
+    """Script a controller module and save it.
+
+    Parameters
+    ----------
+    module : ScaledMLP or DecentralisedEMS
+    path : str or pathlib.Path
+        Output file (conventionally ``.pt``); parent folders are created.
+
+    Returns
+    -------
+    pathlib.Path
+        The written file.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    module.eval()
+    with warnings.catch_warnings():
+        # torch 2.x deprecates TorchScript in favour of torch.export, but scripting still
+        # works and gives a file that plain torch.jit.load reads without our package.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.script(module)
+        torch.jit.save(scripted, str(path))
+    return path
+
+
+class Controller:
+    """A loaded controller: numpy in, numpy out, float64.
+
+    Parameters
+    ----------
+    scripted : torch.jit.ScriptModule
+        The loaded TorchScript module.
+    backend : {"numpy", "torchscript"}
+        ``"numpy"`` runs :class:`~nnems.learning.models.NumpyMLP` built from the scripted
+        module's weights (a few microseconds per single decision, where torch's per-call
+        overhead dominates); ``"torchscript"`` calls the scripted module.
+    """
+
+    def __init__(
+        self, scripted: torch.jit.ScriptModule, backend: Literal["numpy", "torchscript"] = "numpy"
+    ) -> None:
+        if backend not in ("numpy", "torchscript"):
+            raise ValueError(f"backend must be 'numpy' or 'torchscript', got {backend!r}")
+        self.scripted = scripted
+        self.backend = backend
+        self.numpy = NumpyMLP.from_module(scripted)
+        self.n_inputs = self.numpy.n_inputs
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """``f_n`` [p.u.]: (N+1,) -> (N,) or (n, N+1) -> (n, N)."""
+        if self.backend == "numpy":
+            return self.numpy(x)
+        x = np.asarray(x, dtype=np.float64)
+        single = x.ndim == 1
+        with torch.no_grad():
+            out = self.scripted(torch.from_numpy(np.atleast_2d(x))).numpy()
+        return out[0] if single else out
+
+
+def load_controller(
+    path: str | Path, backend: Literal["numpy", "torchscript"] = "numpy"
+) -> Controller:
+    """Load an exported controller as a numpy callable.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A file written by :func:`export_torchscript`.
+    backend : {"numpy", "torchscript"}
+        See :class:`Controller`.
+
+    Returns
+    -------
+    Controller
+        ``controller(x)`` with ``x`` of shape (N+1,) or (n, N+1): ``P_pv_1..N`` [kW],
+        then ``f`` [p.u.]; returns ``f_n`` [p.u.] of shape (N,) or (n, N).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # as in export_torchscript
+        scripted = torch.jit.load(str(path), map_location="cpu")
+    scripted.eval()
+    return Controller(scripted, backend)
+
+
+def _markdown_table(table: pd.DataFrame) -> str:
+    def cell(value: Any) -> str:
+        if isinstance(value, float | np.floating):
+            return f"{value:.4g}"
+        return str(value)
+
+    header = "| " + " | ".join(map(str, table.columns)) + " |"
+    rule = "|" + "|".join("---" for _ in table.columns) + "|"
+    rows = ["| " + " | ".join(cell(v) for v in row) + " |" for row in table.itertuples(False)]
+    return "\n".join([header, rule, *rows])
+
+
+def write_model_card(
+    path: str | Path,
+    *,
+    inputs: Sequence[tuple[str, str]] | None = None,
+    outputs: Sequence[tuple[str, str]] | None = None,
+    metrics: pd.DataFrame | None = None,
+    title: str = "NN-EMS controller",
+    **facts: Any,
+) -> Path:
+    """Write a Markdown model card.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Output ``.md`` file.
+    inputs, outputs : sequence of (name, unit), optional
+        In the controller's order. Default: ``P_pv_1..3`` [kW], ``f`` [p.u.] and
+        ``f_n_1..3`` [p.u.].
+    metrics : pandas.DataFrame, optional
+        A metrics table (as from :func:`nnems.learning.metrics.evaluate_trained`).
+    title : str
+    **facts
+        Anything else, listed in order under "Training", e.g. ``data``, ``rows``, ``K``,
+        ``split``, ``seed``, ``hidden``, ``optimiser``, ``kind``, ``target``.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    inputs = inputs or [("P_pv_1", "kW"), ("P_pv_2", "kW"), ("P_pv_3", "kW"), ("f", "p.u.")]
+    outputs = outputs or [("f_n_1", "p.u."), ("f_n_2", "p.u."), ("f_n_3", "p.u.")]
+    lines = [
+        f"# {title}",
+        "",
+        "## Interface",
+        "",
+        "Raw physical values in, raw values out; the scaling is inside the model.",
+        "",
+        "Inputs, in order:",
+        "",
+    ]
+    lines += [f"{k}. `{name}` [{unit}]" for k, (name, unit) in enumerate(inputs, start=1)]
+    lines += ["", "Outputs, in order:", ""]
+    lines += [f"{k}. `{name}` [{unit}]" for k, (name, unit) in enumerate(outputs, start=1)]
+    if facts:
+        lines += ["", "## Training", ""]
+        lines += [f"- **{key}**: {_fact(value)}" for key, value in facts.items()]
+    if metrics is not None:
+        lines += [
+            "",
+            "## Metrics",
+            "",
+            "MSE [p.u.^2], RMSE [mHz] (RMSE in p.u. x 50 Hz x 1000), R (Pearson) [-], "
+            "largest absolute error [p.u.].",
+            "",
+            _markdown_table(metrics),
+        ]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _fact(value: Any) -> str:
+    if isinstance(value, Mapping):
+        return ", ".join(f"{k}={v}" for k, v in value.items())
+    if isinstance(value, list | tuple):
+        return ", ".join(map(str, value))
+    return str(value)

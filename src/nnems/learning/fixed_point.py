@@ -1,0 +1,129 @@
+"""The closed loop ``f -> controller -> f_n -> plant -> f`` at fixed PV power.
+
+In operation the controller reads the frequency that its own last set-points produced
+(MODEL.md, "The learned controller"). With ``g(f) = plant(controller(P_pv, f))`` the loop
+iterates ``f_{k+1} = g(f_k)``; it settles at a fixed point ``f* = g(f*)`` only where the
+loop gain ``|g'(f*)|`` is below one (the contraction condition), which the paper leaves
+unproven. :func:`iterate_fixed_point` runs the iteration and measures the gain by central
+finite differences through controller and plant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["FixedPoint", "iterate_fixed_point", "loop_map"]
+
+ControllerFn = Callable[[np.ndarray], np.ndarray]
+PlantFn = Callable[[np.ndarray], float]
+
+
+class FixedPoint(NamedTuple):
+    """Result of :func:`iterate_fixed_point`.
+
+    Attributes
+    ----------
+    f_star : float
+        Last iterate of the frequency [p.u.] (the fixed point if converged).
+    f_n_star : numpy.ndarray
+        The controller's set-points at ``f_star`` [p.u.], shape (N,).
+    iterations : int
+        Controller-plant evaluations made by the iteration.
+    converged : bool
+        ``|f_{k+1} - f_k| <= tol`` was reached within ``max_iter``.
+    loop_gain : float
+        ``|d f_next / d f|`` at ``f_star`` [-], central finite difference; NaN if the
+        iteration left the finite numbers.
+    """
+
+    f_star: float
+    f_n_star: np.ndarray
+    iterations: int
+    converged: bool
+    loop_gain: float
+
+
+def loop_map(
+    controller: ControllerFn, plant: PlantFn, p_pv: np.ndarray
+) -> Callable[[float], float]:
+    """``g(f) = plant(controller([P_pv..., f]))`` at fixed PV power.
+
+    Parameters
+    ----------
+    controller : callable
+        ``(N+1,)`` raw inputs ``(P_pv [kW], f [p.u.])`` -> ``(N,)`` f_n [p.u.].
+    plant : callable
+        ``f_n (N,) [p.u.] -> f [p.u.]``, e.g. the exact droop power flow.
+    p_pv : numpy.ndarray
+        PV power used per DG [kW], shape (N,).
+
+    Returns
+    -------
+    callable
+        ``f [p.u.] -> f_next [p.u.]``.
+    """
+    p_pv = np.asarray(p_pv, dtype=np.float64).reshape(-1)
+
+    def g(f: float) -> float:
+        return float(plant(np.asarray(controller(np.append(p_pv, f)), dtype=np.float64)))
+
+    return g
+
+
+def iterate_fixed_point(
+    controller: ControllerFn,
+    plant: PlantFn,
+    p_pv: np.ndarray,
+    f0: float,
+    tol: float = 1e-9,
+    max_iter: int = 50,
+    fd_step: float = 1e-6,
+) -> FixedPoint:
+    """Iterate the closed loop from ``f0`` to its fixed point and measure the loop gain.
+
+    Parameters
+    ----------
+    controller, plant, p_pv
+        As in :func:`loop_map`.
+    f0 : float
+        Starting frequency [p.u.].
+    tol : float
+        Convergence when successive frequencies differ by at most this [p.u.].
+    max_iter : int
+        Iterations at most.
+    fd_step : float
+        Half-width of the central difference for the gain [p.u.], relative to
+        ``max(1, |f|)``. It must exceed the
+        plant's own solver tolerance by orders of magnitude, or the gain is noise.
+
+    Returns
+    -------
+    FixedPoint
+    """
+    g = loop_map(controller, plant, p_pv)
+    p_pv = np.asarray(p_pv, dtype=np.float64).reshape(-1)
+    f = float(f0)
+    converged = False
+    iterations = 0
+    for iterations in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
+        f_next = g(f)
+        if not np.isfinite(f_next):
+            f = f_next
+            break
+        step = abs(f_next - f)
+        f = f_next
+        if step <= tol:
+            converged = True
+            break
+    if np.isfinite(f):
+        # Relative to |f|: a diverged iterate can be far from 1 p.u., where a fixed 1e-6
+        # would be lost to rounding.
+        h = fd_step * max(1.0, abs(f))
+        gain = abs(g(f + h) - g(f - h)) / (2 * h)
+        f_n = np.asarray(controller(np.append(p_pv, f)), dtype=np.float64)
+    else:
+        gain, f_n = float("nan"), np.full(p_pv.size, np.nan)
+    return FixedPoint(f, f_n, iterations, converged, float(gain))

@@ -1,0 +1,144 @@
+# Stages 3-4: the MILP OPF per 5-minute step, days in parallel, one dataset per band count K.
+
+
+rule plan_opf_days:
+    message:
+        "Assuming each day's starting SoC from the aggregate energy balance ({wildcards.run})"
+    params:
+        model=opf_model_params,
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        network="results/{run}/network/network.json",
+    output:
+        plan="results/{run}/opf/day_starts.json",
+    log:
+        "results/{run}/logs/plan_opf_days.log",
+    benchmark:
+        "results/{run}/benchmarks/plan_opf_days.tsv"
+    script:
+        "../scripts/plan_opf_days.py"
+
+
+rule solve_opf_day:
+    message:
+        "Solving the OPF of {wildcards.day} with K={wildcards.steps} f_n bands ({wildcards.run})"
+    params:
+        model=opf_model_params,
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        plan="results/{run}/opf/day_starts.json",
+        network="results/{run}/network/network.json",
+    output:
+        day="results/{run}/opf/K{steps}/days/{day}.parquet",
+    log:
+        "results/{run}/logs/solve_opf_day/K{steps}_{day}.log",
+    benchmark:
+        "results/{run}/benchmarks/solve_opf_day/K{steps}_{day}.tsv"
+    threads: 1
+    resources:
+        mem_mb=600,
+        runtime=10,
+    group:
+        "opf_days"
+    script:
+        "../scripts/solve_opf_day.py"
+
+
+rule assemble_opf_dataset:
+    message:
+        "Chaining the days of K={wildcards.steps} against their true starting SoC ({wildcards.run})"
+    params:
+        model=opf_model_params,
+    input:
+        days=opf_day_files,
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        plan="results/{run}/opf/day_starts.json",
+        network="results/{run}/network/network.json",
+    output:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        reconciliation="results/{run}/opf/K{steps}/reconciliation.json",
+    log:
+        "results/{run}/logs/assemble_opf_dataset/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/assemble_opf_dataset/K{steps}.tsv"
+    script:
+        "../scripts/assemble_opf_dataset.py"
+
+
+rule summarise_opf:
+    message:
+        "Summarising the month of K={wildcards.steps} against the paper ({wildcards.run})"
+    params:
+        model=opf_model_params,
+    input:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        reconciliation="results/{run}/opf/K{steps}/reconciliation.json",
+        tracking=tracking_parent,
+    output:
+        summary="results/{run}/opf/K{steps}/summary.json",
+    log:
+        "results/{run}/logs/summarise_opf/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/summarise_opf/K{steps}.tsv"
+    script:
+        "../scripts/summarise_opf.py"
+
+
+rule plot_opf_month:
+    message:
+        "Plotting the month of OPF inputs and outputs, K={wildcards.steps} ({wildcards.run})"
+    input:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        tracking=tracking_parent,
+    output:
+        figure=report(
+            "results/{run}/figures/fig_opf_month_K{steps}.png",
+            caption="../report/fig_opf_month.rst",
+            category="OPF",
+        ),
+    log:
+        "results/{run}/logs/plot_opf_month/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_opf_month/K{steps}.tsv"
+    script:
+        "../scripts/plot_opf_month.py"
+
+
+rule plot_droop_effect:
+    message:
+        "Plotting f against P_inv for K={wildcards.steps} ({wildcards.run})"
+    input:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        tracking=tracking_parent,
+    output:
+        figure=report(
+            "results/{run}/figures/fig_droop_effect_K{steps}.png",
+            caption="../report/fig_droop_effect.rst",
+            category="OPF",
+        ),
+    log:
+        "results/{run}/logs/plot_droop_effect/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_droop_effect/K{steps}.tsv"
+    script:
+        "../scripts/plot_droop_effect.py"
+
+
+rule plot_fn_surface:
+    message:
+        "Plotting f_n over (P_pv1, f) for K={wildcards.steps} ({wildcards.run})"
+    input:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        tracking=tracking_parent,
+    output:
+        figure=report(
+            "results/{run}/figures/fig_fn_surface_K{steps}.png",
+            caption="../report/fig_fn_surface.rst",
+            category="OPF",
+        ),
+    log:
+        "results/{run}/logs/plot_fn_surface/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_fn_surface/K{steps}.tsv"
+    script:
+        "../scripts/plot_fn_surface.py"

@@ -1,0 +1,15 @@
+from nnems.stages.job import Job
+from nnems.stages.opf import solve_opf_day_job
+
+if __name__ == "__main__":
+    solve_opf_day_job(
+        profiles=snakemake.input.profiles,
+        plan=snakemake.input.plan,
+        day=snakemake.wildcards.day,
+        steps=int(snakemake.wildcards.steps),
+        model=snakemake.params.model,
+        network=snakemake.input.network,
+        threads=snakemake.threads,
+        out=snakemake.output.day,
+        job=Job.from_snakemake(snakemake),
+    )

@@ -1,0 +1,12 @@
+from nnems.stages.job import Job
+from nnems.stages.opf import summarise_opf
+
+if __name__ == "__main__":
+    summarise_opf(
+        dataset=snakemake.input.dataset,
+        reconciliation=snakemake.input.reconciliation,
+        steps=int(snakemake.wildcards.steps),
+        model=snakemake.params.model,
+        out=snakemake.output.summary,
+        job=Job.from_snakemake(snakemake),
+    )
