@@ -20,7 +20,7 @@ equation in the docstring. Variables and equations are in per unit on S_base, So
 from __future__ import annotations
 
 import logging
-import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import combinations
@@ -834,7 +834,10 @@ def diagnose_infeasibility(
             net, droop, settings, load_model, [f for f in CONSTRAINT_FAMILIES if f != family]
         )
         reduced.set_parameters(inputs, lin)
-        status, _, _ = reduced.solve_milp()
+        with warnings.catch_warnings():
+            # cvxpy warns that HiGHS cannot tell infeasible from unbounded: expected here.
+            warnings.simplefilter("ignore", UserWarning)
+            status, _, _ = reduced.solve_milp()
         if status in ACCEPTED_STATUSES:
             binding.append(family)
     return binding

@@ -198,7 +198,10 @@ def opf_summary(frame: pd.DataFrame, model: Mapping[str, Any]) -> dict[str, Any]
     p_bat = frame[cols("P_bat")].to_numpy()
     p_inv = frame[cols("P_inv")].to_numpy()
     p_avg = p_inv.mean(axis=1, keepdims=True)
-    sharing = 100 * np.abs(p_inv - p_avg) / np.abs(p_avg)
+    # The sharing error is undefined where the inverters carry (almost) nothing: every load
+    # shed at the SoC floor. Those steps are counted, not averaged.
+    defined = np.abs(p_avg[:, 0]) >= 0.1
+    sharing = 100 * np.abs(p_inv[defined] - p_avg[defined]) / np.abs(p_avg[defined])
     soc = frame[cols("SoC")].to_numpy()
     spread = soc.max(axis=1) - soc.min(axis=1)
     dp_exact = np.abs(p_inv - frame[cols("P_inv_exact")].to_numpy()).max(axis=1)
@@ -220,6 +223,7 @@ def opf_summary(frame: pd.DataFrame, model: Mapping[str, Any]) -> dict[str, Any]
             "mean": float(sharing.mean()),
             "max": float(sharing.max()),
             "mean_of_step_max": float(sharing.max(axis=1).mean()),
+            "steps_undefined": int((~defined).sum()),
         },
         "soc_spread_pct": {"max": float(spread.max()), "mean": float(spread.mean())},
         "soc_final_pct": soc[-1].tolist(),
@@ -251,5 +255,8 @@ def opf_summary(frame: pd.DataFrame, model: Mapping[str, Any]) -> dict[str, Any]
             "p_inv_tol_kW": check["p_inv_tol_kw"],
             "f_tol_pu": check["f_tol_pu"],
         },
-        "solve_time_s": {**_quantiles(frame["solve_time_s"].to_numpy()), "total": float(frame["solve_time_s"].sum())},
+        "solve_time_s": {
+            **_quantiles(frame["solve_time_s"].to_numpy()),
+            "total": float(frame["solve_time_s"].sum()),
+        },
     }

@@ -1,0 +1,151 @@
+"""The step OPF: a hand-checked step, the f_n bands, slacks, labels and infeasibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nnems.network import cigre_lv_microgrid
+from nnems.opf import (
+    OpfInfeasible,
+    OpfSettings,
+    StepInputs,
+    StepSolver,
+    fn_band,
+)
+from nnems.powerflow import DroopParams, solve_droop_power_flow
+
+NET = cigre_lv_microgrid()
+DROOP = DroopParams.from_physical()
+
+
+@pytest.fixture(scope="module")
+def solver() -> StepSolver:
+    return StepSolver(NET, DROOP, OpfSettings())
+
+
+def step(p_pv_kw, load_pu=1.0, soc=(50.0, 50.0, 50.0), band=(0.995, 0.996)) -> StepInputs:
+    return StepInputs(
+        p_pv_avail=np.asarray(p_pv_kw, dtype=float) / NET.s_base_kva,
+        load_pu=load_pu,
+        soc_prev=np.asarray(soc, dtype=float),
+        fn_lower=band[0],
+        fn_upper=band[1],
+    )
+
+
+# --- f_n bands ------------------------------------------------------------------------------
+
+
+def test_k20_highest_load_gets_the_lowest_band():
+    lower, upper = fn_band(np.array([1.0]), 20)
+    assert lower[0] == pytest.approx(0.99) and upper[0] == pytest.approx(0.991)
+
+
+def test_k20_band_edges_follow_floor_of_x_k():
+    # x = 0.5 -> b = 10 -> [1.01 - 11 w, 1.01 - 10 w] with w = 0.001
+    lower, upper = fn_band(np.array([0.5, 0.049]), 20)
+    assert lower == pytest.approx([0.999, 1.009])
+    assert upper == pytest.approx([1.000, 1.010])
+
+
+def test_band_direction_is_a_switch():
+    lower, upper = fn_band(np.array([1.0, 0.0]), 20, higher_load_lower_band=False)
+    assert lower == pytest.approx([1.009, 0.99])
+    assert upper == pytest.approx([1.010, 0.991])
+
+
+def test_k1_is_the_fixed_bounds():
+    lower, upper = fn_band(np.linspace(0.1, 1.0, 7), 1)
+    assert np.all(lower == 0.99) and np.allclose(upper, 1.01)
+
+
+def test_band_rejects_load_outside_unit_interval():
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        fn_band(np.array([1.2]), 5)
+
+
+# --- one step --------------------------------------------------------------------------------
+
+
+def test_no_pv_equal_soc_step_by_hand(solver):
+    """Night, equal SoC: every battery carries a third of load plus losses, f_n at the band
+    centre (the tie-break), f on the droop line, SoC down by P_bat dT / (eta V C)."""
+    s = solver.settings
+    result = solver.solve(step([0.0, 0.0, 0.0], load_pu=1.0, band=(0.995, 0.996)))
+    exact = solve_droop_power_flow(NET, result.f_n, droop=DROOP, load_scale=1.0)
+    share_kw = (NET.total_rated_load_kw + exact.p_loss_kw) / 3
+    assert result.p_inv == pytest.approx([share_kw] * 3, abs=1e-4)
+    assert result.p_bat == pytest.approx(result.p_inv, abs=1e-9)
+    assert result.f_n == pytest.approx([0.9955] * 3, abs=1e-9)
+    assert result.f == pytest.approx(0.9955 - DROOP.m_p * share_kw / 100, abs=1e-9)
+    soc_drop = share_kw / s.eta_discharge * s.step_hours / s.energy_kwh * 100
+    assert result.soc == pytest.approx([50.0 - soc_drop] * 3, abs=1e-9)
+    assert result.curtail_kw == pytest.approx(0.0, abs=1e-6)
+    assert result.shed_kw == pytest.approx(0.0, abs=1e-6)
+
+
+def test_unequal_pv_moves_to_the_inverters_not_the_batteries(solver):
+    result = solver.solve(step([30.0, 28.0, 26.0], load_pu=1.2))
+    assert np.ptp(result.p_bat) == pytest.approx(0.0, abs=1e-6)
+    assert result.p_inv[0] - result.p_inv[2] == pytest.approx(4.0, abs=1e-6)
+    assert np.ptp(result.soc) == pytest.approx(0.0, abs=1e-9)
+    # 4 kW between two DGs needs f_n apart by m_p * 4 kW (about 6.4e-5 p.u.).
+    assert result.f_n[0] - result.f_n[2] == pytest.approx(DROOP.m_p * 0.04, abs=1e-9)
+
+
+def test_voltage_ceiling_at_v_n_limits_the_power_shift(solver):
+    """With V_max = V_n = 1 a DG pushed to take much more P than its neighbours would have
+    to absorb Q (V above 1): the batteries cannot be balanced in one step. Raising the
+    ceiling restores the balance, so the limit, not the solver, is what binds."""
+    inputs = step([30.0, 26.0, 22.0], load_pu=1.2)
+    assert np.ptp(solver.solve(inputs).p_bat) > 0.5
+    relaxed = StepSolver(NET, DROOP, OpfSettings(v_max_pu=1.05)).solve(inputs)
+    assert np.ptp(relaxed.p_bat) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_label_equals_its_exact_re_solve(solver):
+    result = solver.solve(step([55.0, 48.0, 60.0], load_pu=1.4))
+    assert result.lin_converged
+    assert abs(result.f - result.exact.f) < 1e-8
+    assert np.max(np.abs(result.p_inv - result.exact.p_inv_kw)) < 1e-3
+    again = solve_droop_power_flow(NET, result.f_n, droop=DROOP, load_scale=1.4)
+    assert again.f == pytest.approx(result.exact.f, abs=1e-12)
+
+
+def test_full_battery_curtails_pv_and_flags_it(solver):
+    s = solver.settings
+    result = solver.solve(step([70.0, 70.0, 70.0], load_pu=0.9, soc=(s.soc_max_pct,) * 3))
+    assert result.curtail_kw > 100.0
+    assert result.soc == pytest.approx([s.soc_max_pct] * 3, abs=1e-9)
+    assert result.shed_kw == pytest.approx(0.0, abs=1e-6)
+
+
+def test_empty_battery_at_night_sheds_load_and_flags_it(solver):
+    s = solver.settings
+    result = solver.solve(step([0.0, 0.0, 0.0], load_pu=1.0, soc=(s.soc_min_pct,) * 3))
+    assert result.shed_kw == pytest.approx(NET.total_rated_load_kw, rel=1e-6)
+    assert result.soc == pytest.approx([s.soc_min_pct] * 3, abs=1e-9)
+
+
+def test_partly_lit_empty_battery_sheds_only_the_deficit(solver):
+    s = solver.settings
+    result = solver.solve(step([5.0, 5.0, 5.0], load_pu=1.0, soc=(s.soc_min_pct,) * 3))
+    served_kw = NET.total_rated_load_kw - result.shed_kw
+    assert served_kw + result.exact.p_loss_kw == pytest.approx(15.0, abs=1e-3)
+    assert result.lin_converged
+
+
+def test_unreachable_voltage_band_names_the_family():
+    # No voltage reaches V_n = 1 with a ceiling of 0.97, not even with every load shed.
+    settings = OpfSettings(v_min_pu=0.95, v_max_pu=0.97)
+    with pytest.raises(OpfInfeasible, match="voltage_limits"):
+        StepSolver(NET, DROOP, settings).solve(step([20.0, 20.0, 20.0], load_pu=1.0))
+
+
+def test_lossless_battery_recovers_the_papers_soc_equation():
+    settings = OpfSettings(eta_charge=1.0, eta_discharge=1.0)
+    result = StepSolver(NET, DROOP, settings).solve(step([0.0, 0.0, 0.0], load_pu=1.0))
+    # The paper: SoC_k = SoC_{k-1} - P_bat dT / (V_bat C) * 100 %.
+    expected = 50.0 - result.p_bat * settings.step_hours / settings.energy_kwh * 100
+    assert result.soc == pytest.approx(expected, abs=1e-9)
