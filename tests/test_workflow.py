@@ -1,0 +1,101 @@
+"""The Snakemake workflow: the DAG parses and plans, config errors stop it, a small run works.
+
+Each test copies the workflow (not the results) into a fresh directory, so that it sees what a
+clean clone sees and never touches ``results/`` of the working tree.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+COPIED = ("Snakefile", "config.yaml", "config", "workflow", "data", "environment.lock")
+
+
+def clean_checkout(repo: Path, where: Path) -> Path:
+    for name in COPIED:
+        source = repo / name
+        if source.is_dir():
+            shutil.copytree(source, where / name)
+        else:
+            shutil.copy2(source, where / name)
+    return where
+
+
+def snakemake(workdir: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [SNAKEMAKE, *args],
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def job_counts(output: str) -> dict[str, int]:
+    table = output.split("Job stats:", 1)[1].split("\n\n", 1)[0]
+    return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", table, re.MULTILINE)}
+
+
+def test_dry_run_plans_every_stage(repo, tmp_path):
+    workdir = clean_checkout(repo, tmp_path)
+    result = snakemake(workdir, "-n", "all")
+    assert result.returncode == 0, result.stderr + result.stdout
+    counts = job_counts(result.stdout)
+    config = yaml.safe_load((repo / "config.yaml").read_text())
+    n_k = len(config["opf"]["fn_band"]["steps"])
+    assert counts["solve_opf_day"] == 31 * n_k
+    assert counts["assemble_opf_dataset"] == n_k
+    for rule in ("start_tracking", "fit_pv_panel", "build_profiles", "build_network"):
+        assert counts[rule] == 1
+
+
+def test_invalid_config_stops_the_run_naming_the_key(repo, tmp_path):
+    workdir = clean_checkout(repo, tmp_path)
+    override = workdir / "bad.yaml"
+    override.write_text("battery:\n  capacity_ah: -1.0\n")
+    result = snakemake(workdir, "-n", "all", "--configfile", str(override))
+    assert result.returncode != 0
+    assert "battery.capacity_ah" in result.stdout + result.stderr
+
+
+@pytest.mark.slow
+def test_two_days_run_end_to_end(repo, tmp_path):
+    """Inputs and the OPF stage for two days and two band counts, tracked in MLflow."""
+    workdir = clean_checkout(repo, tmp_path)
+    override = workdir / "small.yaml"
+    override.write_text(
+        yaml.safe_dump(
+            {
+                "period": {"start": "2020-05-01T00:00:00+00:00", "end": "2020-05-03T00:00:00+00:00"},
+                "opf": {"fn_band": {"steps": [1, 20]}},
+                "figures": {"opf_steps": [20]},
+            }
+        )
+    )
+    result = snakemake(workdir, "-c2", "opf", "--configfile", str(override))
+    assert result.returncode == 0, result.stderr[-3000:]
+    dataset = pd.read_parquet(workdir / "results/paper/opf/K20/dataset.parquet")
+    assert len(dataset) == 2 * 288
+    assert (dataset["status"] == "optimal").all()
+    summary = json.loads((workdir / "results/paper/opf/K20/summary.json").read_text())
+    assert summary["label_check"]["share_within_both"] >= 0.99
+    assert (workdir / "results/paper/figures/fig_opf_month_K20.png").stat().st_size > 10_000
+    # Every tracked job logged a child run of the scenario's parent.
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{workdir}/results/mlflow/mlflow.db")
+    experiment = client.get_experiment_by_name("nnems")
+    runs = client.search_runs([experiment.experiment_id])
+    rules = {r.data.tags.get("rule") for r in runs}
+    assert {"start_tracking", "fit_pv_panel", "build_profiles", "summarise_opf"} <= rules
+    assert all(r.info.status == "FINISHED" for r in runs)
