@@ -155,3 +155,45 @@ opf:
 figures:
   # Band counts K whose OPF figures are drawn (month, f vs P_inv, f_n surface).
   opf_steps: [1, 20]
+
+# --- The learned EMS: training, ablation, evaluation through the physics (issue 4) ---------
+learning:
+  # Formulations trained for every K of opf.fn_band.steps; each names its variants
+  # {formulation}_K{K}_h{hidden}_s{seed}. central / decentral learn f_n (the paper);
+  # "-pset" learns the droop power set-point (f_n - f) / m_p [kW] and converts back.
+  formulations: [central, decentral, decentral-pset]
+  # The ablation grid; it is shared by all scenarios (it names the rules' outputs).
+  hidden: [5, 10, 20]
+  seeds: [0, 1, 2]
+  optimiser: lm # lm (the paper: Levenberg-Marquardt) | adam
+  max_epochs: 100 # LM epochs at most (MATLAB's default is 1000; early stopping ends most)
+  max_fail: 6 # validation checks (MATLAB's max_fail)
+  split: [0.8, 0.1, 0.1] # random train / validation / test (the paper)
+  # Rows left out of training and evaluation (counted in every model card): a step with
+  # load shedding or PV curtailment obeys a different droop relation (unserved load or
+  # unused PV is not an input of the network). Above this many kW a slack counts as used.
+  exclude:
+    shedding: true
+    curtailment: true
+    slack_tol_kw: 1.0e-6
+  baselines: [linear, knn5]
+  # Evaluation through the exact droop power flow: violations of the V band, f band and
+  # power-sharing limit are counted above eps, 10 eps and 100 eps.
+  physics:
+    eps_v_pu: 1.0e-6
+    eps_f_pu: 1.0e-6
+    eps_sharing_pct: 1.0e-3
+    # Below this mean inverter power [kW] the sharing error is undefined (not counted).
+    sharing_min_p_avg_kw: 0.1
+  # The paper's network (K = 20, 10 neurons) and the closed-loop fixed-point check.
+  paper_variant:
+    K: 20
+    hidden: 10
+    seed: 0
+  fixed_point:
+    tol_pu: 1.0e-9
+    max_iter: 50
+    fd_step_pu: 1.0e-6
+  # The best decentralised variant (smallest mean P_bat error through the physics) is
+  # chosen among the decentralised formulations at this K and kept as best_decentral.
+  best_decentral_K: 20

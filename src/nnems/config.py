@@ -139,6 +139,25 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "every K drawn must be one of opf.fn_band.steps",
     ),
     (
+        "learning.split",
+        lambda c: abs(sum(c["learning"]["split"]) - 1.0) < 1e-9,
+        "the train, validation and test fractions must sum to 1",
+    ),
+    (
+        "learning.paper_variant",
+        lambda c: c["learning"]["paper_variant"]["K"] in c["opf"]["fn_band"]["steps"]
+        and c["learning"]["paper_variant"]["hidden"] in c["learning"]["hidden"]
+        and c["learning"]["paper_variant"]["seed"] in c["learning"]["seeds"]
+        and "central" in c["learning"]["formulations"],
+        "the paper variant must be in the ablation grid (K in opf.fn_band.steps, hidden in "
+        "learning.hidden, seed in learning.seeds, formulation central trained)",
+    ),
+    (
+        "learning.best_decentral_K",
+        lambda c: c["learning"]["best_decentral_K"] in c["opf"]["fn_band"]["steps"],
+        "best_decentral_K must be one of opf.fn_band.steps",
+    ),
+    (
         "period.end",
         lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
         "the period must end after it starts",

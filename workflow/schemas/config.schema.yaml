@@ -5,7 +5,7 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 type: object
 additionalProperties: false
 required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery,
-           opf, figures]
+           opf, figures, learning]
 $defs:
   positive: {type: number, exclusiveMinimum: 0}
   nonnegative: {type: number, minimum: 0}
@@ -234,3 +234,70 @@ properties:
       opf_steps:
         type: array
         items: {type: integer, minimum: 1}
+  learning:
+    type: object
+    additionalProperties: false
+    required: [formulations, hidden, seeds, optimiser, max_epochs, max_fail, split, exclude,
+               baselines, physics, paper_variant, fixed_point, best_decentral_K]
+    properties:
+      formulations:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {enum: [central, decentral, central-pset, decentral-pset]}
+      hidden:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {type: integer, minimum: 1, maximum: 200}
+      seeds:
+        type: array
+        minItems: 1
+        uniqueItems: true
+        items: {type: integer, minimum: 0, maximum: 2147483647}
+      optimiser: {enum: [lm, adam]}
+      max_epochs: {type: integer, minimum: 1, maximum: 100000}
+      max_fail: {type: integer, minimum: 1, maximum: 1000}
+      split:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {$ref: "#/$defs/fraction"}
+      exclude:
+        type: object
+        additionalProperties: false
+        required: [shedding, curtailment, slack_tol_kw]
+        properties:
+          shedding: {type: boolean}
+          curtailment: {type: boolean}
+          slack_tol_kw: {$ref: "#/$defs/nonnegative"}
+      baselines:
+        type: array
+        uniqueItems: true
+        items: {enum: [linear, knn5]}
+      physics:
+        type: object
+        additionalProperties: false
+        required: [eps_v_pu, eps_f_pu, eps_sharing_pct, sharing_min_p_avg_kw]
+        properties:
+          eps_v_pu: {$ref: "#/$defs/positive"}
+          eps_f_pu: {$ref: "#/$defs/positive"}
+          eps_sharing_pct: {$ref: "#/$defs/positive"}
+          sharing_min_p_avg_kw: {$ref: "#/$defs/nonnegative"}
+      paper_variant:
+        type: object
+        additionalProperties: false
+        required: [K, hidden, seed]
+        properties:
+          K: {type: integer, minimum: 1}
+          hidden: {type: integer, minimum: 1}
+          seed: {type: integer, minimum: 0}
+      fixed_point:
+        type: object
+        additionalProperties: false
+        required: [tol_pu, max_iter, fd_step_pu]
+        properties:
+          tol_pu: {$ref: "#/$defs/positive"}
+          max_iter: {type: integer, minimum: 1, maximum: 10000}
+          fd_step_pu: {$ref: "#/$defs/positive"}
+      best_decentral_K: {type: integer, minimum: 1}
