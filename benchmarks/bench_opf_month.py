@@ -45,7 +45,9 @@ def main() -> int:
         str(base / "network/network.json"),
         str(base / "profiles/profiles_5min.parquet"),
     ]
-    subprocess.run([snakemake, f"-c{args.cores}", "--quiet", "all", "--", *prerequisites], check=True)
+    subprocess.run(
+        [snakemake, f"-c{args.cores}", "--quiet", "all", "--", *prerequisites], check=True
+    )
     shutil.rmtree(base / f"opf/K{args.steps}", ignore_errors=True)
     for old in (base / "benchmarks").glob(f"*/K{args.steps}_*.tsv"):
         old.unlink()

@@ -91,7 +91,9 @@ def test_deep_merge_replaces_leaves_and_keeps_siblings():
 
 
 def test_config_hash_ignores_key_order():
-    assert config_hash({"a": 1, "b": {"c": 2, "d": 3}}) == config_hash({"b": {"d": 3, "c": 2}, "a": 1})
+    assert config_hash({"a": 1, "b": {"c": 2, "d": 3}}) == config_hash(
+        {"b": {"d": 3, "c": 2}, "a": 1}
+    )
     assert config_hash({"a": 1}) != config_hash({"a": 2})
 
 

@@ -82,8 +82,10 @@ def parallel_then_reconciled(solver, profiles, soc_initial):
 
 @pytest.mark.parametrize(
     "soc_initial",
-    [pytest.param([60.0, 60.0, 60.0], id="away-from-limits"),
-     pytest.param([13.0, 13.0, 13.0], id="reaching-the-soc-floor")],
+    [
+        pytest.param([60.0, 60.0, 60.0], id="away-from-limits"),
+        pytest.param([13.0, 13.0, 13.0], id="reaching-the-soc-floor"),
+    ],
 )
 def test_parallel_days_equal_the_sequential_solve(solver, profiles, soc_initial):
     problems, month, report = parallel_then_reconciled(solver, profiles, soc_initial)

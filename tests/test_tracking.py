@@ -68,8 +68,16 @@ def test_child_run_carries_params_tags_and_metrics(parent, tmp_path):
     child = client.get_run(run.run_id)
     assert child.info.status == "FINISHED"
     assert child.data.tags[PARENT_RUN_TAG] == identity["parent_run_id"]
-    for tag in ("rule", "wildcards", "scenario", "config_hash", "git_commit", "src_hash",
-                "lock_hash", "seed"):
+    for tag in (
+        "rule",
+        "wildcards",
+        "scenario",
+        "config_hash",
+        "git_commit",
+        "src_hash",
+        "lock_hash",
+        "seed",
+    ):
         assert tag in child.data.tags
     assert child.data.tags["seed"] == "7"
     assert child.data.params["model.opf.f_min_pu"] == "0.98"

@@ -76,7 +76,10 @@ def test_two_days_run_end_to_end(repo, tmp_path):
     override.write_text(
         yaml.safe_dump(
             {
-                "period": {"start": "2020-05-01T00:00:00+00:00", "end": "2020-05-03T00:00:00+00:00"},
+                "period": {
+                    "start": "2020-05-01T00:00:00+00:00",
+                    "end": "2020-05-03T00:00:00+00:00",
+                },
                 "opf": {"fn_band": {"steps": [1, 20]}},
                 "figures": {"opf_steps": [20]},
             }

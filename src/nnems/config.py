@@ -84,8 +84,10 @@ _CROSS_CHECKS: list[_CrossCheck] = [
     ),
     (
         "profiles.load.rescale_pu",
-        lambda c: c["profiles"]["load"]["rescale_pu"] is None
-        or c["profiles"]["load"]["rescale_pu"][0] < c["profiles"]["load"]["rescale_pu"][1],
+        lambda c: (
+            c["profiles"]["load"]["rescale_pu"] is None
+            or c["profiles"]["load"]["rescale_pu"][0] < c["profiles"]["load"]["rescale_pu"][1]
+        ),
         "the load's minimum must lie below its peak",
     ),
     (
@@ -108,8 +110,10 @@ _CROSS_CHECKS: list[_CrossCheck] = [
     ),
     (
         "battery.soc_initial_pct",
-        lambda c: max(c["battery"]["soc_initial_pct"]) - min(c["battery"]["soc_initial_pct"])
-        <= c["battery"]["dsoc_max_pct"],
+        lambda c: (
+            max(c["battery"]["soc_initial_pct"]) - min(c["battery"]["soc_initial_pct"])
+            <= c["battery"]["dsoc_max_pct"]
+        ),
         "the initial SoC spread must not exceed dsoc_max_pct",
     ),
     (
@@ -129,8 +133,10 @@ _CROSS_CHECKS: list[_CrossCheck] = [
     ),
     (
         "opf.fn_band",
-        lambda c: c["opf"]["f_min_pu"] <= c["opf"]["fn_band"]["low_pu"]
-        and c["opf"]["fn_band"]["high_pu"] <= c["opf"]["f_max_pu"] + 0.05,
+        lambda c: (
+            c["opf"]["f_min_pu"] <= c["opf"]["fn_band"]["low_pu"]
+            and c["opf"]["fn_band"]["high_pu"] <= c["opf"]["f_max_pu"] + 0.05
+        ),
         "the f_n band must not start below f_min_pu (no f_n there could give an f in band)",
     ),
     (
@@ -145,10 +151,12 @@ _CROSS_CHECKS: list[_CrossCheck] = [
     ),
     (
         "learning.paper_variant",
-        lambda c: c["learning"]["paper_variant"]["K"] in c["opf"]["fn_band"]["steps"]
-        and c["learning"]["paper_variant"]["hidden"] in c["learning"]["hidden"]
-        and c["learning"]["paper_variant"]["seed"] in c["learning"]["seeds"]
-        and "central" in c["learning"]["formulations"],
+        lambda c: (
+            c["learning"]["paper_variant"]["K"] in c["opf"]["fn_band"]["steps"]
+            and c["learning"]["paper_variant"]["hidden"] in c["learning"]["hidden"]
+            and c["learning"]["paper_variant"]["seed"] in c["learning"]["seeds"]
+            and "central" in c["learning"]["formulations"]
+        ),
         "the paper variant must be in the ablation grid (K in opf.fn_band.steps, hidden in "
         "learning.hidden, seed in learning.seeds, formulation central trained)",
     ),

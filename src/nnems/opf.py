@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from itertools import combinations
 from typing import Any
 
@@ -215,7 +215,9 @@ class LinearisationPoint:
         """The unloaded network (V = 1, no flows, no losses): the expansion point of last
         resort, where shedding every load is feasible in the linear model too."""
         zeros_line, ones_bus = np.zeros(net.n_line), np.ones(net.n_bus)
-        return cls(1.0, ones_bus, zeros_line, zeros_line, zeros_line, zeros_line, ones_bus, ones_bus)
+        return cls(
+            1.0, ones_bus, zeros_line, zeros_line, zeros_line, zeros_line, ones_bus, ones_bus
+        )
 
     @classmethod
     def from_solution(
@@ -341,7 +343,7 @@ class StepOpf:
     # .. variables and parameters ..
 
     def _build(self) -> None:
-        net, n_bus, n_line, n_dg = self.net, self.net.n_bus, self.net.n_line, self.net.n_dg
+        n_line, n_dg = self.net.n_line, self.net.n_dg
         p = {
             "p_pv_avail": cp.Parameter(n_dg, nonneg=True, name="p_pv_avail"),
             "p_load_total": cp.Parameter(nonneg=True, name="p_load_total"),
@@ -507,7 +509,8 @@ def define_droop_constraints(opf: StepOpf) -> list[cp.Constraint]:
 def define_dc_link_constraints(opf: StepOpf) -> list[cp.Constraint]:
     """Lossless power balance of each DG's dc link (PV used plus battery feed the inverter).
 
-    .. math:: P_{inv,i} = P_{dis,i} - P_{ch,i} + P_{pv,i}, \\quad 0 \\le P_{pv,i} \\le P_{pv,i}^{avail}
+    .. math::
+        P_{inv,i} = P_{dis,i} - P_{ch,i} + P_{pv,i}, \\quad 0 \\le P_{pv,i} \\le P_{pv,i}^{avail}
 
     The PV bound is always imposed (curtailment is ``P_pv^avail - P_pv``).
     """
@@ -735,7 +738,7 @@ class StepSolver:
         lin = LinearisationPoint.from_solution(net, point, self.load_model)
         tried_no_load = False
         exact = None
-        for iteration in range(1, s.linearisation_max_iterations + 1):
+        for iteration in range(1, s.linearisation_max_iterations + 1):  # noqa: B007 - read after
             opf = self.relaxed
             opf.set_parameters(inputs, lin)
             status, gap, run_time = opf.solve_milp()
@@ -755,9 +758,7 @@ class StepSolver:
                 lin, tried_no_load = LinearisationPoint.no_load(net), True
                 continue
             if status in ("infeasible", "infeasible_or_unbounded"):
-                families = diagnose_infeasibility(
-                    net, self.droop, s, self.load_model, inputs, lin
-                )
+                families = diagnose_infeasibility(net, self.droop, s, self.load_model, inputs, lin)
                 raise OpfInfeasible(
                     "infeasible even with curtailment and shedding; binding constraint "
                     f"families: {', '.join(families) or 'a combination (none alone)'}"

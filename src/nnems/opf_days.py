@@ -76,9 +76,9 @@ def plan_day_starts(
     p_pv = profiles[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy().sum(axis=1)
     p_bat = (profiles["load_pu"].to_numpy() * rated_load_kw * (1 + loss_frac) - p_pv) / n_dg
     per_kw = 100.0 * settings.step_hours / settings.energy_kwh
-    change = np.where(
-        p_bat > 0, -p_bat / settings.eta_discharge, -p_bat * settings.eta_charge
-    ) * per_kw
+    change = (
+        np.where(p_bat > 0, -p_bat / settings.eta_discharge, -p_bat * settings.eta_charge) * per_kw
+    )
     offset = soc0 - soc0.mean()  # the configured initial deviations persist in the plan
     level = float(soc0.mean())
     starts: dict[str, list[float]] = {}
@@ -176,7 +176,9 @@ def _row(frame: pd.DataFrame, k: int, inputs: StepInputs, result, net) -> dict:
     exact = result.exact
     row = {"time": frame["time"].iloc[k]}
     for i in range(n_dg):
-        row[f"irr_{i + 1}"] = float(frame[f"irr_{i + 1}"].iloc[k]) if f"irr_{i + 1}" in frame else np.nan
+        row[f"irr_{i + 1}"] = (
+            float(frame[f"irr_{i + 1}"].iloc[k]) if f"irr_{i + 1}" in frame else np.nan
+        )
         row[f"P_pv_avail_{i + 1}"] = float(inputs.p_pv_avail[i] * s_base)
     for i in range(n_dg):
         row[f"P_pv_{i + 1}"] = float(result.p_pv[i])

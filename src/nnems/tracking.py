@@ -261,9 +261,7 @@ class TrackedRun:
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        batch = [
-            Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None
-        ]
+        batch = [Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None]
         for start in range(0, len(batch), 1000):
             self._write("log_batch", metrics=batch[start : start + 1000])
 

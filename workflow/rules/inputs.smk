@@ -2,10 +2,6 @@
 
 
 rule fit_pv_panel:
-    message:
-        "Fitting the PV panel line to the module table ({wildcards.run})"
-    params:
-        pv=config_section("pv"),
     input:
         table=scenario_value("pv", "table"),
         tracking=tracking_parent,
@@ -15,13 +11,15 @@ rule fit_pv_panel:
         "results/{run}/logs/fit_pv_panel.log",
     benchmark:
         "results/{run}/benchmarks/fit_pv_panel.tsv"
+    params:
+        pv=config_section("pv"),
+    message:
+        "Fitting the PV panel line to the module table ({wildcards.run})"
     script:
         "../scripts/fit_pv_panel.py"
 
 
 rule plot_pv_fit:
-    message:
-        "Plotting the module table against its fitted line ({wildcards.run})"
     input:
         table=scenario_value("pv", "table"),
         fit="results/{run}/pv/pv_fit.json",
@@ -36,19 +34,13 @@ rule plot_pv_fit:
         "results/{run}/logs/plot_pv_fit.log",
     benchmark:
         "results/{run}/benchmarks/plot_pv_fit.tsv"
+    message:
+        "Plotting the module table against its fitted line ({wildcards.run})"
     script:
         "../scripts/plot_pv_fit.py"
 
 
 rule build_profiles:
-    message:
-        "Validating the hourly profiles and interpolating them to {params.period[step_minutes]} minutes ({wildcards.run})"
-    params:
-        period=config_section("period"),
-        profiles=config_section("profiles"),
-        n_panels=config_section("pv", "n_panels"),
-        n_dg=dg_count,
-        seed=config_section("seed"),
     input:
         irradiance=scenario_value("profiles", "irradiance", "path"),
         load=scenario_value("profiles", "load", "path"),
@@ -60,15 +52,19 @@ rule build_profiles:
         "results/{run}/logs/build_profiles.log",
     benchmark:
         "results/{run}/benchmarks/build_profiles.tsv"
+    params:
+        period=config_section("period"),
+        profiles=config_section("profiles"),
+        n_panels=config_section("pv", "n_panels"),
+        n_dg=dg_count,
+        seed=config_section("seed"),
+    message:
+        "Validating the hourly profiles and interpolating them to {params.period[step_minutes]} minutes ({wildcards.run})"
     script:
         "../scripts/build_profiles.py"
 
 
 rule build_network:
-    message:
-        "Building the islanded CIGRE LV residential feeder in per unit ({wildcards.run})"
-    params:
-        model=microgrid_params,
     input:
         tracking=tracking_parent,
     output:
@@ -77,5 +73,9 @@ rule build_network:
         "results/{run}/logs/build_network.log",
     benchmark:
         "results/{run}/benchmarks/build_network.tsv"
+    params:
+        model=microgrid_params,
+    message:
+        "Building the islanded CIGRE LV residential feeder in per unit ({wildcards.run})"
     script:
         "../scripts/build_network.py"

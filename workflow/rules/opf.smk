@@ -2,10 +2,6 @@
 
 
 rule plan_opf_days:
-    message:
-        "Assuming each day's starting SoC from the aggregate energy balance ({wildcards.run})"
-    params:
-        model=opf_model_params,
     input:
         profiles="results/{run}/profiles/profiles_5min.parquet",
         network="results/{run}/network/network.json",
@@ -15,15 +11,15 @@ rule plan_opf_days:
         "results/{run}/logs/plan_opf_days.log",
     benchmark:
         "results/{run}/benchmarks/plan_opf_days.tsv"
+    params:
+        model=opf_model_params,
+    message:
+        "Assuming each day's starting SoC from the aggregate energy balance ({wildcards.run})"
     script:
         "../scripts/plan_opf_days.py"
 
 
 rule solve_opf_day:
-    message:
-        "Solving the OPF of {wildcards.day} with K={wildcards.steps} f_n bands ({wildcards.run})"
-    params:
-        model=opf_model_params,
     input:
         profiles="results/{run}/profiles/profiles_5min.parquet",
         plan="results/{run}/opf/day_starts.json",
@@ -34,21 +30,21 @@ rule solve_opf_day:
         "results/{run}/logs/solve_opf_day/K{steps}_{day}.log",
     benchmark:
         "results/{run}/benchmarks/solve_opf_day/K{steps}_{day}.tsv"
+    group:
+        "opf_days"
     threads: 1
     resources:
         mem_mb=600,
         runtime=10,
-    group:
-        "opf_days"
+    params:
+        model=opf_model_params,
+    message:
+        "Solving the OPF of {wildcards.day} with K={wildcards.steps} f_n bands ({wildcards.run})"
     script:
         "../scripts/solve_opf_day.py"
 
 
 rule assemble_opf_dataset:
-    message:
-        "Chaining the days of K={wildcards.steps} against their true starting SoC ({wildcards.run})"
-    params:
-        model=opf_model_params,
     input:
         days=opf_day_files,
         profiles="results/{run}/profiles/profiles_5min.parquet",
@@ -61,15 +57,15 @@ rule assemble_opf_dataset:
         "results/{run}/logs/assemble_opf_dataset/K{steps}.log",
     benchmark:
         "results/{run}/benchmarks/assemble_opf_dataset/K{steps}.tsv"
+    params:
+        model=opf_model_params,
+    message:
+        "Chaining the days of K={wildcards.steps} against their true starting SoC ({wildcards.run})"
     script:
         "../scripts/assemble_opf_dataset.py"
 
 
 rule summarise_opf:
-    message:
-        "Summarising the month of K={wildcards.steps} against the paper ({wildcards.run})"
-    params:
-        model=opf_model_params,
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",
         reconciliation="results/{run}/opf/K{steps}/reconciliation.json",
@@ -80,13 +76,15 @@ rule summarise_opf:
         "results/{run}/logs/summarise_opf/K{steps}.log",
     benchmark:
         "results/{run}/benchmarks/summarise_opf/K{steps}.tsv"
+    params:
+        model=opf_model_params,
+    message:
+        "Summarising the month of K={wildcards.steps} against the paper ({wildcards.run})"
     script:
         "../scripts/summarise_opf.py"
 
 
 rule plot_opf_month:
-    message:
-        "Plotting the month of OPF inputs and outputs, K={wildcards.steps} ({wildcards.run})"
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",
         tracking=tracking_parent,
@@ -100,13 +98,13 @@ rule plot_opf_month:
         "results/{run}/logs/plot_opf_month/K{steps}.log",
     benchmark:
         "results/{run}/benchmarks/plot_opf_month/K{steps}.tsv"
+    message:
+        "Plotting the month of OPF inputs and outputs, K={wildcards.steps} ({wildcards.run})"
     script:
         "../scripts/plot_opf_month.py"
 
 
 rule plot_droop_effect:
-    message:
-        "Plotting f against P_inv for K={wildcards.steps} ({wildcards.run})"
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",
         tracking=tracking_parent,
@@ -120,13 +118,13 @@ rule plot_droop_effect:
         "results/{run}/logs/plot_droop_effect/K{steps}.log",
     benchmark:
         "results/{run}/benchmarks/plot_droop_effect/K{steps}.tsv"
+    message:
+        "Plotting f against P_inv for K={wildcards.steps} ({wildcards.run})"
     script:
         "../scripts/plot_droop_effect.py"
 
 
 rule plot_fn_surface:
-    message:
-        "Plotting f_n over (P_pv1, f) for K={wildcards.steps} ({wildcards.run})"
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",
         tracking=tracking_parent,
@@ -140,5 +138,7 @@ rule plot_fn_surface:
         "results/{run}/logs/plot_fn_surface/K{steps}.log",
     benchmark:
         "results/{run}/benchmarks/plot_fn_surface/K{steps}.tsv"
+    message:
+        "Plotting f_n over (P_pv1, f) for K={wildcards.steps} ({wildcards.run})"
     script:
         "../scripts/plot_fn_surface.py"

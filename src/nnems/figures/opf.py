@@ -72,12 +72,19 @@ def plot_droop_effect(frame: pd.DataFrame, *, steps: int, out: str | Path) -> No
     ax = figure.subplots()
     for i in range(n_dg):
         ax.scatter(
-            frame[f"P_inv_{i + 1}"], frame["f"], s=2, color=COLOURS[i], alpha=0.5, label=f"DG{i + 1}"
+            frame[f"P_inv_{i + 1}"],
+            frame["f"],
+            s=2,
+            color=COLOURS[i],
+            alpha=0.5,
+            label=f"DG{i + 1}",
         )
     ax.set_xlabel("$P_{inv}$ [kW]")
     ax.set_ylabel("$f$ [p.u.]")
     spread = frame["f"].max() - frame["f"].min()
-    correlation = np.corrcoef(frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].mean(axis=1), frame["f"])[0, 1]
+    correlation = np.corrcoef(
+        frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].mean(axis=1), frame["f"]
+    )[0, 1]
     ax.set_title(
         f"K = {steps}: f spans {spread:.4f} p.u., corr(mean P_inv, f) = {correlation:.2f}",
         fontsize=10,
@@ -92,7 +99,12 @@ def plot_fn_surface(frame: pd.DataFrame, *, steps: int, out: str | Path, dg: int
     figure = Figure(figsize=(6.5, 5.0), layout="constrained")
     ax = figure.add_subplot(projection="3d")
     points = ax.scatter(
-        frame[f"P_pv_{dg}"], frame["f"], frame[f"f_n_{dg}"], c=frame[f"f_n_{dg}"], s=2, cmap="viridis"
+        frame[f"P_pv_{dg}"],
+        frame["f"],
+        frame[f"f_n_{dg}"],
+        c=frame[f"f_n_{dg}"],
+        s=2,
+        cmap="viridis",
     )
     ax.set_xlabel(f"$P_{{pv{dg}}}$ [kW]")
     ax.set_ylabel("$f$ [p.u.]")

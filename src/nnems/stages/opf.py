@@ -72,7 +72,9 @@ def solve_opf_day_job(
     with job.tracked():
         problems = day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"])
         if day not in problems:
-            raise OpfDayFailed(f"day {day} is not in the profiles ({min(problems)}..{max(problems)})")
+            raise OpfDayFailed(
+                f"day {day} is not in the profiles ({min(problems)}..{max(problems)})"
+            )
         starts = json.loads(Path(plan).read_text())
         solver = _step_solver(model, network, threads)
         logger.info("K=%d, day %s from SoC %s", steps, day, np.round(starts[day], 6))
