@@ -77,18 +77,23 @@ class Job:
     def tracked(self) -> Iterator[TrackedRun]:
         """Configure logging and open the job's child run (a no-op run when untracked)."""
         configure_logging(self.log)
-        if self.parent is None:
-            yield TrackedRun(None, None)
-            return
-        with tracked_run(
-            parent=self.parent,
-            rule=self.rule,
-            wildcards=self.wildcards,
-            params=self.params,
-            config_hash=self.config_hash,
-            seed=self.seed,
-        ) as run:
-            yield run
+        try:
+            if self.parent is None:
+                yield TrackedRun(None, None)
+                return
+            with tracked_run(
+                parent=self.parent,
+                rule=self.rule,
+                wildcards=self.wildcards,
+                params=self.params,
+                config_hash=self.config_hash,
+                seed=self.seed,
+            ) as run:
+                yield run
+        except Exception:
+            # Snakemake points the user at the job's log: the reason must be in it.
+            logging.getLogger(__name__).exception("%s failed", self.rule)
+            raise
 
 
 def untracked(rule: str, params: Mapping[str, Any] | None = None) -> Job:
