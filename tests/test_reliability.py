@@ -18,7 +18,6 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
-
 from checkout import SNAKEMAKE, clean_checkout, snakemake
 
 pytestmark = pytest.mark.slow
@@ -68,7 +67,10 @@ def test_two_runs_give_identical_profiles_datasets_and_metrics(repo, tmp_path, r
     second, override = small_checkout(repo, tmp_path / "second")
     result = snakemake(second, "-c2", DATASET, SUMMARY, "--configfile", str(override))
     assert result.returncode == 0, result.stderr[-2000:]
-    for name in ("results/paper/profiles/profiles_5min.parquet", "results/paper/opf/day_starts.json"):
+    for name in (
+        "results/paper/profiles/profiles_5min.parquet",
+        "results/paper/opf/day_starts.json",
+    ):
         assert (reference_run / name).read_bytes() == (second / name).read_bytes(), name
     assert content_hash(reference_run / DATASET) == content_hash(second / DATASET)
     assert summary_without_timing(reference_run / SUMMARY) == summary_without_timing(

@@ -14,6 +14,7 @@ import pytest
 import yaml
 from checkout import clean_checkout, snakemake
 
+
 def job_counts(output: str) -> dict[str, int]:
     table = output.split("Job stats:", 1)[1].split("\n\n", 1)[0]
     return {m[1]: int(m[2]) for m in re.finditer(r"^(\w+)\s+(\d+)$", table, re.MULTILINE)}
