@@ -13,6 +13,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/tracking.smk"
 include: "workflow/rules/inputs.smk"
 include: "workflow/rules/opf.smk"
+include: "workflow/rules/learning.smk"
 
 
 rule all:
@@ -24,3 +25,8 @@ rule all:
 rule opf:
     input:
         [path for run in RUNS for path in stage_outputs_opf(run)],
+
+
+rule train:
+    input:
+        [path for run in RUNS for path in stage_outputs_learning(run)],

@@ -10,6 +10,10 @@ set-point ``f_n`` of each DG [p.u.]. The plug-ins:
 - ``SampledController``: wraps any stateless policy in a sampler with zero-order hold and an
   optional communication delay, as a central EMS would run it.
 - ``SocAdaptiveDroop``: a communication-free SoC-based droop baseline.
+- ``LocalFromJoint``: a decentralised controller exported with the joint interface, run
+  on each DG's local measurements.
+- ``OpfInTheLoop``: the MILP step OPF solved at each EMS sample (the reference policy;
+  the solver is built by the caller, so this module does not import cvxpy).
 
 A *policy* is a stateless callable ``policy(measurement) -> f_n``; ``PolicyFromCallable``
 and ``SocAdaptiveDroop`` are policies and controllers both (used directly, they act at every
@@ -28,7 +32,9 @@ import numpy as np
 __all__ = [
     "Controller",
     "FixedDroop",
+    "LocalFromJoint",
     "Measurement",
+    "OpfInTheLoop",
     "Policy",
     "PolicyFromCallable",
     "SampledController",
@@ -58,6 +64,9 @@ class Measurement:
         Battery state of charge [%].
     f_n : numpy.ndarray, shape (n_dg,)
         Set-points the inverters currently apply [p.u.].
+    load_pu : float, optional
+        Total nominal load over the total rated load [-], what a central EMS with a load
+        measurement or forecast knows (the OPF in the loop needs it); None if unknown.
     """
 
     f: float
@@ -66,6 +75,7 @@ class Measurement:
     p_inv_kw: np.ndarray
     soc_pct: np.ndarray
     f_n: np.ndarray
+    load_pu: float | None = None
 
 
 #: A stateless set-point policy: measurement -> f_n [p.u.], shape (n_dg,).
@@ -318,4 +328,126 @@ class SocAdaptiveDroop:
 
     def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
         """The law's set-points at every call [p.u.]."""
+        return self(measurement)
+
+
+class LocalFromJoint:
+    """Run a decentralised controller with the joint interface on local measurements.
+
+    An exported decentralised NN-EMS (``nnems.learning.DecentralisedEMS``) takes the
+    centralised input ``[P_pv_1..n [kW], f [p.u.]]`` and returns ``f_n_1..n``, output ``i``
+    depending on ``(P_pv_i, f)`` only. In operation DG ``i`` feeds it its own frequency
+    ``f_i``: this adapter evaluates the model on ``n`` rows, row ``i`` carrying ``f_i``, and
+    keeps output ``i`` of row ``i``. Pass it to ``PolicyFromCallable(..., "decentral")``.
+
+    Parameters
+    ----------
+    joint : callable
+        ``(n, n_dg + 1) -> (n, n_dg)`` array function (a loaded controller).
+    """
+
+    def __init__(self, joint: Callable[[np.ndarray], object]) -> None:
+        self.joint = joint
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        """``f_n_i`` [p.u.] from rows ``[P_pv_i [kW], f_i [p.u.]]``, shape (n_dg, 2)."""
+        rows = np.asarray(rows, dtype=float)
+        n_dg = rows.shape[0]
+        x = np.empty((n_dg, n_dg + 1))
+        x[:, :n_dg] = rows[:, 0]
+        x[:, n_dg] = rows[:, 1]
+        out = np.asarray(self.joint(x), dtype=float).reshape(n_dg, n_dg)
+        return np.diag(out).copy()
+
+
+class OpfInTheLoop:
+    """The step OPF as a policy: solve the MILP at the measured state, apply its f_n.
+
+    At each call the OPF step (``nnems.opf.StepSolver``) is solved with the measured PV
+    power as the available PV, the measured SoC as the previous SoC, the measured load
+    (``Measurement.load_pu``) and the f_n band of that load; its ``f_n`` is returned. Its
+    other decisions (PV curtailment, load shedding) are recorded in ``log`` but not applied
+    by the dynamic model (it has no controllable loads); the quasi-static month applies
+    them. Where a step fails (infeasible or a solver failure) the applied set-points are
+    held and the failure counted.
+
+    Parameters
+    ----------
+    solver : nnems.opf.StepSolver
+        The step OPF; its ``settings.step_hours`` is the horizon over which the SoC moves
+        (the EMS sample period in the 40 s cases).
+    steps : int
+        Number K of f_n bands.
+    band_low_pu, band_high_pu : float
+        The band range [p.u.].
+    higher_load_lower_band : bool
+        Direction of the band map.
+    load_norm_pu : float
+        The load that maps to the top of the band index (the training horizon's maximum
+        load) [-]; loads above it are clipped to 1.
+    """
+
+    def __init__(
+        self,
+        solver: object,
+        steps: int,
+        band_low_pu: float = 0.99,
+        band_high_pu: float = 1.01,
+        higher_load_lower_band: bool = True,
+        load_norm_pu: float = 1.5,
+    ) -> None:
+        if not load_norm_pu > 0:
+            raise ValueError(f"load_norm_pu must be positive, got {load_norm_pu}")
+        self.solver = solver
+        self.steps = int(steps)
+        self.band = (float(band_low_pu), float(band_high_pu), bool(higher_load_lower_band))
+        self.load_norm_pu = float(load_norm_pu)
+        self.reset(0)
+
+    def reset(self, n_dg: int) -> None:
+        """Forget the warm start and the log."""
+        self._previous = None
+        #: One dict per solved sample: ``f_n``, ``curtail_kw``, ``shed_kw``, ``status``,
+        #: ``solve_time_s``, ``objective``; failures as ``{"failed": message}``.
+        self.log: list[dict[str, object]] = []
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """The OPF's set-points [p.u.] at the measured state."""
+        from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, fn_band
+
+        if measurement.load_pu is None:
+            raise ValueError("the OPF in the loop needs Measurement.load_pu")
+        load = float(measurement.load_pu)
+        low, high, direction = self.band
+        lower, upper = fn_band(
+            min(load / self.load_norm_pu, 1.0), self.steps, low, high, direction
+        )
+        s_base = self.solver.net.s_base_kva
+        inputs = StepInputs(
+            p_pv_avail=np.asarray(measurement.p_pv_kw, dtype=float) / s_base,
+            load_pu=load,
+            soc_prev=np.asarray(measurement.soc_pct, dtype=float),
+            fn_lower=float(lower),
+            fn_upper=float(upper),
+        )
+        try:
+            result = self.solver.solve(inputs, self._previous)
+        except (OpfInfeasible, OpfSolverFailure) as error:
+            self.log.append({"failed": f"{type(error).__name__}: {error}"})
+            return np.array(measurement.f_n, dtype=float)
+        self._previous = result.exact
+        self.log.append(
+            {
+                "f_n": result.f_n.tolist(),
+                "curtail_kw": result.curtail_kw,
+                "shed_kw": result.shed_kw,
+                "status": result.status,
+                "solve_time_s": result.solve_time_s,
+                "objective": result.objective,
+            }
+        )
+        return np.array(result.f_n, dtype=float)
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The OPF's set-points at every call [p.u.] (wrap in ``SampledController``)."""
         return self(measurement)

@@ -621,6 +621,8 @@ def simulate(
     irr = _per_dg(case.irr_w_m2, n_dg, "case.irr_w_m2")
     soc0 = _per_dg(case.soc_pct, n_dg, "case.soc_pct")
     p0 = np.asarray(net.p_load_rated_pu, dtype=float) * case.load_scale
+    # The EMS's load measurement: total nominal load over the total rated load [-].
+    rated_p_total = float(np.sum(net.p_load_rated_pu))
     q0 = np.asarray(net.q_load_rated_pu, dtype=float) * case.load_scale
 
     events = sorted(case.events, key=lambda event: event.t_s)  # stable: ties keep list order
@@ -693,6 +695,7 @@ def simulate(
                 p_inv_kw=x[1] * s_base,
                 soc_pct=x[4].copy(),
                 f_n=f_n.copy(),
+                load_pu=float(p0.sum() / rated_p_total),
             )
             new_f_n = np.asarray(controller.setpoints(t, measurement), dtype=float)
             if new_f_n.shape != (n_dg,):

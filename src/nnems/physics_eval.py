@@ -84,9 +84,7 @@ class PhysicsLimits:
     sharing_min_p_avg_kw: float = 0.1
 
     @classmethod
-    def from_config(
-        cls, opf: Mapping[str, Any], physics: Mapping[str, Any]
-    ) -> PhysicsLimits:
+    def from_config(cls, opf: Mapping[str, Any], physics: Mapping[str, Any]) -> PhysicsLimits:
         """From the ``opf`` section and ``learning.physics``."""
         return cls(
             v_min_pu=opf["v_min_pu"],
@@ -102,9 +100,7 @@ class PhysicsLimits:
 
     def eps(self, constraint: str) -> float:
         """The threshold of ``"v"``, ``"f"`` or ``"sharing"``."""
-        return {"v": self.eps_v_pu, "f": self.eps_f_pu, "sharing": self.eps_sharing_pct}[
-            constraint
-        ]
+        return {"v": self.eps_v_pu, "f": self.eps_f_pu, "sharing": self.eps_sharing_pct}[constraint]
 
 
 def served_load_scale(frame: pd.DataFrame) -> np.ndarray:
@@ -154,7 +150,12 @@ def evaluate_set_points(
     n_dg = net.n_dg
     f_n = np.asarray(f_n, dtype=float).reshape(len(frame), n_dg)
     result = droop_power_flow_batch(
-        net, f_n, served_load_scale(frame), droop, load_model=load_model, tol=tol,
+        net,
+        f_n,
+        served_load_scale(frame),
+        droop,
+        load_model=load_model,
+        tol=tol,
         max_iter=max_iter,
     )
     p_inv = result["p_inv"] * net.s_base_kva
@@ -164,8 +165,12 @@ def evaluate_set_points(
     with np.errstate(invalid="ignore", divide="ignore"):
         sharing = 100.0 * np.abs(p_inv - p_avg).max(axis=1) / np.abs(p_avg[:, 0])
     out = pd.DataFrame(
-        {"converged": result["converged"], "f": result["f"], "V_min": result["v_min"],
-         "V_max": result["v_max"]},
+        {
+            "converged": result["converged"],
+            "f": result["f"],
+            "V_min": result["v_min"],
+            "V_max": result["v_max"],
+        },
         index=frame.index,
     )
     for i in range(n_dg):
@@ -185,8 +190,11 @@ def constraint_excess(physics: pd.DataFrame, limits: PhysicsLimits) -> pd.DataFr
     is below ``limits.sharing_min_p_avg_kw``.
     """
     v = np.maximum.reduce(
-        [limits.v_min_pu - physics["V_min"], physics["V_max"] - limits.v_max_pu,
-         np.zeros(len(physics))]
+        [
+            limits.v_min_pu - physics["V_min"],
+            physics["V_max"] - limits.v_max_pu,
+            np.zeros(len(physics)),
+        ]
     )
     f = np.maximum.reduce(
         [limits.f_min_pu - physics["f"], physics["f"] - limits.f_max_pu, np.zeros(len(physics))]
@@ -250,8 +258,10 @@ def compare_with_labels(
     excess_l = constraint_excess(label, limits)
     return {
         "n_rows": len(predicted),
-        "pf_failed": {"pred": int((~predicted["converged"]).sum()),
-                      "label": int((~label["converged"]).sum())},
+        "pf_failed": {
+            "pred": int((~predicted["converged"]).sum()),
+            "label": int((~label["converged"]).sum()),
+        },
         "p_bat_spread_kW": {
             "pred_mean": stat(spread_p, "mean"),
             "label_mean": stat(spread_l, "mean"),
@@ -266,6 +276,9 @@ def compare_with_labels(
             "label": violation_counts(excess_l, limits),
         },
         "sharing_undefined": int(excess_l["sharing"].isna().sum()),
-        "eps": {"v_pu": limits.eps_v_pu, "f_pu": limits.eps_f_pu,
-                "sharing_pct": limits.eps_sharing_pct},
+        "eps": {
+            "v_pu": limits.eps_v_pu,
+            "f_pu": limits.eps_f_pu,
+            "sharing_pct": limits.eps_sharing_pct,
+        },
     }

@@ -275,6 +275,66 @@ class TrackedRun:
     def log_artifacts(self, directory: str | Path, artifact_path: str | None = None) -> None:
         self._write("log_artifacts", str(directory), artifact_path)
 
+    def log_model(
+        self,
+        torchscript_file: str | Path,
+        *,
+        name: str,
+        signature_frames: tuple[Any, Any],
+        params: Mapping[str, Any] | None = None,
+    ) -> str | None:
+        """Log a TorchScript model with its signature as an MLflow model of this run.
+
+        Parameters
+        ----------
+        torchscript_file : path
+            The exported model (the pipeline's file stays the truth; MLflow gets a copy).
+        name : str
+            The logged model's name (the variant).
+        signature_frames : tuple of pandas.DataFrame
+            An input and an output example with named columns, from which the signature
+            (column names and types) is inferred.
+        params : mapping, optional
+            Parameters attached to the logged model.
+
+        Returns
+        -------
+        str or None
+            The model's URI, ``None`` when tracking is off.
+        """
+        if not self.active:
+            return None
+        import warnings
+
+        import mlflow
+        import mlflow.pytorch
+        import torch
+        from mlflow.models import infer_signature
+
+        signature = infer_signature(*signature_frames)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            scripted = torch.jit.load(str(torchscript_file), map_location="cpu")
+        flat = flatten_params(params or {})
+        quiet = logging.getLogger("mlflow.pytorch")
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)  # the warning about pickle applies to eager models
+        try:
+            with _store_lock(self.uri):
+                mlflow.set_tracking_uri(self.uri)
+                info = mlflow.pytorch.log_model(
+                    scripted,
+                    name=name,
+                    signature=signature,
+                    pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"],
+                    serialization_format="pickle",
+                    params=flat,
+                    run_id=self.run_id,
+                )
+        finally:
+            quiet.setLevel(level)
+        return info.model_uri
+
 
 @contextlib.contextmanager
 def tracked_run(

@@ -13,6 +13,7 @@ wildcard_constraints:
     run="[A-Za-z0-9][A-Za-z0-9_.-]*",
     steps="[0-9]+",
     day="[0-9]{4}-[0-9]{2}-[0-9]{2}",
+    formulation="central|decentral|central-pset|decentral-pset",
 
 
 def scenario(run):
@@ -114,10 +115,128 @@ def stage_outputs_inputs(run):
     ]
 
 
+def _learning_grid():
+    """The (hidden, seed) grid of the ablation; it names outputs, so all scenarios share it."""
+    grids = {
+        run: (cfg["learning"]["hidden"], cfg["learning"]["seeds"])
+        for run, cfg in SCENARIOS.items()
+    }
+    if len({repr(grid) for grid in grids.values()}) > 1:
+        raise ValueError(f"learning.hidden and learning.seeds must not differ by scenario: {grids}")
+    hidden, seeds = next(iter(grids.values()))
+    return list(hidden), list(seeds)
+
+
+LEARNING_HIDDEN, LEARNING_SEEDS = _learning_grid()
+
+
+def learning_params(wildcards):
+    """What training reads: the learning section without the downstream choices, so that
+    changing the paper variant, the fixed-point settings or best_decentral_K retrains
+    nothing."""
+    downstream = ("paper_variant", "fixed_point", "best_decentral_K", "formulations")
+    learning = scenario(wildcards.run)["learning"]
+    return {k: v for k, v in learning.items() if k not in downstream}
+
+
+def learning_model_params(wildcards):
+    """The microgrid and the operating limits the physics evaluation reads."""
+    cfg = scenario(wildcards.run)
+    limits = ("v_min_pu", "v_max_pu", "f_min_pu", "f_max_pu", "sharing_error_max_pct")
+    sections = ("bases", "network", "droop", "power_flow")
+    return {
+        **{key: cfg[key] for key in sections},
+        "opf": {key: cfg["opf"][key] for key in limits},
+    }
+
+
+def variant_path(run, formulation, steps, hidden, seed, name="model.pt"):
+    return f"results/{run}/models/{formulation}_K{steps}_h{hidden}_s{seed}/{name}"
+
+
+def variant_files(name):
+    """The files of every (hidden, seed) variant of one job, wildcards run/formulation/steps
+    left in place (an output pattern)."""
+    return [
+        f"results/{{run}}/models/{{formulation}}_K{{steps}}_h{hidden}_s{seed}/{name}"
+        for hidden in LEARNING_HIDDEN
+        for seed in LEARNING_SEEDS
+    ]
+
+
+def ablation_tables(wildcards):
+    learning = scenario(wildcards.run)["learning"]
+    return [
+        f"results/{wildcards.run}/models/ablation/{formulation}_K{steps}.csv"
+        for steps in band_counts(wildcards.run)
+        for formulation in learning["formulations"]
+    ]
+
+
+def best_decentral_candidates(wildcards):
+    learning = scenario(wildcards.run)["learning"]
+    return [
+        variant_path(wildcards.run, formulation, learning["best_decentral_K"], hidden, seed)
+        for formulation in learning["formulations"]
+        if formulation.startswith("decentral")
+        for hidden in LEARNING_HIDDEN
+        for seed in LEARNING_SEEDS
+    ]
+
+
+def best_decentral_steps(wildcards):
+    return scenario(wildcards.run)["learning"]["best_decentral_K"]
+
+
+def paper_variant(wildcards):
+    """The paper's network: central, K and hidden size and seed of learning.paper_variant."""
+    paper = scenario(wildcards.run)["learning"]["paper_variant"]
+    return f"central_K{wildcards.steps}_h{paper['hidden']}_s{paper['seed']}"
+
+
+def paper_variant_model(wildcards):
+    return f"results/{wildcards.run}/models/{paper_variant(wildcards)}/model.pt"
+
+
+def paper_hidden(wildcards):
+    return scenario(wildcards.run)["learning"]["paper_variant"]["hidden"]
+
+
+def paper_steps(wildcards):
+    return scenario(wildcards.run)["learning"]["paper_variant"]["K"]
+
+
+def stage_outputs_learning(run):
+    """Every variant, the ablation table and figures, the best decentralised model and the
+    closed-loop fixed point of the paper variant."""
+    learning = scenario(run)["learning"]
+    outputs = [
+        variant_path(run, formulation, steps, hidden, seed, name)
+        for steps in band_counts(run)
+        for formulation in learning["formulations"]
+        for hidden in LEARNING_HIDDEN
+        for seed in LEARNING_SEEDS
+        for name in ("model.pt", "metrics.json", "model_card.md")
+    ]
+    outputs += [
+        f"results/{run}/models/ablation.csv",
+        f"results/{run}/models/fixed_point_K{learning['paper_variant']['K']}.json",
+        f"results/{run}/figures/fig_ablation_K.png",
+        f"results/{run}/figures/fig_ablation_hidden.png",
+    ]
+    if any(f.startswith("decentral") for f in learning["formulations"]):
+        outputs += [
+            f"results/{run}/models/best_decentral/model.pt",
+            f"results/{run}/models/best_decentral/model_card.md",
+            f"results/{run}/models/best_decentral/selection.json",
+        ]
+    return outputs
+
+
 def all_outputs():
     return [
         path
         for run in RUNS
-        for stage in (stage_outputs_inputs, stage_outputs_opf)
+        for stage in (stage_outputs_inputs, stage_outputs_opf, stage_outputs_learning)
         for path in stage(run)
     ]

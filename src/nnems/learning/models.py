@@ -312,7 +312,8 @@ class NumpyMLP:
         # Duck-typed so that a loaded TorchScript module (which is neither class) works too.
         if hasattr(module, "nets"):
             n_in = int(module.n_inputs)
-            parts = [cls._fold(net) for net in module.nets]
+            # children(): a loaded TorchScript ModuleList cannot be iterated directly.
+            parts = [cls._fold(net) for net in module.nets.children()]
             hidden = [p[0].shape[0] for p in parts]
             w1 = np.zeros((sum(hidden), n_in))
             w2 = np.zeros((len(parts), sum(hidden)))

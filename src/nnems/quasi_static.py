@@ -1,0 +1,817 @@
+"""The month in closed loop: quasi-static, one exact droop power flow per profile step.
+
+Every controller drives the same microgrid through the same profile from the same start.
+At each profile step ``k`` (5 minutes, 1 minute as an option) the PV power available from
+the MPPT and the load are those of the profile; the controller chooses the set-points
+``f_n``; the plant is the exact droop power flow (``nnems.powerflow``) at those set-points;
+the batteries take ``P_bat_i = P_inv_i - P_pv_i`` and their SoC is integrated over the step
+with the real capacity and the charge and discharge efficiencies.
+
+The EMS keeps its own sample period ``T_s`` (0.1 s, say) between profile steps. Within a
+step the inputs are constant and the plant is algebraic, so sample ``j`` reads the
+frequency its own previous set-points produced: ``f_{j+1} = g(f_j)``, with
+``g(f) = PF(controller(P_pv, f))`` (``nnems.learning.loop_map``). Running the
+``step / T_s`` samples of a step is therefore the fixed-point iteration of ``g`` started at
+the previous step's frequency; once ``|f_{j+1} - f_j| <= tol`` every further sample
+reproduces the same operating point, so the iteration is stopped there and the step's
+operating point is the fixed point (the SoC moves by less than 1e-4 % during the few
+samples of the transient, which is neglected). Where the iteration has not converged after
+``min(max_iter, step / T_s)`` samples the last iterate is the operating point and the step
+is flagged. A controller whose set-points do not depend on ``f`` (fixed droop, the
+SoC-adaptive droop) converges at the second sample with one power flow. The loop gain
+``|g'(f*)|`` is measured at each fixed point by central differences (two more power
+flows), where asked.
+
+Battery limits, handled physically and simply:
+
+- **Full battery (curtailment).** If battery ``i`` would charge beyond ``soc_max`` in the
+  step, its DG curtails its PV (the MPPT leaves the maximum power point) so that the
+  battery takes exactly the remaining headroom. The inverter's output is set by its droop
+  and is unchanged, so the ac operating point does not change; only ``P_pv_i`` and
+  ``P_bat_i`` do. The curtailed power is ``P_pv_avail_i - P_pv_i``.
+- **Empty battery (shedding).** If battery ``i`` would discharge below ``soc_min``, the
+  load is shed proportionally (one served share ``s`` for every load, as the OPF's slack)
+  until no battery discharges more than it holds above ``soc_min``; the droop split of the
+  remaining load is kept and the power flow is solved again at each trial ``s`` (a few
+  Newton-like updates of ``s``). The shed power is ``(1 - s)`` times the nominal load.
+- The SoC is then clipped to ``[soc_min, soc_max]`` (only rounding remains there); any
+  energy a battery could still not absorb or deliver (for example an inverter importing
+  power into a full battery) is counted as ``unbalanced_kW`` and reported.
+
+The OPF as a controller (``opf_month``) solves the MILP step at each profile step from the
+closed-loop SoC; its set-points, its curtailment and its served share are applied, the
+plant point is its exact re-solve (the same power flow), and the same limit handling
+catches what the linearisation leaves.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from nnems.controllers import Controller, Measurement
+from nnems.learning.fixed_point import loop_map
+from nnems.network import Network
+from nnems.powerflow import (
+    DroopParams,
+    DroopSolution,
+    LoadModel,
+    PowerFlowDidNotConverge,
+    solve_droop_power_flow,
+)
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "BatteryLimits",
+    "LoopSettings",
+    "MonthPlant",
+    "closed_loop_month",
+    "month_metrics",
+    "opf_month",
+    "resample_profiles",
+    "soc_spread",
+]
+
+
+@dataclass(frozen=True)
+class BatteryLimits:
+    """Battery data of the month's SoC integration.
+
+    Parameters
+    ----------
+    v_bat_v : float
+        Battery voltage [V].
+    capacity_ah : float
+        Capacity per DG [Ah] (4500: 2475 kWh at 550 V).
+    soc_min_pct, soc_max_pct : float
+        SoC limits [%].
+    eta_charge, eta_discharge : float
+        Efficiencies [-]; discharging draws ``P_bat / eta_discharge`` from the cells,
+        charging stores ``eta_charge P_bat``.
+    """
+
+    v_bat_v: float = 550.0
+    capacity_ah: float = 4500.0
+    soc_min_pct: float = 10.0
+    soc_max_pct: float = 90.0
+    eta_charge: float = 0.95
+    eta_discharge: float = 0.95
+
+    @property
+    def energy_kwh(self) -> float:
+        """Energy capacity ``V_bat C`` [kWh]."""
+        return self.v_bat_v * self.capacity_ah / 1000.0
+
+    def soc_change(self, p_bat_kw: np.ndarray, dt_h: float) -> np.ndarray:
+        """SoC change over ``dt_h`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]."""
+        p = np.asarray(p_bat_kw, dtype=float)
+        cells = np.where(p > 0.0, p / self.eta_discharge, p * self.eta_charge)
+        return -100.0 * cells * dt_h / self.energy_kwh
+
+    def max_discharge_kw(self, soc: np.ndarray, dt_h: float) -> np.ndarray:
+        """Largest ac-side discharge power that keeps SoC >= soc_min over the step [kW]."""
+        room = np.clip(np.asarray(soc, dtype=float) - self.soc_min_pct, 0.0, None)
+        return room / 100.0 * self.energy_kwh / dt_h * self.eta_discharge
+
+    def max_charge_kw(self, soc: np.ndarray, dt_h: float) -> np.ndarray:
+        """Largest ac-side charge power that keeps SoC <= soc_max over the step [kW]."""
+        room = np.clip(self.soc_max_pct - np.asarray(soc, dtype=float), 0.0, None)
+        return room / 100.0 * self.energy_kwh / dt_h / self.eta_charge
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """The EMS sampling between profile steps and the fixed-point check.
+
+    Parameters
+    ----------
+    sample_period_s : float
+        EMS sample period ``T_s`` [s]; ``step / T_s`` samples fit in a profile step.
+    tol_pu : float
+        Convergence of the loop: ``|f_{j+1} - f_j|`` at most this [p.u.].
+    max_iter : int
+        Samples per step at most (further capped by ``step / T_s``).
+    fd_step_pu : float
+        Half-width of the central difference of the loop gain [p.u.].
+    loop_gain : bool
+        Measure the loop gain at every step's fixed point (two power flows each).
+    """
+
+    sample_period_s: float = 0.1
+    tol_pu: float = 1e-9
+    max_iter: int = 50
+    fd_step_pu: float = 1e-6
+    loop_gain: bool = True
+
+
+class MonthPlant:
+    """The exact droop power flow, warm-started from its last solution.
+
+    Parameters
+    ----------
+    net : Network
+    droop : DroopParams
+    load_model : LoadModel
+    tol : float
+        Mismatch tolerance [p.u.].
+    max_iter : int
+        Newton steps at most.
+    """
+
+    def __init__(
+        self,
+        net: Network,
+        droop: DroopParams,
+        load_model: LoadModel = LoadModel(),
+        tol: float = 1e-10,
+        max_iter: int = 20,
+    ) -> None:
+        self.net, self.droop, self.load_model = net, droop, load_model
+        self.tol, self.max_iter = tol, max_iter
+        self.last: DroopSolution | None = None
+        self.solves = 0
+
+    def solve(
+        self, f_n: np.ndarray, load_scale: float, x0: DroopSolution | None = None
+    ) -> DroopSolution:
+        """Solve at ``f_n`` [p.u.] and uniform load scale [-]; retry from a flat start."""
+        start = self.last if x0 is None else x0
+        for attempt in (start, None) if start is not None else (None,):
+            try:
+                self.solves += 1
+                solution = solve_droop_power_flow(
+                    self.net,
+                    f_n,
+                    droop=self.droop,
+                    load_scale=load_scale,
+                    load_model=self.load_model,
+                    x0=attempt,
+                    tol=self.tol,
+                    max_iter=self.max_iter,
+                )
+            except PowerFlowDidNotConverge:
+                if attempt is None:
+                    raise
+                continue
+            if x0 is None:
+                self.last = solution
+            return solution
+        raise AssertionError("unreachable")  # pragma: no cover
+
+
+def resample_profiles(profiles: pd.DataFrame, step_minutes: int) -> pd.DataFrame:
+    """The profiles at ``step_minutes`` by linear interpolation in time.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        ``time`` and numeric columns (``irr_i`` [W/m2], ``P_pv_i`` [kW], ``load_pu``).
+    step_minutes : int
+        Target step [min]; a divisor of the profiles' own step.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Same columns; the last original step is kept as the last row.
+    """
+    time_index = pd.DatetimeIndex(profiles["time"])
+    own = (time_index[1] - time_index[0]) / pd.Timedelta(minutes=1)
+    if step_minutes == own:
+        return profiles.reset_index(drop=True)
+    if own % step_minutes:
+        raise ValueError(f"step {step_minutes} min does not divide the profiles' {own} min")
+    new_index = pd.date_range(time_index[0], time_index[-1], freq=f"{step_minutes}min")
+    numeric = profiles.drop(columns="time").set_index(time_index)
+    values = numeric.reindex(numeric.index.union(new_index)).interpolate(method="time")
+    out = values.loc[new_index].reset_index(names="time")
+    return out
+
+
+def _cols(prefix: str, n_dg: int) -> list[str]:
+    return [f"{prefix}_{i}" for i in range(1, n_dg + 1)]
+
+
+@dataclass
+class _Decision:
+    f_n: np.ndarray
+    solution: DroopSolution
+    served: float = 1.0
+    p_pv_kw: np.ndarray | None = None  # PV used as decided (OPF); None: the available PV
+    iterations: int = 1
+    converged: bool = True
+    loop_gain: float = float("nan")
+    extra: dict[str, Any] | None = None
+
+
+def _apply_limits(
+    decision: _Decision,
+    plant: MonthPlant,
+    p_pv_avail: np.ndarray,
+    load_pu: float,
+    soc: np.ndarray,
+    battery: BatteryLimits,
+    dt_h: float,
+    tol_kw: float = 1e-6,
+    max_shed_iter: int = 20,
+) -> dict[str, Any]:
+    """Shed load while a battery would empty, curtail PV while one would overfill."""
+    s_base = plant.net.s_base_kva
+    n_dg = plant.net.n_dg
+    solution, served = decision.solution, decision.served
+    p_pv_plan = p_pv_avail if decision.p_pv_kw is None else decision.p_pv_kw
+    max_dis = battery.max_discharge_kw(soc, dt_h)
+    max_ch = battery.max_charge_kw(soc, dt_h)
+    p_load_nom_kw = float(plant.net.p_load_rated_pu.sum()) * load_pu * s_base
+    for _ in range(max_shed_iter):
+        deficit = solution.p_inv * s_base - p_pv_plan - max_dis
+        worst = float(deficit.max())
+        if worst <= tol_kw or served <= 0.0:
+            break
+        # Each DG takes about 1/n_dg of a change of the load (the droop split).
+        served = max(0.0, served - n_dg * worst / max(p_load_nom_kw, 1e-9) * 1.02)
+        solution = plant.solve(decision.f_n, load_pu * served, x0=solution)
+    p_inv = solution.p_inv * s_base
+    p_bat = p_inv - p_pv_plan
+    # Full battery: the DG's PV gives up what the battery cannot take.
+    over = np.clip(-p_bat - max_ch, 0.0, None)
+    p_pv = np.clip(p_pv_plan - over, 0.0, None)
+    p_bat = p_inv - p_pv
+    # What no local action could resolve (clipped, counted).
+    unbalanced = np.clip(-p_bat - max_ch, 0.0, None) + np.clip(p_bat - max_dis, 0.0, None)
+    p_bat_applied = np.clip(p_bat, -max_ch, max_dis)
+    return {
+        "solution": solution,
+        "served": served,
+        "p_pv": p_pv,
+        "p_bat": p_bat_applied,
+        "curtail_kw": float(np.clip(p_pv_avail - p_pv, 0.0, None).sum()),
+        "shed_kw": (1.0 - served) * p_load_nom_kw,
+        "unbalanced_kw": float(unbalanced.sum()),
+        "n_dg": n_dg,
+    }
+
+
+def _row(
+    time_value: Any,
+    load_pu: float,
+    p_pv_avail: np.ndarray,
+    decision: _Decision,
+    applied: dict[str, Any],
+    soc: np.ndarray,
+    s_base: float,
+) -> dict[str, Any]:
+    solution = applied["solution"]
+    n_dg = applied["n_dg"]
+    row: dict[str, Any] = {"time": time_value, "load_pu": load_pu}
+    for prefix, values in (
+        ("P_pv_avail", p_pv_avail),
+        ("P_pv", applied["p_pv"]),
+        ("f_n", decision.f_n),
+        ("P_inv", solution.p_inv * s_base),
+        ("Q_inv", solution.q_inv * s_base),
+        ("P_bat", applied["p_bat"]),
+        ("SoC", soc),
+    ):
+        for i in range(n_dg):
+            row[f"{prefix}_{i + 1}"] = float(values[i])
+    row["f"] = float(solution.f)
+    row["V_min"], row["V_max"] = float(solution.v.min()), float(solution.v.max())
+    row["P_loss"] = float(solution.p_loss * s_base)
+    row["served"] = float(applied["served"])
+    row["curtail_kW"] = applied["curtail_kw"]
+    row["shed_kW"] = applied["shed_kw"]
+    row["unbalanced_kW"] = applied["unbalanced_kw"]
+    row["loop_iterations"] = int(decision.iterations)  # power flows of the EMS loop
+    row["loop_converged"] = bool(decision.converged)
+    row["loop_gain"] = float(decision.loop_gain)
+    for key, value in (decision.extra or {}).items():
+        row[key] = value
+    return row
+
+
+def _run_month(
+    profiles: pd.DataFrame,
+    plant: MonthPlant,
+    battery: BatteryLimits,
+    soc_initial: Sequence[float],
+    decide: Callable[[int, float, np.ndarray, float, np.ndarray, DroopSolution], _Decision],
+    f_n_initial: np.ndarray,
+    progress_every: int,
+    label: str,
+) -> pd.DataFrame:
+    net = plant.net
+    n_dg, s_base = net.n_dg, net.s_base_kva
+    time_index = pd.DatetimeIndex(profiles["time"])
+    dt_h = float((time_index[1] - time_index[0]) / pd.Timedelta(hours=1))
+    p_pv_all = profiles[_cols("P_pv", n_dg)].to_numpy(dtype=float)
+    load_all = profiles["load_pu"].to_numpy(dtype=float)
+    soc = np.asarray(soc_initial, dtype=float).copy()
+    if soc.shape != (n_dg,):
+        raise ValueError(f"soc_initial needs {n_dg} values, got {soc}")
+    # The state before the first step: fixed set-points at the first step's load.
+    previous = plant.solve(np.asarray(f_n_initial, dtype=float), float(load_all[0]))
+    rows = []
+    started = time.perf_counter()
+    for k in range(len(profiles)):
+        p_pv_avail = p_pv_all[k]
+        load_pu = float(load_all[k])
+        decision = decide(k, dt_h, p_pv_avail, load_pu, soc, previous)
+        applied = _apply_limits(decision, plant, p_pv_avail, load_pu, soc, battery, dt_h)
+        soc = np.clip(
+            soc + battery.soc_change(applied["p_bat"], dt_h),
+            battery.soc_min_pct,
+            battery.soc_max_pct,
+        )
+        rows.append(_row(time_index[k], load_pu, p_pv_avail, decision, applied, soc, s_base))
+        previous = applied["solution"]
+        if progress_every and (k + 1) % progress_every == 0:
+            rate = (k + 1) / (time.perf_counter() - started)
+            logger.info(
+                "%s: %d/%d steps, %.0f steps/s, SoC %s",
+                label,
+                k + 1,
+                len(profiles),
+                rate,
+                np.round(soc, 3),
+            )
+    frame = pd.DataFrame(rows)
+    frame.attrs["step_hours"] = dt_h
+    return frame
+
+
+def closed_loop_month(
+    profiles: pd.DataFrame,
+    controller: Controller,
+    plant: MonthPlant,
+    battery: BatteryLimits,
+    soc_initial: Sequence[float],
+    *,
+    loop: LoopSettings = LoopSettings(),
+    f_n_initial: float | Sequence[float] = 1.0,
+    progress_every: int = 0,
+    label: str = "month",
+) -> pd.DataFrame:
+    """Drive the month with a set-point controller (fixed droop, NN-EMS, SoC droop).
+
+    Within a step the EMS samples iterate ``f_{j+1} = g(f_j)`` from the previous step's
+    frequency (module docstring). The step's operating point is found as follows:
+
+    - the first sample is taken; if the second sample returns the same set-points (a
+      controller that does not read ``f``), that is the operating point (one power flow);
+    - otherwise the fixed point ``f* = g(f*)`` is solved by Steffensen's method (Aitken's
+      extrapolation of two samples, two power flows per round, quadratic convergence) to
+      ``|g(f*) - f*| <= tol_pu``, and the loop gain ``a = |g'(f*)|`` is measured. Where
+      ``a < 1`` the samples converge to that fixed point geometrically, after about
+      ``n = log(tol / |f_0 - f*|) / log(a)`` samples; the operating point is the fixed
+      point when ``n`` fits in the step (``step / T_s`` samples), which is reported per step
+      (``loop_samples``) and flagged (``loop_converged``). This is the equivalence that
+      lets the month skip the ``step / T_s`` samples: with loop gains near one (the
+      learned controllers' are about 0.99, see the loop-stability summary) the direct
+      iteration needs hundreds of samples per step.
+    - where ``a >= 1``, Steffensen fails, or ``n`` exceeds the step, the samples themselves
+      are iterated (``min(max_iter, step / T_s)`` of them) and the last one is the
+      operating point (not converged).
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        ``time``, ``P_pv_1..n`` (available PV) [kW], ``load_pu`` [-], equally spaced.
+    controller : Controller
+        Called with the measurement (``f`` of the last sample's operating point, the
+        available PV power, the SoC at the start of the step, the applied set-points and
+        the load); ``reset`` first.
+    plant : MonthPlant
+        The exact droop power flow.
+    battery : BatteryLimits
+    soc_initial : sequence of float
+        Starting SoC per DG [%].
+    loop : LoopSettings
+        EMS sample period, fixed-point tolerance and cap, loop-gain measurement.
+    f_n_initial : float or sequence of float
+        Set-points in force before the first step [p.u.] (its frequency is the first
+        sample's measurement).
+    progress_every : int
+        Log progress every this many steps (0: never).
+    label : str
+        Name in the log.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per step: ``time``, ``load_pu``, ``P_pv_avail_i``, ``P_pv_i`` (used),
+        ``f_n_i``, ``P_inv_i``, ``Q_inv_i``, ``P_bat_i`` [kW], ``SoC_i`` (after the step)
+        [%], ``f``, ``V_min``, ``V_max`` [p.u.], ``P_loss``, ``curtail_kW``, ``shed_kW``,
+        ``unbalanced_kW`` [kW], ``served`` [-], ``loop_iterations`` (power flows of the
+        loop), ``loop_samples`` (EMS samples to settle, estimated), ``loop_converged``,
+        ``loop_gain`` [-], ``pf_failed``.
+    """
+    n_dg = plant.net.n_dg
+    s_base = plant.net.s_base_kva
+    controller.reset(n_dg)
+    f_n_initial_array = np.broadcast_to(np.asarray(f_n_initial, dtype=float), (n_dg,)).copy()
+    time_index = pd.DatetimeIndex(profiles["time"])
+    step_s = float((time_index[1] - time_index[0]) / pd.Timedelta(seconds=1))
+    n_samples = max(1, int(np.floor(step_s / loop.sample_period_s + 1e-9)))
+    applied_f_n = {"value": f_n_initial_array}
+
+    def decide(
+        k: int,
+        dt_h: float,
+        p_pv: np.ndarray,
+        load: float,
+        soc: np.ndarray,
+        previous: DroopSolution,
+    ) -> _Decision:
+        t = k * dt_h * 3600.0
+        held = applied_f_n["value"]
+        p_inv_prev = previous.p_inv * s_base
+        power_flows = 0
+
+        def policy(x: np.ndarray) -> np.ndarray:
+            m = Measurement(
+                f=float(x[-1]), f_local=np.full(n_dg, float(x[-1])), p_pv_kw=x[:-1],
+                p_inv_kw=p_inv_prev, soc_pct=soc, f_n=held, load_pu=load,
+            )  # fmt: skip
+            return np.asarray(controller.setpoints(t, m), dtype=float)
+
+        def solve(f_n: np.ndarray) -> DroopSolution | None:
+            nonlocal power_flows
+            power_flows += 1
+            try:
+                return plant.solve(f_n, load, x0=previous)
+            except PowerFlowDidNotConverge:
+                return None
+
+        def plant_f(f_n: np.ndarray) -> float:
+            solution = solve(f_n)
+            return float("nan") if solution is None else float(solution.f)
+
+        g = loop_map(policy, plant_f, p_pv)
+        f0 = float(previous.f)
+        f_n1 = policy(np.append(p_pv, f0))
+        first = solve(f_n1)
+        if first is None:
+            # No operating point at the first set-points: the inverters keep the last ones.
+            solution = plant.solve(held, load, x0=previous)
+            return _Decision(held, solution, iterations=power_flows, converged=False,
+                             extra={"pf_failed": True, "loop_samples": np.nan})  # fmt: skip
+        f_n2 = policy(np.append(p_pv, first.f))
+        if np.array_equal(f_n2, f_n1):
+            applied_f_n["value"] = f_n1
+            return _Decision(f_n1, first, iterations=power_flows, converged=True,
+                             extra={"pf_failed": False, "loop_samples": 1.0})  # fmt: skip
+        # Steffensen on g(f) = f from f0.
+        f_star, converged = f0, False
+        f_a = f0
+        for _ in range(8):
+            f_b = g(f_a)
+            f_c = g(f_b)
+            if not (np.isfinite(f_b) and np.isfinite(f_c)):
+                break
+            if abs(f_b - f_a) <= loop.tol_pu:
+                f_star, converged = f_a, True
+                break
+            denominator = f_c - 2.0 * f_b + f_a
+            f_next = f_c if denominator == 0.0 else f_a - (f_b - f_a) ** 2 / denominator
+            if abs(f_next - f_a) <= loop.tol_pu:
+                f_star, converged = f_next, True
+                break
+            f_a = f_next
+        gain = float("nan")
+        samples = float("nan")
+        if converged:
+            h = loop.fd_step_pu * max(1.0, abs(f_star))
+            gain = abs(g(f_star + h) - g(f_star - h)) / (2.0 * h)
+            error0 = abs(f0 - f_star)
+            if gain < 1.0:
+                samples = (
+                    1.0
+                    if error0 <= loop.tol_pu
+                    else float(np.ceil(np.log(loop.tol_pu / error0) / np.log(gain)))
+                )
+            converged = bool(gain < 1.0 and samples <= n_samples)
+        if converged:
+            f_n = policy(np.append(p_pv, f_star))
+            solution = solve(f_n)
+            if solution is None:
+                converged = False
+        if not converged:
+            # Iterate the samples themselves; the last one is the operating point.
+            f_n, solution, failed = f_n1, first, False
+            for _ in range(min(loop.max_iter, n_samples) - 1):
+                trial_f_n = policy(np.append(p_pv, solution.f))
+                trial = solve(trial_f_n)
+                if trial is None:
+                    failed = True
+                    break
+                f_n, solution = trial_f_n, trial
+            if loop.loop_gain and not np.isfinite(gain) and not failed:
+                f_last = float(solution.f)
+                h = loop.fd_step_pu * max(1.0, abs(f_last))
+                gain = abs(g(f_last + h) - g(f_last - h)) / (2.0 * h)
+            applied_f_n["value"] = f_n
+            return _Decision(f_n, solution, iterations=power_flows, converged=False,
+                             loop_gain=gain, extra={"pf_failed": failed, "loop_samples": samples})  # fmt: skip
+        applied_f_n["value"] = f_n
+        return _Decision(f_n, solution, iterations=power_flows, converged=True, loop_gain=gain,
+                         extra={"pf_failed": False, "loop_samples": samples})  # fmt: skip
+
+    return _run_month(
+        profiles, plant, battery, soc_initial, decide, f_n_initial_array, progress_every, label
+    )
+
+
+def opf_month(
+    profiles: pd.DataFrame,
+    solver: Any,
+    fn_lower: np.ndarray,
+    fn_upper: np.ndarray,
+    battery: BatteryLimits,
+    soc_initial: Sequence[float],
+    *,
+    f_n_initial: float | Sequence[float] = 1.0,
+    progress_every: int = 0,
+    label: str = "month opf",
+) -> pd.DataFrame:
+    """Drive the month with the step OPF solved from the closed-loop SoC at every step.
+
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        As for :func:`closed_loop_month`.
+    solver : nnems.opf.StepSolver
+        Its ``settings.step_hours`` must equal the profile step.
+    fn_lower, fn_upper : numpy.ndarray
+        f_n band of every step [p.u.] (``nnems.opf_days.step_bands``).
+    battery, soc_initial, f_n_initial, progress_every, label
+        As for :func:`closed_loop_month`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The columns of :func:`closed_loop_month` plus ``opf_status``, ``opf_objective``,
+        ``opf_solve_time_s``; where a step fails the last set-points are held
+        (``opf_status`` names the failure).
+    """
+    from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs
+
+    net = solver.net
+    plant = MonthPlant(net, solver.droop, solver.load_model, solver.pf_tol, solver.pf_max_iter)
+    state: dict[str, Any] = {"previous": None, "f_n": np.broadcast_to(
+        np.asarray(f_n_initial, dtype=float), (net.n_dg,)).copy()}  # fmt: skip
+    time_index = pd.DatetimeIndex(profiles["time"])
+    dt_h = float((time_index[1] - time_index[0]) / pd.Timedelta(hours=1))
+    if abs(solver.settings.step_hours - dt_h) > 1e-9:
+        raise ValueError(
+            f"the OPF's step ({solver.settings.step_hours} h) is not the profile's ({dt_h} h)"
+        )
+
+    def decide(
+        k: int,
+        dt_h: float,
+        p_pv: np.ndarray,
+        load: float,
+        soc: np.ndarray,
+        previous: DroopSolution,
+    ) -> _Decision:
+        inputs = StepInputs(
+            p_pv_avail=p_pv / net.s_base_kva,
+            load_pu=load,
+            soc_prev=soc.copy(),
+            fn_lower=float(fn_lower[k]),
+            fn_upper=float(fn_upper[k]),
+        )
+        try:
+            result = solver.solve(inputs, state["previous"])
+        except (OpfInfeasible, OpfSolverFailure) as error:
+            solution = plant.solve(state["f_n"], load, x0=previous)
+            return _Decision(
+                f_n=state["f_n"],
+                solution=solution,
+                extra={"opf_status": f"failed: {type(error).__name__}",
+                       "opf_objective": float("nan"), "opf_solve_time_s": float("nan")},
+            )  # fmt: skip
+        state["previous"] = result.exact
+        state["f_n"] = np.asarray(result.f_n, dtype=float)
+        return _Decision(
+            f_n=state["f_n"],
+            solution=result.exact,
+            served=float(result.served),
+            p_pv_kw=np.minimum(np.asarray(result.p_pv, dtype=float), p_pv),
+            extra={
+                "opf_status": result.status,
+                "opf_objective": float(result.objective),
+                "opf_solve_time_s": float(result.solve_time_s),
+            },
+        )
+
+    return _run_month(
+        profiles, plant, battery, soc_initial, decide, state["f_n"], progress_every, label
+    )
+
+
+# -- metrics -------------------------------------------------------------------------------
+
+
+def soc_spread(frame: pd.DataFrame) -> np.ndarray:
+    """``max_i SoC_i - min_i SoC_i`` per step [percentage points]."""
+    soc = frame[[c for c in frame.columns if c.startswith("SoC_") and c[4:].isdigit()]]
+    values = soc.to_numpy(dtype=float)
+    return values.max(axis=1) - values.min(axis=1)
+
+
+def month_metrics(
+    frame: pd.DataFrame,
+    *,
+    battery: BatteryLimits,
+    f_band: tuple[float, float],
+    v_band: tuple[float, float],
+    penalties: tuple[float, float],
+    reference: pd.DataFrame | None = None,
+    sharing_min_p_avg_kw: float = 0.1,
+    limit_tol_pct: float = 1e-3,
+    violation_eps: float = 1e-6,
+) -> dict[str, Any]:
+    """Figures of merit of one month in closed loop, and its regret against a reference.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        A :func:`closed_loop_month` or :func:`opf_month` frame.
+    battery : BatteryLimits
+        For the SoC limits.
+    f_band, v_band : tuple of float
+        Admissible frequency and voltage [p.u.].
+    penalties : tuple of float
+        The OPF's curtailment and shedding weights (objective units per kW).
+    reference : pandas.DataFrame, optional
+        The OPF's month on the same steps: the regret is measured against it.
+    sharing_min_p_avg_kw : float
+        Below this mean inverter power the sharing error is undefined (not counted) [kW].
+    limit_tol_pct : float
+        A SoC within this of a limit counts as at the limit [%].
+    violation_eps : float
+        Band violations are counted above this [p.u.].
+
+    Returns
+    -------
+    dict
+        ``soc_spread_pct`` (max, mean, final, p99), ``soc_final_pct``, ``soc_range_pct``,
+        ``time_at_soc_limits`` (share of steps with any SoC at its min or max),
+        ``curtailed_kWh``, ``shed_kWh``, ``unbalanced_kWh``, ``sharing_error_pct`` (mean,
+        max), ``violations`` (steps with f or V outside their bands), ``loop`` (converged
+        share, iterations, gain max / median / share below one), ``objective_mean`` (the
+        OPF objective without its tie-break, per step: ``sum_{i<j} |SoC_i - SoC_j| + w_c
+        curtail + w_s shed``) and, with a reference, ``regret``: ``soc_spread_mean_pp``
+        (difference of the mean spreads), ``soc_spread_max_excess_pp`` (largest
+        ``spread - spread_ref`` over the steps), ``share_within_1pp`` and
+        ``objective_mean`` (difference of the per-step objectives).
+    """
+    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_"))
+    dt_h = float(frame.attrs.get("step_hours", 5.0 / 60.0))
+    spread = soc_spread(frame)
+    soc = frame[_cols("SoC", n_dg)].to_numpy(dtype=float)
+    at_min = (soc <= battery.soc_min_pct + limit_tol_pct).any(axis=1)
+    at_max = (soc >= battery.soc_max_pct - limit_tol_pct).any(axis=1)
+    p_inv = frame[_cols("P_inv", n_dg)].to_numpy(dtype=float)
+    p_avg = p_inv.mean(axis=1, keepdims=True)
+    defined = np.abs(p_avg[:, 0]) >= sharing_min_p_avg_kw
+    sharing = 100.0 * np.abs(p_inv[defined] - p_avg[defined]) / np.abs(p_avg[defined])
+    f = frame["f"].to_numpy(dtype=float)
+    f_out = (f < f_band[0] - violation_eps) | (f > f_band[1] + violation_eps)
+    v_out = (frame["V_min"].to_numpy() < v_band[0] - violation_eps) | (
+        frame["V_max"].to_numpy() > v_band[1] + violation_eps
+    )
+    pairs = [(i, j) for i in range(n_dg) for j in range(i + 1, n_dg)]
+    pairwise = sum(np.abs(soc[:, i] - soc[:, j]) for i, j in pairs)
+    objective = (
+        pairwise
+        + penalties[0] * frame["curtail_kW"].to_numpy()
+        + penalties[1] * frame["shed_kW"].to_numpy()
+    )
+    gain = frame["loop_gain"].to_numpy(dtype=float)
+    finite_gain = gain[np.isfinite(gain)]
+    metrics: dict[str, Any] = {
+        "steps": len(frame),
+        "step_hours": dt_h,
+        "soc_spread_pct": {
+            "max": float(spread.max()),
+            "mean": float(spread.mean()),
+            "p99": float(np.quantile(spread, 0.99)),
+            "final": float(spread[-1]),
+        },
+        "soc_final_pct": soc[-1].tolist(),
+        "soc_range_pct": [float(soc.min()), float(soc.max())],
+        "time_at_soc_limits": {
+            "share_any_at_min": float(at_min.mean()),
+            "share_any_at_max": float(at_max.mean()),
+            "hours_any_at_limit": float((at_min | at_max).sum() * dt_h),
+        },
+        "curtailed_kWh": float(frame["curtail_kW"].sum() * dt_h),
+        "shed_kWh": float(frame["shed_kW"].sum() * dt_h),
+        "unbalanced_kWh": float(frame["unbalanced_kW"].sum() * dt_h),
+        "p_bat_kW": {
+            "min": float(frame[_cols("P_bat", n_dg)].to_numpy().min()),
+            "max": float(frame[_cols("P_bat", n_dg)].to_numpy().max()),
+        },
+        "sharing_error_pct": {
+            "mean": float(sharing.mean()) if sharing.size else float("nan"),
+            "max": float(sharing.max()) if sharing.size else float("nan"),
+            "steps_undefined": int((~defined).sum()),
+        },
+        "violations": {
+            "f_steps": int(f_out.sum()),
+            "v_steps": int(v_out.sum()),
+            "f_range_pu": [float(f.min()), float(f.max())],
+            "v_range_pu": [float(frame["V_min"].min()), float(frame["V_max"].max())],
+        },
+        "loop": {
+            "share_converged": float(frame["loop_converged"].mean()),
+            "iterations_mean": float(frame["loop_iterations"].mean()),
+            "iterations_max": int(frame["loop_iterations"].max()),
+            "gain_max": float(finite_gain.max()) if finite_gain.size else None,
+            "gain_median": float(np.median(finite_gain)) if finite_gain.size else None,
+            "share_gain_below_1": float((finite_gain < 1.0).mean())
+            if finite_gain.size
+            else None,
+            "steps_gain_not_finite": int((~np.isfinite(gain)).sum()),
+        },
+        "objective_mean": float(objective.mean()),
+    }
+    if reference is not None:
+        if len(reference) != len(frame):
+            raise ValueError("the reference month has a different number of steps")
+        ref_spread = soc_spread(reference)
+        ref_soc = reference[_cols("SoC", n_dg)].to_numpy(dtype=float)
+        ref_pairwise = sum(np.abs(ref_soc[:, i] - ref_soc[:, j]) for i, j in pairs)
+        ref_objective = (
+            ref_pairwise
+            + penalties[0] * reference["curtail_kW"].to_numpy()
+            + penalties[1] * reference["shed_kW"].to_numpy()
+        )
+        excess = spread - ref_spread
+        metrics["regret"] = {
+            "soc_spread_mean_pp": float(spread.mean() - ref_spread.mean()),
+            "soc_spread_max_excess_pp": float(excess.max()),
+            "share_within_1pp": float((excess <= 1.0).mean()),
+            "first_step_beyond_1pp": int(np.argmax(excess > 1.0)) if (excess > 1.0).any()
+            else None,
+            "objective_mean": float(objective.mean() - ref_objective.mean()),
+            "shed_kWh": float((frame["shed_kW"].sum() - reference["shed_kW"].sum()) * dt_h),
+            "curtailed_kWh": float(
+                (frame["curtail_kW"].sum() - reference["curtail_kW"].sum()) * dt_h
+            ),
+        }
+    return metrics
+
+
+def with_step_hours(settings: Any, step_hours: float) -> Any:
+    """A copy of ``OpfSettings`` with another step length [h]."""
+    return replace(settings, step_hours=step_hours)

@@ -1,0 +1,174 @@
+"""Tests of the month in closed loop (``nnems.quasi_static``) on small synthetic profiles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from nnems.controllers import FixedDroop, Measurement, PolicyFromCallable
+from nnems.network import Network, cigre_lv_microgrid
+from nnems.powerflow import DroopParams, solve_droop_power_flow
+from nnems.quasi_static import (
+    BatteryLimits,
+    LoopSettings,
+    MonthPlant,
+    closed_loop_month,
+    month_metrics,
+    resample_profiles,
+    soc_spread,
+)
+
+DROOP = DroopParams.from_physical()
+
+
+@pytest.fixture(scope="module")
+def net() -> Network:
+    return cigre_lv_microgrid()
+
+
+def _profiles(n: int = 4, p_pv=(40.0, 38.0, 36.0), load: float = 1.0) -> pd.DataFrame:
+    time = pd.date_range("2020-05-01", periods=n, freq="5min", tz="UTC")
+    frame = pd.DataFrame({"time": time, "load_pu": np.full(n, load)})
+    for i, value in enumerate(p_pv, start=1):
+        frame[f"P_pv_{i}"] = value
+    return frame
+
+
+def _cols(prefix: str) -> list[str]:
+    return [f"{prefix}_{i}" for i in (1, 2, 3)]
+
+
+def test_soc_change_uses_the_efficiencies() -> None:
+    battery = BatteryLimits(v_bat_v=500.0, capacity_ah=2.0, eta_charge=0.9, eta_discharge=0.8)
+    # 1 kWh battery, 1 h: +1 kW discharge draws 1.25 kWh (125 %), -1 kW stores 0.9 kWh.
+    np.testing.assert_allclose(battery.soc_change(np.array([1.0, -1.0]), 1.0), [-125.0, 90.0])
+    np.testing.assert_allclose(battery.max_discharge_kw(np.array([10.5]), 1.0), [0.004])
+
+
+def test_resample_profiles_interpolates_linearly() -> None:
+    frame = _profiles(2)
+    frame.loc[1, "load_pu"] = 1.5
+    out = resample_profiles(frame, 1)
+    assert len(out) == 6
+    np.testing.assert_allclose(out["load_pu"], [1.0, 1.1, 1.2, 1.3, 1.4, 1.5])
+
+
+def test_fixed_droop_month_is_the_droop_power_flow(net: Network) -> None:
+    battery = BatteryLimits()
+    frame = closed_loop_month(
+        _profiles(), FixedDroop(1.0), MonthPlant(net, DROOP), battery, [50.0, 50.0, 50.0],
+        loop=LoopSettings(loop_gain=False),
+    )  # fmt: skip
+    exact = solve_droop_power_flow(net, 1.0, droop=DROOP, load_scale=1.0)
+    np.testing.assert_allclose(frame["f"], exact.f, atol=1e-12)
+    np.testing.assert_allclose(frame[_cols("P_inv")].iloc[0], exact.p_inv_kw, atol=1e-9)
+    p_bat = exact.p_inv_kw - np.array([40.0, 38.0, 36.0])
+    np.testing.assert_allclose(frame[_cols("P_bat")].iloc[0], p_bat, atol=1e-9)
+    # SoC after k steps: 50 % minus k times one step's change (charging: eta_charge).
+    step = battery.soc_change(p_bat, 5.0 / 60.0)
+    np.testing.assert_allclose(frame[_cols("SoC")].iloc[2], 50.0 + 3 * step, atol=1e-9)
+    assert frame["loop_converged"].all() and (frame["loop_iterations"] == 1).all()
+
+
+def test_full_battery_curtails_pv_and_keeps_the_ac_point(net: Network) -> None:
+    battery = BatteryLimits(soc_max_pct=90.0)
+    frame = closed_loop_month(
+        _profiles(2), FixedDroop(1.0), MonthPlant(net, DROOP), battery, [89.9999, 50.0, 50.0],
+        loop=LoopSettings(loop_gain=False),
+    )  # fmt: skip
+    exact = solve_droop_power_flow(net, 1.0, droop=DROOP, load_scale=1.0)
+    np.testing.assert_allclose(frame[_cols("P_inv")].iloc[1], exact.p_inv_kw, atol=1e-9)
+    assert frame["SoC_1"].iloc[-1] == pytest.approx(90.0)
+    assert frame["curtail_kW"].iloc[1] == pytest.approx(40.0 - exact.p_inv_kw[0], rel=1e-9)
+    assert frame["P_bat_1"].iloc[1] == pytest.approx(0.0, abs=1e-9)
+    assert frame["shed_kW"].sum() == 0.0
+
+
+def test_empty_battery_sheds_load_until_it_holds(net: Network) -> None:
+    battery = BatteryLimits(soc_min_pct=10.0)
+    dt_h = 5.0 / 60.0
+    frame = closed_loop_month(
+        _profiles(2, p_pv=(0.0, 0.0, 0.0), load=1.2), FixedDroop(1.0), MonthPlant(net, DROOP),
+        battery, [10.0005, 60.0, 60.0], loop=LoopSettings(loop_gain=False),
+    )  # fmt: skip
+    first = frame.iloc[0]
+    assert first["served"] < 1.0 and first["shed_kW"] > 0.0
+    allowed = battery.max_discharge_kw(np.array([10.0005]), dt_h)[0]
+    assert first["P_inv_1"] <= allowed + 1e-6
+    assert frame["SoC_1"].min() >= 10.0 - 1e-12
+
+
+def test_fixed_point_equals_the_iterated_samples(net: Network) -> None:
+    # f_n = a f + (1 - a) c + offsets: loop gain a (the plant passes f_n's mean through).
+    a, c = 0.6, 1.002
+    offsets = np.array([1e-4, 0.0, -1e-4])
+
+    def law(x: np.ndarray) -> np.ndarray:
+        return a * x[-1] + (1.0 - a) * c + offsets
+
+    settings = LoopSettings(sample_period_s=1.0, tol_pu=1e-12, loop_gain=True)
+    frame = closed_loop_month(
+        _profiles(2), PolicyFromCallable(law), MonthPlant(net, DROOP), BatteryLimits(),
+        [50.0, 50.0, 50.0], loop=settings,
+    )  # fmt: skip
+    # The direct iteration of the samples from the fixed-droop start.
+    f = solve_droop_power_flow(net, 1.0, droop=DROOP).f
+    for _ in range(200):
+        f = solve_droop_power_flow(net, law(np.array([0, 0, 0, f])), droop=DROOP).f
+    assert frame["f"].iloc[0] == pytest.approx(f, abs=1e-11)
+    assert frame["loop_gain"].iloc[0] == pytest.approx(a, rel=1e-3)
+    assert frame["loop_converged"].all()
+
+
+def test_an_expanding_loop_is_flagged(net: Network) -> None:
+    def law(x: np.ndarray) -> np.ndarray:
+        return np.full(3, 1.5 * x[-1] - 0.5 * 1.0)  # gain 1.5 around f = 1 - m_p P / 3
+
+    settings = LoopSettings(sample_period_s=60.0, max_iter=3)
+    frame = closed_loop_month(
+        _profiles(2), PolicyFromCallable(law), MonthPlant(net, DROOP), BatteryLimits(),
+        [50.0, 50.0, 50.0], loop=settings,
+    )  # fmt: skip
+    assert not frame["loop_converged"].any()
+    assert frame["loop_gain"].iloc[0] == pytest.approx(1.5, rel=1e-3)
+
+
+def test_month_metrics_on_a_hand_made_trace() -> None:
+    time = pd.date_range("2020-05-01", periods=4, freq="5min", tz="UTC")
+    frame = pd.DataFrame({"time": time, "f": 1.0, "V_min": 0.97, "V_max": 1.0})
+    for i, soc in enumerate(([50, 50, 50, 10], [50, 51, 52, 10], [50, 50, 53, 10]), start=1):
+        frame[f"SoC_{i}"] = soc
+        frame[f"P_inv_{i}"] = 10.0
+        frame[f"P_bat_{i}"] = -1.0
+    frame["curtail_kW"] = [0.0, 0.0, 1.2, 0.0]
+    frame["shed_kW"] = [0.0, 0.0, 0.0, 6.0]
+    frame["unbalanced_kW"] = 0.0
+    frame["loop_converged"] = True
+    frame["loop_iterations"] = 1
+    frame["loop_gain"] = [0.5, 0.9, 1.1, np.nan]
+    frame.attrs["step_hours"] = 5.0 / 60.0
+    reference = frame.copy()
+    for i in (1, 2, 3):
+        reference[f"SoC_{i}"] = 50.0
+    reference["shed_kW"] = 0.0
+    np.testing.assert_allclose(soc_spread(frame), [0, 1, 3, 0])
+    m = month_metrics(frame, battery=BatteryLimits(), f_band=(0.98, 1.02),
+                      v_band=(0.95, 1.0), penalties=(1.0, 100.0), reference=reference)  # fmt: skip
+    assert m["soc_spread_pct"] == pytest.approx({"max": 3, "mean": 1, "p99": 2.94, "final": 0})
+    assert m["curtailed_kWh"] == pytest.approx(0.1)
+    assert m["shed_kWh"] == pytest.approx(0.5)
+    assert m["time_at_soc_limits"]["share_any_at_min"] == pytest.approx(0.25)
+    assert m["loop"]["gain_max"] == pytest.approx(1.1)
+    assert m["loop"]["share_gain_below_1"] == pytest.approx(2 / 3)
+    assert m["regret"]["soc_spread_mean_pp"] == pytest.approx(1.0)
+    assert m["regret"]["soc_spread_max_excess_pp"] == pytest.approx(3.0)
+    assert m["regret"]["share_within_1pp"] == pytest.approx(0.75)
+    # objective regret per step: pairwise |dSoC| (0, 2, 6, 0) + 600 shed (curtail in both).
+    assert m["regret"]["objective_mean"] == pytest.approx((2 + 6 + 600) / 4)
+    assert m["violations"]["f_steps"] == 0 and m["violations"]["v_steps"] == 0
+
+
+def test_measurement_carries_the_load() -> None:
+    m = Measurement(1.0, np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), np.ones(3))
+    assert m.load_pu is None

@@ -1,0 +1,200 @@
+"""The learning stage end to end on a small synthetic OPF dataset (no results/ needed)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from nnems.learning import TrainingConfig, load_controller, train_model
+from nnems.network import cigre_lv_microgrid, network_to_dict
+from nnems.outputs import write_json_atomic
+from nnems.powerflow import DroopParams, solve_droop_power_flow
+from nnems.stages.job import untracked
+from nnems.stages.learning import (
+    assemble_ablation,
+    find_fixed_point,
+    select_best_decentral,
+    train_variants,
+    training_rows,
+    variant_name,
+)
+
+N_ROWS, N_SHED = 300, 12
+
+
+def synthetic_dataset(n: int = N_ROWS, seed: int = 0) -> pd.DataFrame:
+    """OPF-like rows: smooth f_n labels solved through the exact droop power flow."""
+    rng = np.random.default_rng(seed)
+    net = cigre_lv_microgrid()
+    droop = DroopParams.from_physical(0.005, 0.1)
+    p_pv = rng.uniform(0.0, 60.0, (n, 1)) * rng.uniform(0.9, 1.1, (n, 3))
+    load = rng.uniform(0.85, 1.5, n)
+    centre = 1.0 - 0.005 * (load - 1.2)
+    # Sharing the PV surplus: a DG with more PV gets a slightly higher f_n.
+    f_n = centre[:, None] + 2e-6 * (p_pv - p_pv.mean(axis=1, keepdims=True))
+    records = []
+    for k in range(n):
+        sol = solve_droop_power_flow(net, f_n[k], droop=droop, load_scale=load[k])
+        p_inv = sol.p_inv_kw
+        records.append(
+            {
+                "f": sol.f,
+                "V_min": sol.v_min,
+                "V_max": sol.v_max,
+                **{f"P_inv_{i + 1}": p_inv[i] for i in range(3)},
+                **{f"P_bat_{i + 1}": p_inv[i] - p_pv[k, i] for i in range(3)},
+            }
+        )
+    frame = pd.DataFrame(records)
+    frame.insert(0, "time", pd.date_range("2020-05-01", periods=n, freq="5min", tz="UTC"))
+    for i in range(3):
+        frame[f"P_pv_{i + 1}"] = p_pv[:, i]
+        frame[f"f_n_{i + 1}"] = f_n[:, i]
+    frame["load_pu"] = load
+    frame["P_load"] = load * net.total_rated_load_kw
+    frame["fn_lower"], frame["fn_upper"] = centre - 5e-4, centre + 5e-4
+    frame["curtail_kW"] = 0.0
+    frame["shed_kW"] = 0.0
+    frame.loc[: N_SHED - 1, "shed_kW"] = 1.0  # marked rows, left out by the exclusion
+    frame["status"] = "optimal"
+    return frame
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory: pytest.TempPathFactory, _default_config: dict) -> dict:
+    root = tmp_path_factory.mktemp("learning")
+    dataset = root / "dataset.parquet"
+    synthetic_dataset().to_parquet(dataset)
+    network = root / "network.json"
+    write_json_atomic(network_to_dict(cigre_lv_microgrid()), network)
+    cfg = _default_config
+    learning = {
+        **cfg["learning"],
+        "hidden": [3],
+        "seeds": [0],
+        "max_epochs": 8,
+        "baselines": ["linear"],
+    }
+    model = {
+        **{k: cfg[k] for k in ("bases", "network", "droop", "power_flow")},
+        "opf": {
+            k: cfg["opf"][k]
+            for k in ("v_min_pu", "v_max_pu", "f_min_pu", "f_max_pu", "sharing_error_max_pct")
+        },
+    }
+    tables = {}
+    for formulation in ("central", "decentral", "decentral-pset"):
+        name = variant_name(formulation, 20, 3, 0)
+        tables[formulation] = root / "ablation" / f"{formulation}_K20.csv"
+        train_variants(
+            dataset=str(dataset),
+            network=str(network),
+            formulation=formulation,
+            steps=20,
+            learning=learning,
+            model=model,
+            threads=1,
+            out_models=[str(root / name / "model.pt")],
+            out_table=str(tables[formulation]),
+            job=untracked("train_models"),
+        )
+    return {
+        "root": root,
+        "dataset": dataset,
+        "network": network,
+        "learning": learning,
+        "model": model,
+        "tables": tables,
+    }
+
+
+def test_training_rows_leave_out_shedding_and_count_it() -> None:
+    kept, counts = training_rows(
+        synthetic_dataset(40), {"shedding": True, "curtailment": True, "slack_tol_kw": 1e-6}
+    )
+    assert len(kept) == 40 - N_SHED
+    assert counts == {
+        "rows_total": 40,
+        "rows_shedding": N_SHED,
+        "rows_curtailment": 0,
+        "excluded_total": N_SHED,
+    }
+    kept, counts = training_rows(
+        synthetic_dataset(40), {"shedding": False, "curtailment": True, "slack_tol_kw": 1e-6}
+    )
+    assert len(kept) == 40 and counts["excluded_total"] == 0
+
+
+def test_every_variant_has_model_metrics_and_card(workspace: dict) -> None:
+    for formulation in ("central", "decentral", "decentral-pset"):
+        folder = workspace["root"] / variant_name(formulation, 20, 3, 0)
+        metrics = json.loads((folder / "metrics.json").read_text())
+        assert metrics["rows"]["excluded_total"] == N_SHED
+        assert metrics["split"]["test"] == round(0.1 * (N_ROWS - N_SHED))
+        assert np.isfinite(metrics["fit"]["test"]["mse_pu2"])
+        assert metrics["physics_test"]["n_rows"] == metrics["split"]["test"]
+        assert "linear" in metrics["baselines"]
+        card = (folder / "model_card.md").read_text()
+        assert "P_pv_1" in card and "excluded" in card
+        table = pd.read_csv(workspace["tables"][formulation])
+        assert table.loc[0, "variant"] == folder.name
+
+
+def test_exported_torchscript_equals_the_retrained_module(workspace: dict) -> None:
+    frame, _ = training_rows(
+        pd.read_parquet(workspace["dataset"]), workspace["learning"]["exclude"]
+    )
+    trained = train_model(frame, kind="central", config=TrainingConfig(hidden=3, max_epochs=8))
+    x = frame[["P_pv_1", "P_pv_2", "P_pv_3", "f"]].to_numpy()
+    scripted = load_controller(
+        workspace["root"] / "central_K20_h3_s0" / "model.pt", backend="torchscript"
+    )
+    with torch.no_grad():
+        expected = trained.module(torch.as_tensor(x)).numpy()
+    np.testing.assert_array_equal(scripted(x), expected)
+
+
+def test_ablation_best_decentral_and_fixed_point(workspace: dict) -> None:
+    root = workspace["root"]
+    ablation = root / "ablation.csv"
+    table = assemble_ablation(
+        tables=[str(p) for p in workspace["tables"].values()],
+        out=str(ablation),
+        job=untracked("assemble_ablation"),
+    )
+    assert len(table) == 3 and {"phys_p_bat_abs_err_mean_kW", "viol_label_v_gt_1eps"} <= set(table)
+    best = root / "best_decentral"
+    selection = select_best_decentral(
+        ablation=str(ablation),
+        models=[
+            str(root / variant_name(f, 20, 3, 0) / "model.pt")
+            for f in ("decentral", "decentral-pset")
+        ],
+        steps=20,
+        out_model=str(best / "model.pt"),
+        out_card=str(best / "model_card.md"),
+        out_selection=str(best / "selection.json"),
+        job=untracked("select_best_decentral"),
+    )
+    source = Path(selection["source"])
+    assert (best / "model.pt").read_bytes() == source.read_bytes()
+    assert selection["chosen"] in (best / "model_card.md").read_text()
+    summary = find_fixed_point(
+        dataset=str(workspace["dataset"]),
+        network=str(workspace["network"]),
+        model_file=str(root / "central_K20_h3_s0" / "model.pt"),
+        steps=20,
+        variant="central_K20_h3_s0",
+        learning=workspace["learning"],
+        model=workspace["model"],
+        out=str(root / "fixed_point_K20.json"),
+        job=untracked("find_fixed_point"),
+    )
+    assert summary["n_test"] == round(0.1 * (N_ROWS - N_SHED))
+    assert 0.0 <= summary["fraction_converged"] <= 1.0
+    assert np.isfinite(summary["loop_gain"]["median"])

@@ -1,0 +1,10 @@
+from nnems.stages.job import Job
+from nnems.stages.learning import plot_ablation_hidden_figure
+
+if __name__ == "__main__":
+    plot_ablation_hidden_figure(
+        ablation=snakemake.input.ablation,
+        steps=int(snakemake.params.steps),
+        out=snakemake.output.figure,
+        job=Job.from_snakemake(snakemake),
+    )

@@ -1,0 +1,12 @@
+from nnems.stages.job import Job
+from nnems.stages.simulation import plot_case_job
+
+if __name__ == "__main__":
+    plot_case_job(
+        case=snakemake.wildcards.case,
+        fixed=snakemake.input.fixed,
+        ems=snakemake.input.ems,
+        ems_label=snakemake.params.ems_label,
+        out=snakemake.output.figure,
+        job=Job.from_snakemake(snakemake),
+    )

@@ -1,0 +1,16 @@
+from nnems.stages.job import Job
+from nnems.stages.simulation import simulate_case_job
+
+if __name__ == "__main__":
+    simulate_case_job(
+        case=snakemake.wildcards.case,
+        controller=snakemake.wildcards.controller,
+        simulation=snakemake.params.simulation,
+        model=snakemake.params.model,
+        network=snakemake.input.network,
+        pv_fit=snakemake.input.pv_fit,
+        model_file=snakemake.input.get("model"),
+        out_frame=snakemake.output.frame,
+        out_metrics=snakemake.output.metrics,
+        job=Job.from_snakemake(snakemake),
+    )

@@ -1,0 +1,16 @@
+from nnems.stages.job import Job
+from nnems.stages.learning import train_variants
+
+if __name__ == "__main__":
+    train_variants(
+        dataset=snakemake.input.dataset,
+        network=snakemake.input.network,
+        formulation=snakemake.wildcards.formulation,
+        steps=int(snakemake.wildcards.steps),
+        learning=snakemake.params.learning,
+        model=snakemake.params.model,
+        threads=snakemake.threads,
+        out_models=list(snakemake.output.models),
+        out_table=snakemake.output.table,
+        job=Job.from_snakemake(snakemake),
+    )
