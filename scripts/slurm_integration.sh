@@ -93,12 +93,13 @@ if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! comm
 fi
 log "$(slurmctld -V), munge $(munged --version 2>&1 | awk '{print $2}')"
 
-# --- 2. the MLflow tracking server (it takes ~30 s to boot; SLURM comes up meanwhile) -----------
+# --- 2. the MLflow tracking server (slow to boot; SLURM comes up meanwhile) --------------------
 read -r port slurmctld_port slurmd_port <<<"$(free_ports 3)"
 export MLFLOW_TRACKING_URI="http://127.0.0.1:$port"
 mkdir -p "$tmp/mlflow"
-setsid mlflow server --backend-store-uri "sqlite:///$tmp/mlflow/server.db" \
-  --serve-artifacts --artifacts-destination "$tmp/mlflow/artifacts" \
+# The server's job runner (GenAI jobs, a dozen worker processes) is not needed for tracking.
+MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false setsid mlflow server \
+  --backend-store-uri "sqlite:///$tmp/mlflow/server.db" --serve-artifacts --artifacts-destination "$tmp/mlflow/artifacts" \
   --host 127.0.0.1 --port "$port" --workers 1 >"$tmp/mlflow.log" 2>&1 &
 mlflow_pid=$!
 
@@ -213,8 +214,15 @@ rc=0
 t_slurm=$((SECONDS - t0))
 submitted="has been submitted with SLURM jobid"
 n_sbatch="$(grep -c "$submitted" "$tmp/slurm-run/run.log" || true)"
-n_group="$(grep -c "$submitted.*/group_opf_days/" "$tmp/slurm-run/run.log" || true)"
+n_group="$(grep -c "$submitted.*/group_opf_days" "$tmp/slurm-run/run.log" || true)"
+# What SLURM granted the first group job (slurmctld keeps it MinJobAge s after its end).
+group_id="$(sed -n "s/.*$submitted \([0-9]*\) .*\/group_opf_days.*/\1/p" "$tmp/slurm-run/run.log" | head -1)"
+group_alloc=""
+if [ -n "$group_id" ]; then
+  group_alloc="$(scontrol show job "$group_id" | grep -oE "(JobState|NumCPUs|TimeLimit|MinMemoryNode)=[^ ]*" | tr '\n' ' ')"
+fi
 log "SLURM run done in ${t_slurm}s: $n_sbatch sbatch submissions, $n_group of them group jobs opf_days"
+log "group job $group_id: $group_alloc"
 
 log "the same scenario locally: snakemake -c2 opf"
 t0=$SECONDS
@@ -229,8 +237,8 @@ checks=0
 python "$repo/scripts/check_cluster_run.py" --cluster "$tmp/slurm-run" --local "$tmp/local-run" \
   --steps 1 20 --tracking-uri "$MLFLOW_TRACKING_URI" --artifacts "$tmp/mlflow/artifacts" ||
   checks=1
-if [ "$n_group" -ge 1 ]; then
-  echo "ok   the OPF days ran as SLURM group jobs ($n_group)"
+if [ "$n_group" -ge 1 ] && grep -q "JobState=COMPLETED" <<<"$group_alloc"; then
+  echo "ok   the OPF days ran as SLURM group jobs ($n_group; $group_alloc)"
 else
   echo "FAIL the OPF days did not run as group jobs"
   checks=1

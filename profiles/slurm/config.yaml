@@ -4,7 +4,7 @@
 #   snakemake --workflow-profile profiles/slurm opf
 #
 # Proven on one machine by scripts/slurm_integration.sh (a single-node SLURM on localhost,
-# 2 CPUs). The values marked "node" fit that node; raise them on a real cluster.
+# 2 CPUs); on a real cluster set the partition and raise jobs.
 #
 # MLflow: point every job at a tracking server by exporting its URI before snakemake,
 #
@@ -23,9 +23,13 @@ executor: slurm
 
 # At most this many SLURM jobs (a group job counts once) queued or running at a time.
 jobs: 20
-# node: the most cores a group job may ask for. A group job asks for the sum of the cores of
-# its jobs that can run at once; above the node's CPUs it stays PENDING forever.
-cores: 2
+# The most cores one SLURM job asks for. A group job asks for the summed cores of its jobs
+# that could run at once, capped here (above the node's CPUs it would stay PENDING forever).
+# 1, because the slurm-jobstep plugin (0.6.1) runs the jobs of a group job one after another
+# (it calls Snakemake with --jobs 1 inside the allocation; snakemake-executor-plugin-slurm
+# issue #469): a group job of 8 one-thread days asks for 1 CPU and 8 x the day's runtime,
+# and SLURM runs several group jobs side by side. Every rule of this workflow uses 1 thread.
+cores: 1
 # Local rules (start_tracking, the stage targets) run on the submitting host.
 local-cores: 1
 
@@ -48,15 +52,18 @@ set-threads:
   solve_opf_day: 1 # = HiGHS threads
 
 # The per-day OPF jobs go to SLURM as group jobs of up to 8 days each: a month of 5 band
-# counts is 155 solves in 20 submissions instead of 155. Inside a group job the days run
-# side by side on the group's cores (the cores value above).
+# counts is 155 solves in 20 submissions instead of 155 (each day's job is ~10 s of work).
 groups:
   solve_opf_day: opf_days
 group-components:
   opf_days: 8
 
 # The SLURM plugin.
-slurm-no-account: true # no accounting on the single node; the plugin's guess fails there
+# No account: the single node has no accounting. Plugin 2.6.1 ignores this flag (it guesses
+# an account through sacct, fails and submits without one: harmless warnings); 2.8.0 honours
+# it but needs numpy 2.4, so the pin stays at 2.6.1. On a cluster with accounts set
+# slurm_account in default-resources instead.
+slurm-no-account: true
 # Without slurmdbd `sacct` fails ("accounting storage is disabled") and every status check
 # would fail quietly, leaving Snakemake waiting forever: ask squeue. squeue forgets a job
 # MinJobAge seconds after it ends; keep MinJobAge >= 3 x the first check's delay (the

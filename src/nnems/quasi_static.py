@@ -557,8 +557,9 @@ def closed_loop_month(
                 h = loop.fd_step_pu * max(1.0, abs(f_last))
                 gain = abs(g(f_last + h) - g(f_last - h)) / (2.0 * h)
             applied_f_n["value"] = f_n
+            extra = {"pf_failed": failed, "loop_samples": samples}
             return _Decision(f_n, solution, iterations=power_flows, converged=False,
-                             loop_gain=gain, extra={"pf_failed": failed, "loop_samples": samples})  # fmt: skip
+                             loop_gain=gain, extra=extra)  # fmt: skip
         applied_f_n["value"] = f_n
         return _Decision(f_n, solution, iterations=power_flows, converged=True, loop_gain=gain,
                          extra={"pf_failed": False, "loop_samples": samples})  # fmt: skip

@@ -36,6 +36,7 @@ from nnems.learning import (
     fit_baseline,
     iterate_fixed_point,
     load_controller,
+    loop_map,
     module_predictor,
     regression_metrics,
     select_optimal,
@@ -641,6 +642,8 @@ def find_fixed_point(
             centre = 0.5 * (row["fn_lower"] + row["fn_upper"])
             f0 = plant(np.full(n_dg, centre))
             p_pv = row[p_pv_cols].to_numpy(float)
+            # The first step of the loop: with the gain, the iterations a contraction needs.
+            step0 = abs(loop_map(controller, plant, p_pv)(f0) - f0)
             result = iterate_fixed_point(
                 controller,
                 plant,
@@ -653,6 +656,7 @@ def find_fixed_point(
             records.append(
                 {
                     "f0": f0,
+                    "first_step": step0,
                     "f_star": result.f_star,
                     "iterations": result.iterations,
                     "converged": result.converged,
@@ -671,10 +675,24 @@ def find_fixed_point(
         gain = table["loop_gain"].to_numpy(float)
         iters = table.loc[conv, "iterations"].to_numpy(float)
         df_star = np.abs(table.loc[conv, "f_star"] - table.loc[conv, "f_label"]).to_numpy()
+        # A contraction with gain q shrinks the step by q per iteration: from the first step
+        # s0 it needs log(tol / s0) / log(q) iterations to reach tol.
+        step0 = table["first_step"].to_numpy(float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            needed = np.where(
+                (gain < 1.0) & (step0 > fp_cfg["tol_pu"]),
+                np.log(fp_cfg["tol_pu"] / step0) / np.log(gain),
+                0.0,
+            )
         summary = {
             "variant": variant,
             "K": steps,
             "rows": counts,
+            "first_step_pu": {"median": _stat(step0, "median"), "max": _stat(step0, "max")},
+            "iterations_needed_at_loop_gain": {
+                "median": _stat(needed, "nanmedian"),
+                "max": _stat(needed, "nanmax"),
+            },
             "n_test": len(table),
             "start": "fixed droop: every f_n at the centre of the row's band",
             "tol_pu": fp_cfg["tol_pu"],

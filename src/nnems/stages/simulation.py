@@ -16,9 +16,9 @@
 Controllers by name (:data:`CONTROLLERS`): ``fixed_droop``; ``nn_central`` (the paper's
 centralised network, sampled every ``T_s`` with a communication delay); ``nn_decentral``
 and ``nn_decentral_best`` (local: each DG samples its own frequency every
-``decentral_sample_period_s``, no delay); ``soc_adaptive_droop`` (Lu et al. 2015, local, continuous); ``opf`` (the MILP
-step solved at each EMS sample with the case's capacity and ``T_s`` as its step, applied
-with the same delay as the central NN).
+``decentral_sample_period_s``, no delay); ``soc_adaptive_droop`` (Lu et al. 2015,
+local, continuous); ``opf`` (the MILP step solved at each EMS sample with the case's
+capacity and ``T_s`` as its step, applied with the same delay as the central NN).
 """
 
 from __future__ import annotations
