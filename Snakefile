@@ -14,6 +14,7 @@ include: "workflow/rules/tracking.smk"
 include: "workflow/rules/inputs.smk"
 include: "workflow/rules/opf.smk"
 include: "workflow/rules/learning.smk"
+include: "workflow/rules/simulation.smk"
 
 
 rule all:
@@ -30,3 +31,8 @@ rule opf:
 rule train:
     input:
         [path for run in RUNS for path in stage_outputs_learning(run)],
+
+
+rule simulate:
+    input:
+        [path for run in RUNS for path in stage_outputs_simulation(run)],

@@ -9,10 +9,16 @@ SCENARIOS = validate_all_scenarios(config)
 RUNS = list(SCENARIOS)
 
 
+# A case is one of the configured closed-loop cases: "month" and figure names are not.
+SIM_CASES = sorted({case for cfg in SCENARIOS.values() for case in cfg["simulation"]["cases"]})
+
+
 wildcard_constraints:
     run="[A-Za-z0-9][A-Za-z0-9_.-]*",
     steps="[0-9]+",
     day="[0-9]{4}-[0-9]{2}-[0-9]{2}",
+    case="|".join(SIM_CASES),
+    controller="[a-z_]+",
     formulation="central|decentral|central-pset|decentral-pset",
 
 
@@ -233,10 +239,66 @@ def stage_outputs_learning(run):
     return outputs
 
 
+def sim_case_controller_files(wildcards):
+    """The TorchScript model of an NN controller (none for the others)."""
+    variant = scenario(wildcards.run)["simulation"]["controllers"]["models"].get(
+        wildcards.controller
+    )
+    if variant is None:
+        return {}
+    return {"model": f"results/{wildcards.run}/models/{variant}/model.pt"}
+
+
+def sim_case_metric_files(wildcards):
+    cases = scenario(wildcards.run)["simulation"]["cases"]
+    return [
+        f"results/{wildcards.run}/sim/{case}/{controller}.metrics.json"
+        for case, spec in cases.items()
+        for controller in spec["controllers"]
+    ]
+
+
+def sim_case_figure_inputs(wildcards):
+    spec = scenario(wildcards.run)["simulation"]["cases"][wildcards.case]
+    return {
+        "fixed": f"results/{wildcards.run}/sim/{wildcards.case}/fixed_droop.parquet",
+        "ems": f"results/{wildcards.run}/sim/{wildcards.case}/{spec['ems']}.parquet",
+    }
+
+
+def sim_case_ems_label(wildcards):
+    return scenario(wildcards.run)["simulation"]["cases"][wildcards.case]["ems"]
+
+
+def sim_month_files(wildcards):
+    controllers = scenario(wildcards.run)["simulation"]["month"]["controllers"]
+    return [f"results/{wildcards.run}/sim/month/{c}.parquet" for c in controllers]
+
+
+def stage_outputs_simulation(run):
+    """Every case x controller, the summaries, the month and the figures."""
+    sim = scenario(run)["simulation"]
+    outputs = [f"results/{run}/sim/cases_summary.json"]
+    for case, spec in sim["cases"].items():
+        outputs.append(f"results/{run}/figures/fig_sim_{case}.png")
+        outputs += [f"results/{run}/sim/{case}/{c}.parquet" for c in spec["controllers"]]
+    outputs += [
+        f"results/{run}/sim/month/summary.json",
+        f"results/{run}/sim/month/summary.md",
+        f"results/{run}/figures/fig_sim_month_soc_spread.png",
+    ]
+    return outputs
+
+
 def all_outputs():
     return [
         path
         for run in RUNS
-        for stage in (stage_outputs_inputs, stage_outputs_opf, stage_outputs_learning)
+        for stage in (
+            stage_outputs_inputs,
+            stage_outputs_opf,
+            stage_outputs_learning,
+            stage_outputs_simulation,
+        )
         for path in stage(run)
     ]
