@@ -15,24 +15,31 @@ include: "workflow/rules/inputs.smk"
 include: "workflow/rules/opf.smk"
 include: "workflow/rules/learning.smk"
 include: "workflow/rules/simulation.smk"
+include: "workflow/rules/sweeps.smk"
 
 
 rule all:
     input:
         all_outputs(),
+        sweep_targets(),
     default_target: True
 
 
 rule opf:
     input:
-        [path for run in RUNS for path in stage_outputs_opf(run)],
+        stage_targets("opf"),
 
 
 rule train:
     input:
-        [path for run in RUNS for path in stage_outputs_learning(run)],
+        stage_targets("learning"),
 
 
 rule simulate:
     input:
-        [path for run in RUNS for path in stage_outputs_simulation(run)],
+        stage_targets("simulation"),
+
+
+rule compare:
+    input:
+        sweep_targets(),

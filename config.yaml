@@ -12,6 +12,12 @@ run:
   names: [paper]
   # Named overrides of this file, one mapping per scenario ("paper" needs none).
   scenarios_file: config/scenarios.yaml
+  # Sweep files (config/sweeps/*.yaml): each expands a grid into scenarios that are built
+  # beside run.names, e.g. `snakemake -c2 compare --configfile config/run_sweeps.yaml`.
+  sweeps: []
+
+# Stages built for a scenario (a sweep usually stops after the OPF).
+stages: [inputs, opf, learning, simulation]
 
 # --- Experiment tracking ------------------------------------------------------------------
 tracking:

@@ -80,7 +80,7 @@ def test_unknown_scenario_is_named(default_config):
 def test_scenario_override_is_validated(default_config, tmp_path):
     scenarios = tmp_path / "scenarios.yaml"
     scenarios.write_text("bad:\n  droop:\n    m_p_rad_s_per_kw: 0\n")
-    default_config["run"] = {"names": ["bad"], "scenarios_file": str(scenarios)}
+    default_config["run"] = {"names": ["bad"], "scenarios_file": str(scenarios), "sweeps": []}
     with pytest.raises(ConfigError, match=r"(?s)scenario .bad.*droop\.m_p_rad_s_per_kw"):
         validate_all_scenarios(default_config)
 
@@ -106,4 +106,19 @@ def test_f_min_above_f_max_is_named(default_config):
 def test_unknown_tie_break_is_rejected(default_config):
     default_config["opf"]["tie_break"]["kind"] = "centre"
     with pytest.raises(ConfigError, match=r"opf\.tie_break\.kind"):
+        validate_config(default_config)
+
+
+def test_sweeps_add_their_scenarios_to_the_runs(default_config, repo):
+    default_config["run"]["sweeps"] = [str(repo / "config/sweeps/pv_spread.yaml")]
+    runs = validate_all_scenarios(default_config)
+    assert list(runs)[0] == "paper"
+    assert "pv_spread-gains1.0_1.28" in runs
+    assert runs["pv_spread-gains1.0_1.28"]["profiles"]["gains"]["high"] == 1.28
+    assert runs["pv_spread-gains1.0_1.28"]["stages"] == ["inputs", "opf"]
+
+
+def test_a_stage_without_the_one_before_is_rejected(default_config):
+    default_config["stages"] = ["inputs", "learning"]
+    with pytest.raises(ConfigError, match="learning needs opf"):
         validate_config(default_config)

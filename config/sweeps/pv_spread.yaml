@@ -2,6 +2,7 @@
 # nearly equal PV (1.00..1.02) to twice the paper's spread (1.00..1.28). OPF at K = 20 only.
 name: pv_spread
 base:
+  stages: [inputs, opf]
   opf: {fn_band: {steps: [20]}}
   figures: {opf_steps: [20]}
 grid:

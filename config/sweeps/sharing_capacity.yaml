@@ -2,6 +2,7 @@
 # battery of half and of the full capacity. OPF at K = 20 only.
 name: sharing_capacity
 base:
+  stages: [inputs, opf]
   opf: {fn_band: {steps: [20]}}
   figures: {opf_steps: [20]}
 grid:

@@ -73,6 +73,8 @@ def validate_schema(config: Mapping[str, Any], schema_path: str | Path = SCHEMA_
     raise ConfigError("invalid configuration:\n  " + "\n  ".join(messages))
 
 
+_STAGE_NEEDS = {"opf": ["inputs"], "learning": ["opf"], "simulation": ["learning"]}
+
 # Each rule: (key named in the error, predicate on the config, explanation).
 _CrossCheck = tuple[str, Callable[[Mapping[str, Any]], bool], str]
 
@@ -166,6 +168,17 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "best_decentral_K must be one of opf.fn_band.steps",
     ),
     (
+        "stages",
+        lambda c: all(
+            need in c["stages"]
+            for stage, needs in _STAGE_NEEDS.items()
+            if stage in c["stages"]
+            for need in needs
+        ),
+        "a stage needs the stages before it (opf needs inputs, learning needs opf, "
+        "simulation needs learning)",
+    ),
+    (
         "period.end",
         lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
         "the period must end after it starts",
@@ -221,7 +234,12 @@ def scenario_config(
         Scenario overrides; read from ``config["run"]["scenarios_file"]`` when omitted.
     """
     if scenarios is None:
-        scenarios = load_scenarios(config["run"]["scenarios_file"])
+        from nnems.sweeps import load_sweeps
+
+        scenarios = {
+            **load_scenarios(config["run"]["scenarios_file"]),
+            **load_sweeps(config["run"].get("sweeps", [])),
+        }
     if run not in scenarios:
         raise ConfigError(
             f"run.names: scenario {run!r} is not defined in {config['run']['scenarios_file']} "
@@ -246,10 +264,20 @@ def load_scenarios(path: str | Path) -> dict[str, Any]:
 
 def validate_all_scenarios(config: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """Validate the base configuration and every selected scenario; return the scenarios."""
+    from nnems.sweeps import load_sweeps
+
     validate_config(config)
     scenarios = load_scenarios(config["run"]["scenarios_file"])
+    swept = load_sweeps(config["run"]["sweeps"])
+    clash = sorted(set(swept) & set(scenarios))
+    if clash:
+        raise ConfigError(f"run.sweeps: scenarios {clash} are also in the scenarios file")
+    scenarios = {**scenarios, **swept}
+    names = list(dict.fromkeys([*config["run"]["names"], *swept]))
+    if not names:
+        raise ConfigError("run.names: no scenario selected (and no sweep)")
     resolved = {}
-    for run in config["run"]["names"]:
+    for run in names:
         merged = scenario_config(config, run, scenarios)
         try:
             validate_config(merged)

@@ -54,3 +54,20 @@ def savefig_atomic(figure: Any, path: str | Path, dpi: int = 150) -> None:
     """Save a matplotlib figure as PNG, atomically, without version strings in the file."""
     with atomic_path(path) as tmp:
         figure.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
+
+
+def link_or_copy(source: str | Path, target: str | Path) -> None:
+    """Hard-link ``source`` to ``target`` (a scenario's view of a shared input); copy where
+    the file system cannot link. Atomic like every other output."""
+    import logging
+    import shutil
+
+    target = Path(target)
+    with atomic_path(target) as tmp:
+        try:
+            os.link(source, tmp)
+            how = "linked"
+        except OSError:
+            shutil.copy2(source, tmp)
+            how = "copied"
+    logging.getLogger(__name__).info("%s %s -> %s", how, source, target)

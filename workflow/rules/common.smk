@@ -2,7 +2,8 @@
 
 import pandas as pd
 
-from nnems.config import config_hash, validate_all_scenarios
+from nnems.config import config_hash, load_yaml, validate_all_scenarios
+from nnems.sweeps import sweep_members
 
 # Validate at parse time: a bad key stops the run here, naming the key, before any job.
 SCENARIOS = validate_all_scenarios(config)
@@ -16,6 +17,7 @@ SIM_CASES = sorted({case for cfg in SCENARIOS.values() for case in cfg["simulati
 wildcard_constraints:
     run="[A-Za-z0-9][A-Za-z0-9_.-]*",
     steps="[0-9]+",
+    digest="[0-9a-f]{16}",
     day="[0-9]{4}-[0-9]{2}-[0-9]{2}",
     case="|".join(SIM_CASES),
     controller="[a-z_]+",
@@ -27,6 +29,41 @@ def scenario(run):
     return SCENARIOS[run]
 
 
+# Shared inputs: scenarios whose input slice (data, period, PV, network, seed) is equal share
+# one set of profiles, PV fit and network under results/shared/inputs-{digest}/, computed once
+# with the first such scenario's configuration and hard-linked into each results/{run}/.
+INPUT_SECTIONS = ("bases", "period", "profiles", "pv", "network", "seed")
+
+
+def inputs_digest(run):
+    return config_hash({key: scenario(run)[key] for key in INPUT_SECTIONS})
+
+
+INPUT_OWNERS = {}
+for _run in RUNS:
+    INPUT_OWNERS.setdefault(inputs_digest(_run), _run)
+
+
+def owner_run(wildcards):
+    """The scenario a job belongs to: its own, or the owner of its shared inputs."""
+    if "run" in wildcards.keys():
+        return wildcards.run
+    return INPUT_OWNERS[wildcards.digest]
+
+
+def shared_inputs_dir(wildcards):
+    return f"results/shared/inputs-{inputs_digest(wildcards.run)}"
+
+
+def shared_input_files(wildcards):
+    base = shared_inputs_dir(wildcards)
+    return {
+        "pv_fit": f"{base}/pv/pv_fit.json",
+        "profiles": f"{base}/profiles/profiles_5min.parquet",
+        "network": f"{base}/network/network.json",
+    }
+
+
 def scenario_config_hash(wildcards):
     return config_hash(scenario(wildcards.run))
 
@@ -35,7 +72,7 @@ def config_section(*keys):
     """A params function returning one slice of the scenario's configuration."""
 
     def section(wildcards):
-        value = scenario(wildcards.run)
+        value = scenario(owner_run(wildcards))
         for key in keys:
             value = value[key]
         return value
@@ -49,17 +86,17 @@ def scenario_value(*keys):
 
 
 def dg_count(wildcards):
-    return len(scenario(wildcards.run)["network"]["dg_buses"])
+    return len(scenario(owner_run(wildcards))["network"]["dg_buses"])
 
 
 def tracking_parent(wildcards):
     # ancient(): the parent run's file marks where to log, it is not data; a new parent run
     # (tracking switched on or off) must not rerun every job.
-    return ancient(f"results/{wildcards.run}/tracking/parent_run.json")
+    return ancient(f"results/{owner_run(wildcards)}/tracking/parent_run.json")
 
 
 def microgrid_params(wildcards):
-    cfg = scenario(wildcards.run)
+    cfg = scenario(owner_run(wildcards))
     return {key: cfg[key] for key in ("bases", "network", "droop")}
 
 
@@ -290,15 +327,50 @@ def stage_outputs_simulation(run):
     return outputs
 
 
-def all_outputs():
+# Sweeps: name -> (file, member scenarios, grid), for the comparison rule.
+SWEEPS = {}
+for _path in config["run"]["sweeps"]:
+    _spec = load_yaml(_path)
+    SWEEPS[_spec["name"]] = {"members": sweep_members(_path), "grid": _spec["grid"]}
+
+
+def sweep_member_names(wildcards):
+    return SWEEPS[wildcards.sweep]["members"]
+
+
+def sweep_grid(wildcards):
+    return SWEEPS[wildcards.sweep]["grid"]
+
+
+def sweep_summaries(wildcards):
+    return [f"results/{run}/opf/K20/summary.json" for run in sweep_member_names(wildcards)]
+
+
+def sweep_targets():
+    return [
+        path
+        for name in SWEEPS
+        for path in (f"results/comparison/{name}.csv", f"results/comparison/fig_{name}.png")
+    ]
+
+
+STAGE_OUTPUTS = {
+    "inputs": stage_outputs_inputs,
+    "opf": stage_outputs_opf,
+    "learning": stage_outputs_learning,
+    "simulation": stage_outputs_simulation,
+}
+
+
+def stage_targets(stage):
+    """The outputs of one stage for every scenario that builds it."""
     return [
         path
         for run in RUNS
-        for stage in (
-            stage_outputs_inputs,
-            stage_outputs_opf,
-            stage_outputs_learning,
-            stage_outputs_simulation,
-        )
-        for path in stage(run)
+        if stage in scenario(run)["stages"]
+        for path in STAGE_OUTPUTS[stage](run)
     ]
+
+
+def all_outputs():
+    return [path for stage in STAGE_OUTPUTS for path in stage_targets(stage)]

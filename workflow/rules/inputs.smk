@@ -6,15 +6,15 @@ rule fit_pv_panel:
         table=scenario_value("pv", "table"),
         tracking=tracking_parent,
     output:
-        fit="results/{run}/pv/pv_fit.json",
+        fit="results/shared/inputs-{digest}/pv/pv_fit.json",
     log:
-        "results/{run}/logs/fit_pv_panel.log",
+        "results/shared/inputs-{digest}/logs/fit_pv_panel.log",
     benchmark:
-        "results/{run}/benchmarks/fit_pv_panel.tsv"
+        "results/shared/inputs-{digest}/benchmarks/fit_pv_panel.tsv"
     params:
         pv=config_section("pv"),
     message:
-        "Fitting the PV panel line to the module table ({wildcards.run})"
+        "Fitting the PV panel line to the module table (inputs {wildcards.digest})"
     script:
         "../scripts/fit_pv_panel.py"
 
@@ -44,14 +44,14 @@ rule build_profiles:
     input:
         irradiance=scenario_value("profiles", "irradiance", "path"),
         load=scenario_value("profiles", "load", "path"),
-        pv_fit="results/{run}/pv/pv_fit.json",
+        pv_fit="results/shared/inputs-{digest}/pv/pv_fit.json",
         tracking=tracking_parent,
     output:
-        profiles="results/{run}/profiles/profiles_5min.parquet",
+        profiles="results/shared/inputs-{digest}/profiles/profiles_5min.parquet",
     log:
-        "results/{run}/logs/build_profiles.log",
+        "results/shared/inputs-{digest}/logs/build_profiles.log",
     benchmark:
-        "results/{run}/benchmarks/build_profiles.tsv"
+        "results/shared/inputs-{digest}/benchmarks/build_profiles.tsv"
     params:
         period=config_section("period"),
         profiles=config_section("profiles"),
@@ -59,7 +59,7 @@ rule build_profiles:
         n_dg=dg_count,
         seed=config_section("seed"),
     message:
-        "Validating the hourly profiles and interpolating them to {params.period[step_minutes]} minutes ({wildcards.run})"
+        "Validating the hourly profiles and interpolating them to {params.period[step_minutes]} minutes (inputs {wildcards.digest})"
     script:
         "../scripts/build_profiles.py"
 
@@ -68,14 +68,35 @@ rule build_network:
     input:
         tracking=tracking_parent,
     output:
-        network="results/{run}/network/network.json",
+        network="results/shared/inputs-{digest}/network/network.json",
     log:
-        "results/{run}/logs/build_network.log",
+        "results/shared/inputs-{digest}/logs/build_network.log",
     benchmark:
-        "results/{run}/benchmarks/build_network.tsv"
+        "results/shared/inputs-{digest}/benchmarks/build_network.tsv"
     params:
         model=microgrid_params,
     message:
-        "Building the islanded CIGRE LV residential feeder in per unit ({wildcards.run})"
+        "Building the islanded CIGRE LV residential feeder in per unit (inputs {wildcards.digest})"
     script:
         "../scripts/build_network.py"
+
+
+localrules:
+    link_shared_inputs,
+
+
+rule link_shared_inputs:
+    input:
+        unpack(shared_input_files),
+    output:
+        pv_fit="results/{run}/pv/pv_fit.json",
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        network="results/{run}/network/network.json",
+    log:
+        "results/{run}/logs/link_shared_inputs.log",
+    benchmark:
+        "results/{run}/benchmarks/link_shared_inputs.tsv"
+    message:
+        "Linking the shared inputs into scenario {wildcards.run}"
+    script:
+        "../scripts/link_shared_inputs.py"

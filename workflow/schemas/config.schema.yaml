@@ -4,7 +4,7 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 type: object
 additionalProperties: false
-required: [run, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery,
+required: [run, stages, tracking, seed, bases, period, profiles, pv, network, droop, power_flow, battery,
            opf, figures, learning, simulation]
 $defs:
   positive: {type: number, exclusiveMinimum: 0}
@@ -26,13 +26,20 @@ properties:
   run:
     type: object
     additionalProperties: false
-    required: [names, scenarios_file]
+    required: [names, scenarios_file, sweeps]
     properties:
       names:
         type: array
-        minItems: 1
         items: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]*$"}
       scenarios_file: {type: string}
+      sweeps:
+        type: array
+        items: {type: string}
+  stages:
+    type: array
+    minItems: 1
+    uniqueItems: true
+    items: {enum: [inputs, opf, learning, simulation]}
   tracking:
     type: object
     additionalProperties: false

@@ -1,0 +1,24 @@
+# Sweeps: compare the scenarios a sweep file expands into.
+
+
+rule compare_sweep:
+    input:
+        summaries=sweep_summaries,
+    output:
+        table="results/comparison/{sweep}.csv",
+        figure=report(
+            "results/comparison/fig_{sweep}.png",
+            caption="../report/fig_sweep.rst",
+            category="Sweeps",
+        ),
+    log:
+        "results/comparison/logs/{sweep}.log",
+    benchmark:
+        "results/comparison/benchmarks/{sweep}.tsv"
+    params:
+        members=sweep_member_names,
+        grid=sweep_grid,
+    message:
+        "Comparing the scenarios of sweep {wildcards.sweep}"
+    script:
+        "../scripts/compare_sweep.py"
