@@ -84,7 +84,8 @@ PY
 }
 
 # --- 1. packages ------------------------------------------------------------------------------
-if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v munged >/dev/null; then
+if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null ||
+  ! command -v munged >/dev/null; then
   log "installing slurm-wlm and munge (apt-get)"
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq
@@ -99,7 +100,8 @@ export MLFLOW_TRACKING_URI="http://127.0.0.1:$port"
 mkdir -p "$tmp/mlflow"
 # The server's job runner (GenAI jobs, a dozen worker processes) is not needed for tracking.
 MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false setsid mlflow server \
-  --backend-store-uri "sqlite:///$tmp/mlflow/server.db" --serve-artifacts --artifacts-destination "$tmp/mlflow/artifacts" \
+  --backend-store-uri "sqlite:///$tmp/mlflow/server.db" \
+  --serve-artifacts --artifacts-destination "$tmp/mlflow/artifacts" \
   --host 127.0.0.1 --port "$port" --workers 1 >"$tmp/mlflow.log" 2>&1 &
 mlflow_pid=$!
 
@@ -216,12 +218,14 @@ submitted="has been submitted with SLURM jobid"
 n_sbatch="$(grep -c "$submitted" "$tmp/slurm-run/run.log" || true)"
 n_group="$(grep -c "$submitted.*/group_opf_days" "$tmp/slurm-run/run.log" || true)"
 # What SLURM granted the first group job (slurmctld keeps it MinJobAge s after its end).
-group_id="$(sed -n "s/.*$submitted \([0-9]*\) .*\/group_opf_days.*/\1/p" "$tmp/slurm-run/run.log" | head -1)"
+group_id="$(sed -n "s/.*$submitted \([0-9]*\) .*\/group_opf_days.*/\1/p" \
+  "$tmp/slurm-run/run.log" | head -1)"
 group_alloc=""
 if [ -n "$group_id" ]; then
-  group_alloc="$(scontrol show job "$group_id" | grep -oE "(JobState|NumCPUs|TimeLimit|MinMemoryNode)=[^ ]*" | tr '\n' ' ')"
+  group_alloc="$(scontrol show job "$group_id" |
+    grep -oE "(JobState|NumCPUs|TimeLimit|MinMemoryNode)=[^ ]*" | tr '\n' ' ')"
 fi
-log "SLURM run done in ${t_slurm}s: $n_sbatch sbatch submissions, $n_group of them group jobs opf_days"
+log "SLURM run done in ${t_slurm}s: $n_sbatch sbatch submissions, $n_group group jobs opf_days"
 log "group job $group_id: $group_alloc"
 
 log "the same scenario locally: snakemake -c2 opf"
