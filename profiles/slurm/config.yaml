@@ -8,16 +8,18 @@
 #
 # MLflow: point every job at a tracking server by exporting its URI before snakemake,
 #
-#   mlflow server --backend-store-uri sqlite:///$PWD/results/mlflow/server.db \
+#   MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false mlflow server \
+#       --backend-store-uri sqlite:///$PWD/results/mlflow/server.db \
 #       --serve-artifacts --artifacts-destination $PWD/results/mlflow/server-artifacts \
 #       --host <login-node> --port 5000 &
 #   export MLFLOW_TRACKING_URI=http://<login-node>:5000
-#   snakemake --workflow-profile profiles/slurm opf
+#   snakemake --workflow-profile profiles/slurm opf --configfile server.yaml
 #
-# The plugin submits with `sbatch --export=ALL`, so every job inherits MLFLOW_TRACKING_URI
-# (it wins over tracking.tracking_uri; src/nnems/tracking.py); no --envvars is needed. The
-# SQLite default store must not be used from several nodes: its file lock serialises writers
-# on one machine only.
+# with server.yaml holding `tracking: {artifact_root: "mlflow-artifacts:///nnems"}`, so that
+# artefacts are uploaded through the server's proxy rather than written to a path of the
+# submitting host. The plugin submits with `sbatch --export=ALL`: every job inherits
+# MLFLOW_TRACKING_URI (it wins over tracking.tracking_uri); no --envvars is needed. The SQLite
+# default store must not be used from several nodes: its file lock holds on one machine only.
 
 executor: slurm
 

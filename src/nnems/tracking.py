@@ -200,8 +200,11 @@ def start_parent_run(
                 client = _client(uri)
                 experiment = client.get_experiment_by_name(settings.experiment)
                 if experiment is None:
+                    # A tracking server keeps its own artefact store (--serve-artifacts); a
+                    # local path would be a path on this machine, not on the server's.
                     artifact_location = None
-                    if "://" not in settings.artifact_root:
+                    served = uri.startswith(("http://", "https://"))
+                    if "://" not in settings.artifact_root and not served:
                         artifact_location = Path(settings.artifact_root).resolve().as_uri()
                     experiment_id = client.create_experiment(
                         settings.experiment, artifact_location=artifact_location
