@@ -45,6 +45,8 @@ act at step boundaries). The fastest filter pole is ``omega_c = 31.4 rad/s``, so
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
@@ -55,6 +57,10 @@ import pandas as pd
 from nnems.network import Network, cigre_lv_microgrid, incidence
 from nnems.powerflow import DroopParams, LoadModel, solve_droop_power_flow
 from nnems.pv import panel_power
+
+logger = logging.getLogger(__name__)
+
+PROGRESS_EVERY_S = 5.0  # simulated seconds between progress lines in the log
 
 if TYPE_CHECKING:
     from nnems.controllers import Controller
@@ -672,6 +678,8 @@ def simulate(
     s_base = net.s_base_kva
     rk4 = params.method == "rk4"
 
+    progress_stride = max(1, int(round(PROGRESS_EVERY_S / dt)))
+    started = time.perf_counter()
     for k in range(n_steps + 1):
         t = k * dt
         while next_event < len(events) and events[next_event].t_s <= t + _T_EPS:
@@ -729,6 +737,16 @@ def simulate(
             row += 1
         if k == n_steps:
             break
+        if k and k % progress_stride == 0:
+            elapsed = time.perf_counter() - started
+            logger.info(
+                "%s: %.1f of %.1f s simulated, %.1f s wall, ETA %.1f s",
+                case.name,
+                t,
+                case.duration_s,
+                elapsed,
+                elapsed * (n_steps - k) / k,
+            )
         if rk4:
             k2 = plant.rhs(x + 0.5 * dt * k1, f_n, p_target, p0, q0)[0]
             k3 = plant.rhs(x + 0.5 * dt * k2, f_n, p_target, p0, q0)[0]
