@@ -9,8 +9,8 @@ Usage::
 
 ``--cases ""`` runs no case (the month only).
 
-Reads ``config.yaml`` and the simulation section ``workflow/rules/simulation.config.yaml``
-(until the lead merges it), then calls the stage functions of ``nnems.stages.simulation``
+Reads ``config.yaml`` (its ``simulation`` section), then calls the stage functions of
+``nnems.stages.simulation``
 with the same inputs and outputs as the rules (``results/{run}/sim/...``,
 ``results/{run}/figures/fig_sim_*.png``). ``--models`` is the folder holding
 ``{variant}/model.pt`` (a stand-in folder may be given while the learning stage runs).
@@ -44,12 +44,8 @@ MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period"
 
 
 def load_config(root: Path) -> dict:
-    """config.yaml with the simulation section merged in (if config.yaml lacks it)."""
-    config = yaml.safe_load((root / "config.yaml").read_text())
-    if "simulation" not in config:
-        extra = yaml.safe_load((root / "workflow/rules/simulation.config.yaml").read_text())
-        config["simulation"] = extra["simulation"]
-    return config
+    """The default configuration (config.yaml)."""
+    return yaml.safe_load((root / "config.yaml").read_text())
 
 
 def main() -> None:

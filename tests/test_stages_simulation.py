@@ -33,18 +33,17 @@ from nnems.stages.simulation import (
 
 @pytest.fixture(scope="module")
 def sim_config(repo) -> dict:
-    return yaml.safe_load((repo / "workflow/rules/simulation.config.yaml").read_text())[
-        "simulation"
-    ]
+    return yaml.safe_load((repo / "config.yaml").read_text())["simulation"]
 
 
 def test_the_config_section_matches_its_schema(repo, sim_config) -> None:
-    schema = yaml.safe_load((repo / "workflow/schemas/simulation.schema.yaml").read_text())
-    jsonschema.validate(sim_config, schema["simulation"])
+    schema = yaml.safe_load((repo / "workflow/schemas/config.schema.yaml").read_text())
+    section = schema["properties"]["simulation"]
+    jsonschema.validate(sim_config, section)
     bad = json.loads(json.dumps(sim_config))
     bad["month"]["unknown"] = 1
     with pytest.raises(jsonschema.ValidationError):
-        jsonschema.validate(bad, schema["simulation"])
+        jsonschema.validate(bad, section)
 
 
 @pytest.mark.parametrize(("name", "factory"), [("charging", charging_case),
