@@ -25,42 +25,18 @@ import os
 import platform
 import re
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
 import yaml
+from timing import median_us, throughput  # benchmarks/timing.py
 
 from nnems.config import scenario_config
 from nnems.learning import load_controller
 from nnems.opf import OpfSettings, StepInputs, StepSolver
 from nnems.stages.microgrid import microgrid_from_config
-
-
-def median_us(call: Callable[[], object], repeats: int, blocks: int = 7) -> float:
-    """Median over ``blocks`` of the mean time per call of ``repeats`` calls [us]."""
-    for _ in range(min(repeats, 1000)):  # warm caches and TorchScript's profiling runs
-        call()
-    per_call = []
-    for _ in range(blocks):
-        start = time.perf_counter()
-        for _ in range(repeats):
-            call()
-        per_call.append((time.perf_counter() - start) / repeats * 1e6)
-    return float(np.median(per_call))
-
-
-def throughput(call: Callable[[], object], n: int, blocks: int = 7) -> float:
-    """Samples per second of a batch call on ``n`` samples (median over blocks)."""
-    call()
-    times = []
-    for _ in range(blocks):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return float(n / np.median(times))
 
 
 def time_opf_steps(config: dict, run: str, frame: pd.DataFrame, steps: int) -> dict:

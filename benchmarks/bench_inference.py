@@ -21,13 +21,12 @@ import json
 import os
 import platform
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import torch
+from timing import median_us, throughput  # benchmarks/timing.py
 
 from nnems.learning import (
     M_P_PU,
@@ -56,30 +55,6 @@ def synthetic_frame(n: int = N_BATCH, seed: int = SEED) -> pd.DataFrame:
         data[f"f_n_{i + 1}"] = f + M_P_PU * p_inv[:, i] / 100
     data["status"] = "optimal"
     return pd.DataFrame(data)
-
-
-def median_us(call: Callable[[], object], repeats: int, blocks: int = 7) -> float:
-    """Median over ``blocks`` of the mean time per call of ``repeats`` calls [us]."""
-    for _ in range(min(repeats, 1000)):  # warm caches and TorchScript's profiling runs
-        call()
-    per_call = []
-    for _ in range(blocks):
-        start = time.perf_counter()
-        for _ in range(repeats):
-            call()
-        per_call.append((time.perf_counter() - start) / repeats * 1e6)
-    return float(np.median(per_call))
-
-
-def throughput(call: Callable[[], object], n: int, blocks: int = 7) -> float:
-    """Samples per second of a batch call on ``n`` samples (median over blocks)."""
-    call()
-    times = []
-    for _ in range(blocks):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return float(n / np.median(times))
 
 
 def main() -> None:
