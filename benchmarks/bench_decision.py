@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 import torch
 import yaml
-from timing import median_us, throughput  # benchmarks/timing.py
+from timing import decision_timings  # benchmarks/timing.py
 
 from nnems.config import scenario_config
 from nnems.learning import load_controller
@@ -103,8 +103,6 @@ def main() -> None:
     numpy_mlp = controller.numpy
     batch = frame[["P_pv_1", "P_pv_2", "P_pv_3", "f"]].to_numpy(dtype=np.float64)
     sample = batch[len(batch) // 2].copy()
-    sample_t = torch.from_numpy(sample[None, :])
-    batch_t = torch.from_numpy(batch)
     report: dict[str, object] = {
         "python": platform.python_version(),
         "torch": torch.__version__,
@@ -113,21 +111,7 @@ def main() -> None:
         "torch_threads": torch.get_num_threads(),
         "model": str(model_path),
     }
-    with torch.no_grad():
-        reference = controller.scripted(batch_t).numpy()
-        report["numpy_vs_torchscript_max_abs_diff_pu"] = float(
-            np.abs(numpy_mlp(batch) - reference).max()
-        )
-        report["single_us"] = {
-            "numpy": median_us(lambda: numpy_mlp.single(sample), args.repeats),
-            "torchscript_numpy_io": median_us(lambda: controller(sample), args.repeats),
-            "torchscript_tensor": median_us(lambda: controller.scripted(sample_t), args.repeats),
-        }
-        report["batch_samples_per_s"] = {
-            "n": len(batch),
-            "numpy": throughput(lambda: numpy_mlp(batch), len(batch)),
-            "torchscript": throughput(lambda: controller.scripted(batch_t), len(batch)),
-        }
+    report.update(decision_timings(controller, numpy_mlp, batch, sample, args.repeats))
     report["opf_step"] = time_opf_steps(config, args.run, frame, args.steps)
     opf_us = 1e3 * report["opf_step"]["median_ms"]
     report["speed_up_vs_opf_step"] = {path: opf_us / us for path, us in report["single_us"].items()}

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from timing import median_us, throughput  # benchmarks/timing.py
+from timing import decision_timings  # benchmarks/timing.py
 
 from nnems.learning import (
     M_P_PU,
@@ -91,24 +91,8 @@ def main() -> None:
     numpy_mlp = NumpyMLP.from_module(scripted.scripted)
     batch = frame[["P_pv_1", "P_pv_2", "P_pv_3", "f"]].to_numpy(dtype=np.float64)
     sample = batch[0].copy()
-    sample_t = torch.from_numpy(sample[None, :])
-    batch_t = torch.from_numpy(batch)
 
-    with torch.no_grad():
-        reference = scripted.scripted(batch_t).numpy()
-        report["numpy_vs_torchscript_max_abs_diff_pu"] = float(
-            np.abs(numpy_mlp(batch) - reference).max()
-        )
-        report["single_us"] = {
-            "torchscript_tensor": median_us(lambda: scripted.scripted(sample_t), args.repeats),
-            "torchscript_numpy_io": median_us(lambda: scripted(sample), args.repeats),
-            "numpy": median_us(lambda: numpy_mlp.single(sample), args.repeats),
-        }
-        report["batch_samples_per_s"] = {
-            "n": N_BATCH,
-            "torchscript": throughput(lambda: scripted.scripted(batch_t), N_BATCH),
-            "numpy": throughput(lambda: numpy_mlp(batch), N_BATCH),
-        }
+    report.update(decision_timings(scripted, numpy_mlp, batch, sample, args.repeats))
     text = json.dumps(report, indent=2)
     print(text)
     if args.out is not None:

@@ -30,3 +30,32 @@ def throughput(call: Callable[[], object], n: int, blocks: int = 7) -> float:
         call()
         times.append(time.perf_counter() - start)
     return float(n / np.median(times))
+
+
+def decision_timings(scripted, numpy_mlp, batch: np.ndarray, sample: np.ndarray, repeats: int):
+    """One decision and batch throughput of an exported controller, both paths, one run.
+
+    ``scripted`` is :func:`nnems.learning.load_controller` with the TorchScript backend (it
+    also takes numpy), ``numpy_mlp`` the numpy re-implementation of the same weights.
+    """
+    import torch
+
+    sample_t = torch.from_numpy(sample[None, :])
+    batch_t = torch.from_numpy(batch)
+    with torch.no_grad():
+        reference = scripted.scripted(batch_t).numpy()
+        return {
+            "numpy_vs_torchscript_max_abs_diff_pu": float(
+                np.abs(numpy_mlp(batch) - reference).max()
+            ),
+            "single_us": {
+                "torchscript_tensor": median_us(lambda: scripted.scripted(sample_t), repeats),
+                "torchscript_numpy_io": median_us(lambda: scripted(sample), repeats),
+                "numpy": median_us(lambda: numpy_mlp.single(sample), repeats),
+            },
+            "batch_samples_per_s": {
+                "n": len(batch),
+                "torchscript": throughput(lambda: scripted.scripted(batch_t), len(batch)),
+                "numpy": throughput(lambda: numpy_mlp(batch), len(batch)),
+            },
+        }

@@ -148,6 +148,16 @@ class OpfSettings:
         """Battery energy capacity ``V_bat C`` [kWh]."""
         return self.v_bat_v * self.capacity_ah / 1000.0
 
+    def soc_change_pct(self, p_bat_kw: np.ndarray | float) -> np.ndarray:
+        """SoC change over one step for a battery power (> 0 discharging) [kW] -> [%].
+
+        The same law as the OPF's battery constraints: discharging draws ``P / eta_d`` from
+        the store, charging stores ``eta_c P``.
+        """
+        p = np.asarray(p_bat_kw, dtype=float)
+        drawn = np.where(p > 0, p / self.eta_discharge, p * self.eta_charge)
+        return -100.0 * self.step_hours * drawn / self.energy_kwh
+
 
 # --- f_n bands -----------------------------------------------------------------------------
 
@@ -333,6 +343,7 @@ class StepOpf:
             self.path[bus, lines] = 1.0
         self.G = np.zeros((n_bus, n_dg))
         self.G[net.dg_bus, np.arange(n_dg)] = 1.0
+        self.below_dg = self.D @ self.G  # (n_line, n_dg): 1 if DG j feeds in below line l
         self.v_n = np.broadcast_to(np.asarray(droop.v_n, dtype=float), (n_dg,)).copy()
         self.soc_per_pu = (
             100.0 * settings.step_hours * self.s_base / settings.energy_kwh
@@ -383,9 +394,8 @@ class StepOpf:
         # plus the losses below it (constants of the expansion point), minus the inverters
         # below it; every product of a parameter with a decision is precomputed as one
         # parameter (``set_parameters``), which keeps the problem DPP.
-        below_dg = self.D @ self.G  # (n_line, n_dg): 1 if DG j feeds in below line l
-        p_inj_below = below_dg @ v["p_inv"]
-        q_inj_below = below_dg @ v["q_inv"]
+        p_inj_below = self.below_dg @ v["p_inv"]
+        q_inj_below = self.below_dg @ v["q_inv"]
         drop = (
             p["drop_load"] * v["served"]
             - cp.multiply(p["alpha"], p_inj_below)
@@ -465,14 +475,13 @@ class StepOpf:
         )
         # Losses: first-order Taylor of r (P^2 + Q^2) / V_a^2 in the sending-end flows.
         v2 = v_send**2
-        below_dg = self.D @ self.G
         for kind, resistance in (("p", net.r_pu), ("q", net.x_pu * lin.f)):
             grad_p = 2 * resistance * lin.p_send / v2
             grad_q = 2 * resistance * lin.q_send / v2
             loss0 = lin.p_loss_line if kind == "p" else lin.q_loss_line
             p[f"loss_{kind}_served"].value = float(grad_p @ load_below_p + grad_q @ load_below_q)
-            p[f"loss_{kind}_wp"].value = -(below_dg.T @ grad_p)
-            p[f"loss_{kind}_wq"].value = -(below_dg.T @ grad_q)
+            p[f"loss_{kind}_wp"].value = -(self.below_dg.T @ grad_p)
+            p[f"loss_{kind}_wq"].value = -(self.below_dg.T @ grad_q)
             p[f"loss_{kind}_const"].value = float(
                 loss0.sum()
                 + grad_p @ (loss_below_p - lin.p_send)

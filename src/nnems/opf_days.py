@@ -75,10 +75,7 @@ def plan_day_starts(
     n_dg = len(soc0)
     p_pv = profiles[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy().sum(axis=1)
     p_bat = (profiles["load_pu"].to_numpy() * rated_load_kw * (1 + loss_frac) - p_pv) / n_dg
-    per_kw = 100.0 * settings.step_hours / settings.energy_kwh
-    change = (
-        np.where(p_bat > 0, -p_bat / settings.eta_discharge, -p_bat * settings.eta_charge) * per_kw
-    )
+    change = settings.soc_change_pct(p_bat)
     offset = soc0 - soc0.mean()  # the configured initial deviations persist in the plan
     level = float(soc0.mean())
     starts: dict[str, list[float]] = {}
@@ -134,7 +131,16 @@ def solve_day(
     n_dg = net.n_dg
     s_base = net.s_base_kva
     frame = problem.profiles
+    # Columns as arrays once: pandas indexing per step would cost more than the row itself.
     p_pv_avail = frame[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy() / s_base
+    load_pu = frame["load_pu"].to_numpy(dtype=float)
+    times = frame["time"].tolist()
+    irr_columns = [f"irr_{i + 1}" for i in range(n_dg)]
+    irr = (
+        frame[irr_columns].to_numpy(dtype=float)
+        if set(irr_columns) <= set(frame.columns)
+        else np.full((len(frame), n_dg), np.nan)
+    )
     soc = np.asarray(soc_start, dtype=float)
     previous = None
     rows = []
@@ -142,7 +148,7 @@ def solve_day(
     for k in range(len(frame)):
         inputs = StepInputs(
             p_pv_avail=p_pv_avail[k],
-            load_pu=float(frame["load_pu"].iloc[k]),
+            load_pu=float(load_pu[k]),
             soc_prev=soc,
             fn_lower=float(problem.fn_lower[k]),
             fn_upper=float(problem.fn_upper[k]),
@@ -151,10 +157,9 @@ def solve_day(
             result = solver.solve(inputs, previous)
         except (OpfInfeasible, OpfSolverFailure) as error:
             raise OpfDayFailed(
-                f"day {problem.day}, step {k} ({frame['time'].iloc[k]}): "
-                f"{type(error).__name__}: {error}"
+                f"day {problem.day}, step {k} ({times[k]}): {type(error).__name__}: {error}"
             ) from None
-        rows.append(_row(frame, k, inputs, result, net))
+        rows.append(_row(times[k], irr[k], inputs, result, net))
         soc = result.soc
         previous = result.exact
         if progress_every and (k + 1) % progress_every == 0:
@@ -171,14 +176,12 @@ def solve_day(
     return pd.DataFrame(rows)
 
 
-def _row(frame: pd.DataFrame, k: int, inputs: StepInputs, result, net) -> dict:
+def _row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict:
     n_dg, s_base = net.n_dg, net.s_base_kva
     exact = result.exact
-    row = {"time": frame["time"].iloc[k]}
+    row = {"time": time_k}
     for i in range(n_dg):
-        row[f"irr_{i + 1}"] = (
-            float(frame[f"irr_{i + 1}"].iloc[k]) if f"irr_{i + 1}" in frame else np.nan
-        )
+        row[f"irr_{i + 1}"] = float(irr_k[i])
         row[f"P_pv_avail_{i + 1}"] = float(inputs.p_pv_avail[i] * s_base)
     for i in range(n_dg):
         row[f"P_pv_{i + 1}"] = float(result.p_pv[i])
