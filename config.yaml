@@ -156,6 +156,19 @@ opf:
   label_check:
     p_inv_tol_kw: 0.05
     f_tol_pu: 1.0e-6
+  # Labels over the operating envelope (nnems.opf_envelope), added to the month's for
+  # training (learning.envelope): the month never pairs 40 kW of PV per DG with 1 p.u. of load
+  # (the paper's charging case) and never exceeds 1.5 p.u. (its discharging case runs at 1.66).
+  # A Latin hypercube over the common irradiance, the per-DG gains (profiles.gains) and the
+  # load; one step OPF per point from equal SoC. load_pu is a design range of the network
+  # (half to twice the rated load), not fitted to the cases; irradiance_max_w_m2 null: the
+  # month's peak per-DG irradiance over gains.high. samples: 0 switches the envelope off.
+  envelope:
+    samples: 4096
+    seed: 0
+    load_pu: [0.5, 2.0]
+    irradiance_max_w_m2: null
+    soc_pct: 50.0
 
 # --- Figures -------------------------------------------------------------------------------
 figures:
@@ -175,6 +188,9 @@ learning:
   max_epochs: 100 # LM epochs at most (MATLAB's default is 1000; early stopping ends most)
   max_fail: 6 # validation checks (MATLAB's max_fail)
   split: [0.8, 0.1, 0.1] # random train / validation / test (the paper)
+  # Train on the month and the operating envelope (opf.envelope); false: the month only
+  # (the paper). The split is drawn over all kept rows; metrics are reported for both parts.
+  envelope: true
   # Rows left out of training and evaluation (counted in every model card): a step with
   # load shedding or PV curtailment obeys a different droop relation (unserved load or
   # unused PV is not an input of the network). Above this many kW a slack counts as used.

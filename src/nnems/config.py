@@ -129,6 +129,20 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "v_min_pu must lie below v_max_pu",
     ),
     (
+        "opf.envelope.load_pu",
+        lambda c: c["opf"]["envelope"]["load_pu"][0] < c["opf"]["envelope"]["load_pu"][1],
+        "the envelope's load range must be [low, high] with low < high",
+    ),
+    (
+        "opf.envelope.soc_pct",
+        lambda c: (
+            c["battery"]["soc_min_pct"]
+            < c["opf"]["envelope"]["soc_pct"]
+            < c["battery"]["soc_max_pct"]
+        ),
+        "the envelope's SoC must lie strictly within [soc_min_pct, soc_max_pct]",
+    ),
+    (
         "opf.fn_band.low_pu",
         lambda c: c["opf"]["fn_band"]["low_pu"] < c["opf"]["fn_band"]["high_pu"],
         "the f_n band's low_pu must lie below its high_pu",

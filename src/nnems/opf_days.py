@@ -159,7 +159,7 @@ def solve_day(
             raise OpfDayFailed(
                 f"day {problem.day}, step {k} ({times[k]}): {type(error).__name__}: {error}"
             ) from None
-        rows.append(_row(times[k], irr[k], inputs, result, net))
+        rows.append(step_row(times[k], irr[k], inputs, result, net))
         soc = result.soc
         previous = result.exact
         if progress_every and (k + 1) % progress_every == 0:
@@ -176,7 +176,8 @@ def solve_day(
     return pd.DataFrame(rows)
 
 
-def _row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict:
+def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict:
+    """One dataset row: the step's inputs, its label and the label's exact re-solve."""
     n_dg, s_base = net.n_dg, net.s_base_kva
     exact = result.exact
     row = {"time": time_k}

@@ -107,8 +107,32 @@ def opf_model_params(wildcards):
     """
     cfg = scenario(wildcards.run)
     opf = {**cfg["opf"], "fn_band": {k: v for k, v in cfg["opf"]["fn_band"].items() if k != "steps"}}
+    opf.pop("envelope")  # read by solve_opf_envelope only (envelope_params)
     sections = ("bases", "network", "droop", "power_flow", "battery", "period")
     return {**{key: cfg[key] for key in sections}, "opf": opf}
+
+
+def envelope_params(wildcards):
+    """opf.envelope with the PV gains and panel count its points are drawn with."""
+    cfg = scenario(wildcards.run)
+    return {
+        **cfg["opf"]["envelope"],
+        "gains": cfg["profiles"]["gains"],
+        "n_panels": cfg["pv"]["n_panels"],
+    }
+
+
+def uses_envelope(run):
+    cfg = scenario(run)
+    return bool(cfg["learning"]["envelope"]) and cfg["opf"]["envelope"]["samples"] > 0
+
+
+def training_data(wildcards):
+    """The month's dataset, and the envelope's where learning.envelope asks for it."""
+    files = {"dataset": f"results/{wildcards.run}/opf/K{wildcards.steps}/dataset.parquet"}
+    if uses_envelope(wildcards.run):
+        files["envelope"] = f"results/{wildcards.run}/opf/K{wildcards.steps}/envelope.parquet"
+    return files
 
 
 def opf_days(run):
@@ -139,6 +163,8 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/dataset.parquet",
             f"results/{run}/opf/K{steps}/summary.json",
         ]
+        if scenario(run)["opf"]["envelope"]["samples"] > 0:
+            outputs.append(f"results/{run}/opf/K{steps}/envelope_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
         outputs += [
             f"results/{run}/figures/fig_opf_month_K{steps}.png",

@@ -9,7 +9,7 @@ rule train_models:
         learning=learning_params,
         model=learning_model_params,
     input:
-        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        unpack(training_data),
         network="results/{run}/network/network.json",
         tracking=tracking_parent,
     output:

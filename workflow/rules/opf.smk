@@ -65,6 +65,31 @@ rule assemble_opf_dataset:
         "../scripts/assemble_opf_dataset.py"
 
 
+rule solve_opf_envelope:
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        pv_fit="results/{run}/pv/pv_fit.json",
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        dataset="results/{run}/opf/K{steps}/envelope.parquet",
+        summary="results/{run}/opf/K{steps}/envelope_summary.json",
+    log:
+        "results/{run}/logs/solve_opf_envelope/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/solve_opf_envelope/K{steps}.tsv"
+    threads: 1
+    resources:
+        mem_mb=600,
+    params:
+        model=opf_model_params,
+        envelope=envelope_params,
+    message:
+        "Solving the OPF over the operating envelope with K={wildcards.steps} f_n bands ({wildcards.run})"
+    script:
+        "../scripts/solve_opf_envelope.py"
+
+
 rule summarise_opf:
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",

@@ -166,7 +166,7 @@ properties:
     additionalProperties: false
     required: [f_min_pu, f_max_pu, v_min_pu, v_max_pu, sharing_error_max_pct,
                loss_max_frac_rated_load, fn_band, penalties, tie_break, linearisation, solver,
-               days, label_check]
+               days, label_check, envelope]
     properties:
       f_min_pu: {type: number, minimum: 0.5, maximum: 1.5}
       f_max_pu: {type: number, minimum: 0.5, maximum: 1.5}
@@ -233,6 +233,23 @@ properties:
         properties:
           p_inv_tol_kw: {$ref: "#/$defs/positive"}
           f_tol_pu: {$ref: "#/$defs/positive"}
+      envelope:
+        type: object
+        additionalProperties: false
+        required: [samples, seed, load_pu, irradiance_max_w_m2, soc_pct]
+        properties:
+          samples: {type: integer, minimum: 0}
+          seed: {type: integer, minimum: 0}
+          load_pu:
+            type: array
+            items: {type: number, exclusiveMinimum: 0}
+            minItems: 2
+            maxItems: 2
+          irradiance_max_w_m2:
+            anyOf:
+              - {type: "null"}
+              - {type: number, exclusiveMinimum: 0}
+          soc_pct: {type: number, minimum: 0, maximum: 100}
   figures:
     type: object
     additionalProperties: false
@@ -244,9 +261,10 @@ properties:
   learning:
     type: object
     additionalProperties: false
-    required: [formulations, hidden, seeds, optimiser, max_epochs, max_fail, split, exclude,
-               baselines, physics, paper_variant, fixed_point, best_decentral_K]
+    required: [formulations, hidden, seeds, optimiser, max_epochs, max_fail, split, envelope,
+               exclude, baselines, physics, paper_variant, fixed_point, best_decentral_K]
     properties:
+      envelope: {type: boolean}
       formulations:
         type: array
         minItems: 1

@@ -4,6 +4,7 @@ from nnems.stages.learning import train_variants
 if __name__ == "__main__":
     train_variants(
         dataset=snakemake.input.dataset,
+        envelope=snakemake.input.get("envelope"),
         network=snakemake.input.network,
         formulation=snakemake.wildcards.formulation,
         steps=int(snakemake.wildcards.steps),

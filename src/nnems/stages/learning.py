@@ -45,6 +45,7 @@ from nnems.learning import (
     write_model_card,
 )
 from nnems.learning.training import dg_count, input_columns, output_columns
+from nnems.opf_envelope import combine_training_data
 from nnems.outputs import atomic_path, write_json_atomic
 from nnems.physics_eval import (
     PhysicsLimits,
@@ -228,6 +229,7 @@ def _signature_frames(trained: TrainedModel, x: np.ndarray) -> tuple[pd.DataFram
 def train_variants(
     *,
     dataset: str,
+    envelope: str | None = None,
     network: str,
     formulation: str,
     steps: int,
@@ -244,6 +246,9 @@ def train_variants(
     ----------
     dataset : str
         ``results/{run}/opf/K{K}/dataset.parquet``.
+    envelope : str, optional
+        ``results/{run}/opf/K{K}/envelope.parquet`` (``learning.envelope``): its rows join
+        the month's before the exclusions and the split (:mod:`nnems.opf_envelope`).
     network : str
         ``network.json`` of the scenario.
     formulation : str
@@ -273,18 +278,24 @@ def train_variants(
     if len(out_models) != len(grid):
         raise ValueError(f"{len(out_models)} model paths for a grid of {len(grid)} variants")
     with job.tracked() as run:
-        frame = pd.read_parquet(dataset)
+        frame = combine_training_data(
+            pd.read_parquet(dataset), pd.read_parquet(envelope) if envelope else None
+        )
         kept, counts = training_rows(frame, learning["exclude"])
+        counts["rows_envelope"] = int((frame["source"] == "envelope").sum())
         logger.info(
-            "K=%d %s: %d of %d rows kept (%d with shedding, %d with curtailment; excluded %d)",
+            "K=%d %s: %d of %d rows kept (%d of them envelope points; %d with shedding, %d "
+            "with curtailment; excluded %d)",
             steps,
             formulation,
             len(kept),
             counts["rows_total"],
+            counts["rows_envelope"],
             counts["rows_shedding"],
             counts["rows_curtailment"],
             counts["excluded_total"],
         )
+        source = kept["source"].to_numpy()
         physics = _physics(model, network)
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
         inputs, outputs = input_columns(dg_count(kept)), output_columns(dg_count(kept))
@@ -328,6 +339,14 @@ def train_variants(
             table = evaluate_trained(trained, kept)
             fits = {s: _fit_summary(table[table["split"] == s]) for s in ("train", "val", "test")}
             y_hat = module_predictor(trained.module)(x_all[split["test"]])
+            # The test fit per source: the month's rows keep issue 4's numbers comparable.
+            for part in ("month", "envelope"):
+                mask = source[split["test"]] == part
+                if mask.any():
+                    fits[f"test_{part}"] = _fit_summary(
+                        regression_metrics(y_all[split["test"]][mask], y_hat[mask], outputs)
+                    )
+                    fits[f"test_{part}"]["rows"] = int(mask.sum())
             phys = compare_with_labels(
                 _evaluate_physics(physics, y_hat, test_rows), cached["label_phys"], limits
             )
@@ -347,6 +366,7 @@ def train_variants(
                 "stop_reason": list(trained.stop_reason),
                 "train_seconds": trained.train_seconds,
                 "data": dataset,
+                "envelope": envelope,
                 "rows": counts,
                 "exclude": dict(learning["exclude"]),
                 "split": {k: int(v.size) for k, v in split.items()},
@@ -400,6 +420,12 @@ def train_variants(
                 "best_epoch_max": max(trained.best_epoch),
                 "train_seconds": trained.train_seconds,
                 **{f"test_{k}": v for k, v in fits["test"].items()},
+                **{
+                    f"test_{part}_{k}": v
+                    for part in ("month", "envelope")
+                    if f"test_{part}" in fits
+                    for k, v in fits[f"test_{part}"].items()
+                },
                 "val_mse_pu2": fits["val"]["mse_pu2"],
             }
             row.update(

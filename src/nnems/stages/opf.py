@@ -19,6 +19,7 @@ from nnems.opf_days import (
     reconcile_days,
     solve_day,
 )
+from nnems.opf_envelope import EnvelopeSpec, envelope_summary, sample_envelope, solve_envelope
 from nnems.outputs import write_json_atomic, write_parquet_atomic
 from nnems.stages.job import Job
 from nnems.stages.microgrid import microgrid_from_config
@@ -131,6 +132,66 @@ def assemble_opf_dataset(
         )
         write_parquet_atomic(dataset, out_dataset)
         write_json_atomic(report.as_dict(), out_reconciliation)
+
+
+def solve_opf_envelope_job(
+    *,
+    profiles: str,
+    pv_fit: str,
+    network: str,
+    steps: int,
+    model: Mapping[str, Any],
+    envelope: Mapping[str, Any],
+    out_dataset: str,
+    out_summary: str,
+    job: Job,
+) -> dict[str, Any]:
+    """OPF labels over the operating envelope for one K (:mod:`nnems.opf_envelope`).
+
+    ``envelope`` holds ``opf.envelope`` plus ``gains`` (``profiles.gains``) and
+    ``n_panels`` (``pv.n_panels``).
+    """
+    with job.tracked() as run:
+        spec = EnvelopeSpec.from_config(envelope)
+        month = pd.read_parquet(profiles)
+        n_dg = len(model["network"]["dg_buses"])
+        fit = json.loads(Path(pv_fit).read_text())
+        irr_max = float(month[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float).max())
+        points = sample_envelope(
+            spec,
+            n_dg=n_dg,
+            gains=envelope["gains"],
+            c1=float(fit["c1"]),
+            c2=float(fit["c2"]),
+            n_panels=int(envelope["n_panels"]),
+            month_irradiance_max_w_m2=irr_max,
+        )
+        solver = _step_solver(model, network)
+        frame = solve_envelope(
+            solver,
+            points,
+            steps=steps,
+            band=model["opf"]["fn_band"],
+            load_norm_pu=float(month["load_pu"].max()),
+            soc_pct=spec.soc_pct,
+        )
+        summary = envelope_summary(frame, model["opf"]["label_check"])
+        summary["K"] = steps
+        write_parquet_atomic(frame, out_dataset)
+        write_json_atomic(summary, out_summary)
+        run.log_metrics({f"envelope.{k}": v for k, v in summary.items()})
+        run.log_artifact(out_summary)
+        logger.info(
+            "K=%d envelope: %d points (load %.2f..%.2f p.u.), %d with shedding, %d with "
+            "curtailment, labels within tolerance %.2f %%",
+            steps,
+            summary["points"],
+            *spec.load_pu,
+            summary["rows_shedding"],
+            summary["rows_curtailment"],
+            summary["label_within_tolerance_pct"],
+        )
+    return summary
 
 
 def summarise_opf(

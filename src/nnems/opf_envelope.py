@@ -1,0 +1,232 @@
+"""OPF labels over the microgrid's operating envelope, not only along the month.
+
+The month's optimal operation covers the (P_pv, load) pairs that the month happens to
+visit. With the stand-in month (pvlib irradiance, BDEW H0 load) PV near 40 kW per DG never
+meets a load below 1.09 p.u., and load never exceeds 1.5 p.u., while the paper's charging
+case runs at 600 W/m2 and 1 p.u. and its discharging case at 1.66 p.u. A network trained on
+the month alone sees such points for the first time in closed loop; its answer there is an
+extrapolation, which is different for every seed (README, "Closed loop").
+
+The envelope dataset fills the box the microgrid can operate in: the common irradiance,
+the per-DG gains of ``profiles.gains`` and the load are drawn by a Latin hypercube
+(seeded), and every point is one independent step OPF from equal SoC (mid-range, away from
+the SoC limits, so that the label is the balanced dispatch: the SoC terms of the objective
+are then differences of equal SoC changes). The f_n band follows the month's rule: load
+normalised by the month's peak, capped at 1 (loads above the peak get the lowest band).
+The rows have the month dataset's columns, with ``time`` empty and ``source`` =
+``"envelope"``; their labels are checked against the exact droop power flow like the
+month's.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.stats import qmc
+
+from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver, fn_band
+from nnems.opf_days import step_row
+from nnems.pv import panel_power
+
+logger = logging.getLogger(__name__)
+
+
+class EnvelopeSampleFailed(RuntimeError):
+    """An envelope point could not be solved; the message names the point and the reason."""
+
+
+@dataclass(frozen=True)
+class EnvelopeSpec:
+    """The box the envelope samples (``opf.envelope``).
+
+    Parameters
+    ----------
+    samples : int
+        Points per band count K (0: no envelope).
+    seed : int
+        Seed of the Latin hypercube.
+    load_pu : (float, float)
+        Load range [p.u. of the rated total load].
+    irradiance_max_w_m2 : float or None
+        Largest common irradiance [W/m2]; None: the month's largest per-DG irradiance over
+        the gains' upper bound, so that no DG sees more than the month's peak.
+    soc_pct : float
+        The equal starting SoC of every point [%].
+    """
+
+    samples: int
+    seed: int
+    load_pu: tuple[float, float]
+    irradiance_max_w_m2: float | None
+    soc_pct: float
+
+    def __post_init__(self) -> None:
+        if self.samples < 0:
+            raise ValueError(f"opf.envelope.samples must be >= 0, got {self.samples}")
+        low, high = self.load_pu
+        if not 0.0 < low < high:
+            raise ValueError(f"opf.envelope.load_pu must satisfy 0 < low < high, got {self.load_pu}")
+        if self.irradiance_max_w_m2 is not None and self.irradiance_max_w_m2 <= 0.0:
+            raise ValueError(
+                f"opf.envelope.irradiance_max_w_m2 must be > 0 or null, got {self.irradiance_max_w_m2}"
+            )
+
+    @classmethod
+    def from_config(cls, envelope: Mapping[str, object]) -> EnvelopeSpec:
+        irr_max = envelope["irradiance_max_w_m2"]
+        return cls(
+            samples=int(envelope["samples"]),
+            seed=int(envelope["seed"]),
+            load_pu=tuple(float(x) for x in envelope["load_pu"]),  # type: ignore[arg-type]
+            irradiance_max_w_m2=None if irr_max is None else float(irr_max),
+            soc_pct=float(envelope["soc_pct"]),
+        )
+
+
+def sample_envelope(
+    spec: EnvelopeSpec,
+    *,
+    n_dg: int,
+    gains: Mapping[str, float],
+    c1: float,
+    c2: float,
+    n_panels: int,
+    month_irradiance_max_w_m2: float,
+) -> pd.DataFrame:
+    """The envelope's operating points: ``irr_i`` [W/m2], ``P_pv_i`` [kW], ``load_pu`` [-].
+
+    A Latin hypercube in ``1 + n_dg + 1`` dimensions: the common irradiance
+    ``G in [0, G_max]``, the gains ``g_i in [low, high]`` (``irr_i = G g_i``, as the profiles
+    draw them) and the load. ``P_pv_i`` is the fitted panel line times ``n_panels``, as in
+    the profiles.
+    """
+    low, high = float(gains["low"]), float(gains["high"])
+    g_max = (
+        spec.irradiance_max_w_m2
+        if spec.irradiance_max_w_m2 is not None
+        else month_irradiance_max_w_m2 / high
+    )
+    unit = qmc.LatinHypercube(d=n_dg + 2, seed=spec.seed).random(spec.samples)
+    common = unit[:, :1] * g_max
+    irr = common * (low + unit[:, 1 : 1 + n_dg] * (high - low))
+    load = spec.load_pu[0] + unit[:, -1] * (spec.load_pu[1] - spec.load_pu[0])
+    frame = {f"irr_{i + 1}": irr[:, i] for i in range(n_dg)}
+    for i in range(n_dg):
+        frame[f"P_pv_{i + 1}"] = np.asarray(panel_power(irr[:, i], c1, c2)) * (n_panels / 1000.0)
+    frame["load_pu"] = load
+    return pd.DataFrame(frame)
+
+
+def solve_envelope(
+    solver: StepSolver,
+    points: pd.DataFrame,
+    *,
+    steps: int,
+    band: Mapping[str, float | bool],
+    load_norm_pu: float,
+    soc_pct: float,
+    progress_every: int = 1024,
+) -> pd.DataFrame:
+    """One independent step OPF per point, from equal SoC; the month dataset's columns.
+
+    Parameters
+    ----------
+    solver : StepSolver
+        The month's step OPF (its step length and capacity).
+    points : pandas.DataFrame
+        From :func:`sample_envelope`.
+    steps : int
+        K, the band count.
+    band : mapping
+        ``opf.fn_band`` (``low_pu``, ``high_pu``, ``higher_load_lower_band``).
+    load_norm_pu : float
+        The month's peak load: the band's load normalisation [p.u.].
+    soc_pct : float
+        Starting SoC of every battery [%].
+
+    Raises
+    ------
+    EnvelopeSampleFailed
+        Naming the point (index, irradiance, load) and what failed.
+    """
+    net = solver.net
+    n_dg, s_base = net.n_dg, net.s_base_kva
+    load = points["load_pu"].to_numpy(float)
+    lower, upper = fn_band(
+        np.minimum(load / load_norm_pu, 1.0),
+        steps,
+        low_pu=float(band["low_pu"]),
+        high_pu=float(band["high_pu"]),
+        higher_load_lower_band=bool(band["higher_load_lower_band"]),
+    )
+    p_pv = points[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy(float) / s_base
+    irr = points[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+    soc = np.full(n_dg, float(soc_pct))
+    rows = []
+    started = time.perf_counter()
+    for k in range(len(points)):
+        inputs = StepInputs(
+            p_pv_avail=p_pv[k],
+            load_pu=float(load[k]),
+            soc_prev=soc,
+            fn_lower=float(lower[k]),
+            fn_upper=float(upper[k]),
+        )
+        try:
+            # From the band's centre, not the last point: every label depends on its point only.
+            result = solver.solve(inputs, None)
+        except (OpfInfeasible, OpfSolverFailure) as error:
+            raise EnvelopeSampleFailed(
+                f"envelope point {k} (irradiance {np.round(irr[k], 1)} W/m2, load "
+                f"{load[k]:.3f} p.u.): {type(error).__name__}: {error}"
+            ) from None
+        rows.append(step_row(pd.NaT, irr[k], inputs, result, net))
+        if progress_every and (k + 1) % progress_every == 0:
+            rate = (k + 1) / (time.perf_counter() - started)
+            logger.info("envelope K=%d: %d/%d points, %.0f points/s", steps, k + 1, len(points), rate)
+    frame = pd.DataFrame(rows)
+    frame.insert(1, "K", steps)
+    frame["source"] = "envelope"
+    return frame
+
+
+def combine_training_data(month: pd.DataFrame, envelope: pd.DataFrame | None) -> pd.DataFrame:
+    """The month's rows (``source = "month"``) followed by the envelope's, same columns."""
+    month = month.assign(source="month")
+    if envelope is None or envelope.empty:
+        return month
+    missing = sorted(set(month.columns) - set(envelope.columns))
+    if missing:
+        raise ValueError(f"the envelope dataset lacks the month dataset's columns {missing}")
+    return pd.concat([month, envelope[month.columns]], ignore_index=True)
+
+
+def envelope_summary(frame: pd.DataFrame, label_check: Mapping[str, float]) -> dict[str, float]:
+    """Counts and the label check of an envelope dataset (for its summary and MLflow)."""
+    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_exact_"))
+    p_err = np.max(
+        np.abs(
+            frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+            - frame[[f"P_inv_exact_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+        ),
+        axis=1,
+    )
+    f_err = np.abs(frame["f"].to_numpy(float) - frame["f_exact"].to_numpy(float))
+    within = (p_err <= float(label_check["p_inv_tol_kw"])) & (f_err <= float(label_check["f_tol_pu"]))
+    p_bat = frame[[f"P_bat_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+    return {
+        "points": int(len(frame)),
+        "rows_shedding": int((frame["shed_kW"] > 1e-6).sum()),
+        "rows_curtailment": int((frame["curtail_kW"] > 1e-6).sum()),
+        "label_within_tolerance_pct": float(100.0 * within.mean()) if len(frame) else float("nan"),
+        "label_p_inv_err_max_kw": float(p_err.max()) if len(frame) else float("nan"),
+        "label_f_err_max_pu": float(f_err.max()) if len(frame) else float("nan"),
+        "p_bat_spread_mean_kw": float(np.ptp(p_bat, axis=1).mean()) if len(frame) else float("nan"),
+        "f_min_pu": float(frame["f"].min()) if len(frame) else float("nan"),
+        "f_max_pu": float(frame["f"].max()) if len(frame) else float("nan"),
+    }

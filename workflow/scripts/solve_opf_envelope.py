@@ -1,0 +1,15 @@
+from nnems.stages.job import Job
+from nnems.stages.opf import solve_opf_envelope_job
+
+if __name__ == "__main__":
+    solve_opf_envelope_job(
+        profiles=snakemake.input.profiles,
+        pv_fit=snakemake.input.pv_fit,
+        network=snakemake.input.network,
+        steps=int(snakemake.wildcards.steps),
+        model=snakemake.params.model,
+        envelope=snakemake.params.envelope,
+        out_dataset=snakemake.output.dataset,
+        out_summary=snakemake.output.summary,
+        job=Job.from_snakemake(snakemake),
+    )
