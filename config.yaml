@@ -315,10 +315,13 @@ simulation:
     # T_s as its step: the reference. Its f_n band: K bands over opf.fn_band, the measured load
     # normalised by load_norm_pu (the training month's peak load, profiles.load.rescale_pu[1]).
     # Its curtailment and shedding are reported, not applied (the dynamic model has no
-    # controllable loads).
+    # controllable loads). sample_period_s: its own T_s (and SoC horizon). The OPF does not
+    # read f, so its set-points need no loop to settle; at the NN's 10 ms a 40 s case takes
+    # 61-81 s of MILP steps (README, "Closed loop"), at 0.1 s it meets the 20 s budget.
     opf:
       steps: 20
       load_norm_pu: 1.5
+      sample_period_s: 0.1
   # Balancing metrics of the cases (nnems.sim_metrics.balancing_metrics), and the target.
   metrics:
     before_window_s: 1.0 # spread "before": [enable - 1 s, enable)

@@ -178,6 +178,12 @@ def main(argv: list[str] | None = None) -> int:
                 args.atol,
             ),
         )
+        envelope = args.cluster / opf / "envelope.parquet"
+        if envelope.exists() or (args.local / opf / "envelope.parquet").exists():
+            report(
+                f"K={k} envelope equal (atol {args.atol:g}, without {sorted(TIMING_COLUMNS)})",
+                compare_datasets(envelope, args.local / opf / "envelope.parquet", args.atol),
+            )
         if not args.no_summaries:
             report(
                 f"K={k} summary equal (without {sorted(TIMING_KEYS)})",

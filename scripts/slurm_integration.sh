@@ -197,7 +197,7 @@ scenario() {
   done
   cat >"$1/small.yaml" <<'EOF'
 period: {start: "2020-05-01T00:00:00+00:00", end: "2020-05-03T00:00:00+00:00"}
-opf: {fn_band: {steps: [1, 20]}}
+opf: {fn_band: {steps: [1, 20]}, envelope: {samples: 32}}
 figures: {opf_steps: [20]}
 EOF
 }

@@ -198,3 +198,36 @@ def test_ablation_best_decentral_and_fixed_point(workspace: dict) -> None:
     assert summary["n_test"] == round(0.1 * (N_ROWS - N_SHED))
     assert 0.0 <= summary["fraction_converged"] <= 1.0
     assert np.isfinite(summary["loop_gain"]["median"])
+
+
+def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> None:
+    root = workspace["root"]
+    envelope = synthetic_dataset(60, seed=1).assign(time=pd.NaT, source="envelope")
+    envelope.loc[:, "shed_kW"] = 0.0
+    envelope_file = root / "envelope.parquet"
+    envelope.to_parquet(envelope_file)
+    name = variant_name("central", 20, 3, 0)
+    out = root / "with_envelope" / name / "model.pt"
+    train_variants(
+        dataset=str(workspace["dataset"]),
+        envelope=str(envelope_file),
+        network=str(workspace["network"]),
+        formulation="central",
+        steps=20,
+        learning=workspace["learning"],
+        model=workspace["model"],
+        threads=1,
+        out_models=[str(out)],
+        out_table=str(root / "with_envelope" / "central_K20.csv"),
+        job=untracked("train_models"),
+    )
+    metrics = json.loads((out.parent / "metrics.json").read_text())
+    assert metrics["rows"]["rows_envelope"] == 60
+    assert metrics["rows"]["rows_total"] == N_ROWS + 60
+    n_test = metrics["split"]["test"]
+    assert n_test == round(0.1 * (N_ROWS - N_SHED + 60))
+    fit = metrics["fit"]
+    assert fit["test_month"]["rows"] + fit["test_envelope"]["rows"] == n_test
+    assert fit["test_envelope"]["rows"] > 0
+    table = pd.read_csv(root / "with_envelope" / "central_K20.csv")
+    assert {"test_month_mse_pu2", "test_envelope_mse_pu2"} <= set(table.columns)

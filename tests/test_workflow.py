@@ -54,7 +54,7 @@ def test_two_days_run_end_to_end(repo, tmp_path):
                     "start": "2020-05-01T00:00:00+00:00",
                     "end": "2020-05-03T00:00:00+00:00",
                 },
-                "opf": {"fn_band": {"steps": [1, 20]}},
+                "opf": {"fn_band": {"steps": [1, 20]}, "envelope": {"samples": 32}},
                 "figures": {"opf_steps": [20]},
             }
         )
@@ -67,6 +67,9 @@ def test_two_days_run_end_to_end(repo, tmp_path):
     summary = json.loads((workdir / "results/paper/opf/K20/summary.json").read_text())
     assert summary["label_check"]["share_within_both"] >= 0.99
     assert (workdir / "results/paper/figures/fig_opf_month_K20.png").stat().st_size > 10_000
+    envelope = json.loads((workdir / "results/paper/opf/K20/envelope_summary.json").read_text())
+    assert envelope["points"] == 32
+    assert envelope["label_within_tolerance_pct"] == 100.0
     # Every tracked job logged a child run of the scenario's parent.
     from mlflow.tracking import MlflowClient
 
@@ -74,5 +77,11 @@ def test_two_days_run_end_to_end(repo, tmp_path):
     experiment = client.get_experiment_by_name("nnems")
     runs = client.search_runs([experiment.experiment_id])
     rules = {r.data.tags.get("rule") for r in runs}
-    assert {"start_tracking", "fit_pv_panel", "build_profiles", "summarise_opf"} <= rules
+    assert {
+        "start_tracking",
+        "fit_pv_panel",
+        "build_profiles",
+        "summarise_opf",
+        "solve_opf_envelope",
+    } <= rules
     assert all(r.info.status == "FINISHED" for r in runs)

@@ -427,10 +427,11 @@ properties:
           opf:
             type: object
             additionalProperties: false
-            required: [steps, load_norm_pu]
+            required: [steps, load_norm_pu, sample_period_s]
             properties:
               steps: {type: integer, minimum: 1}
               load_norm_pu: {type: number, exclusiveMinimum: 0}
+              sample_period_s: {type: number, exclusiveMinimum: 0}
       metrics:
         type: object
         additionalProperties: false

@@ -232,7 +232,8 @@ def build_case_controller(
         band = model["opf"]["fn_band"]
         capacity = case.capacity_ah if case.capacity_ah is not None else model["battery"][
             "capacity_ah"]  # fmt: skip
-        solver = _opf_solver(model, network, capacity, ems["sample_period_s"] / 3600.0)
+        period = cfg["sample_period_s"]
+        solver = _opf_solver(model, network, capacity, period / 3600.0)
         policy = OpfInTheLoop(
             solver,
             cfg["steps"],
@@ -241,7 +242,7 @@ def build_case_controller(
             band["higher_load_lower_band"],
             cfg["load_norm_pu"],
         )
-        return SampledController(policy, ems["sample_period_s"], ems["delay_s"], enable)
+        return SampledController(policy, period, ems["delay_s"], enable)
     raise ValueError(f"unknown controller {controller!r}; known: {CONTROLLERS}")
 
 

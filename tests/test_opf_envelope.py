@@ -1,0 +1,144 @@
+"""The operating-envelope labels: the sampling design, the labels, the join with the month."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from nnems.config import ConfigError, validate_config
+from nnems.network import cigre_lv_microgrid
+from nnems.opf import OpfSettings, StepSolver
+from nnems.opf_envelope import (
+    EnvelopeSpec,
+    combine_training_data,
+    envelope_summary,
+    sample_envelope,
+    solve_envelope,
+)
+from nnems.powerflow import DroopParams
+from nnems.pv import panel_power
+
+NET = cigre_lv_microgrid()
+DROOP = DroopParams.from_physical()
+GAINS = {"low": 1.0, "high": 1.14}
+C1, C2 = 0.30717, -2.19443
+BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
+
+
+def spec(samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0) -> EnvelopeSpec:
+    return EnvelopeSpec(samples, seed, load, irr_max, soc)
+
+
+def points(**kwargs) -> pd.DataFrame:
+    return sample_envelope(
+        spec(**kwargs),
+        n_dg=3,
+        gains=GAINS,
+        c1=C1,
+        c2=C2,
+        n_panels=232,
+        month_irradiance_max_w_m2=1104.0,
+    )
+
+
+def test_points_fill_the_box_one_per_load_stratum():
+    frame = points(samples=64)
+    load = frame["load_pu"].to_numpy()
+    assert load.min() >= 0.5 and load.max() <= 2.0
+    # A Latin hypercube puts exactly one point in each of the n equal strata of every axis.
+    strata = np.floor((load - 0.5) / 1.5 * 64).astype(int)
+    assert sorted(strata) == list(range(64))
+
+
+def test_no_dg_sees_more_than_the_months_peak_irradiance():
+    frame = points(samples=256)
+    irr = frame[["irr_1", "irr_2", "irr_3"]].to_numpy()
+    assert irr.max() <= 1104.0 + 1e-9
+    assert irr.max() > 0.9 * 1104.0  # and the box reaches up to it
+    ratio = irr.max(axis=1) / np.maximum(irr.min(axis=1), 1e-9)
+    assert ratio[irr.min(axis=1) > 1.0].max() <= GAINS["high"] / GAINS["low"] + 1e-9
+
+
+def test_pv_power_is_the_fitted_panel_line():
+    frame = points(samples=16)
+    expected = np.asarray(panel_power(frame["irr_2"].to_numpy(), C1, C2)) * 0.232
+    assert frame["P_pv_2"].to_numpy() == pytest.approx(expected)
+
+
+def test_the_seed_fixes_the_points():
+    assert points(seed=3).equals(points(seed=3))
+    assert not points(seed=3).equals(points(seed=4))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"samples": -1}, "samples"),
+        ({"load": (1.5, 1.0)}, "load_pu"),
+        ({"irr_max": 0.0}, "irradiance_max_w_m2"),
+    ],
+)
+def test_impossible_spec_is_named(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        spec(**kwargs)
+
+
+@pytest.fixture(scope="module")
+def labels() -> pd.DataFrame:
+    frame = points(samples=12, seed=1)
+    # One point above the month's peak load: it must get the lowest band.
+    frame.loc[0, "load_pu"] = 1.9
+    solver = StepSolver(NET, DROOP, OpfSettings())
+    return solve_envelope(
+        solver, frame, steps=20, band=BAND, load_norm_pu=1.5, soc_pct=50.0
+    )
+
+
+def test_every_label_is_checked_by_the_exact_power_flow(labels):
+    summary = envelope_summary(labels, {"p_inv_tol_kw": 0.05, "f_tol_pu": 1e-6})
+    assert summary["points"] == 12
+    assert summary["label_within_tolerance_pct"] == 100.0
+    assert (labels["status"] == "optimal").all()
+    assert (labels["source"] == "envelope").all() and labels["time"].isna().all()
+
+
+def test_labels_sit_in_the_band_of_their_load(labels):
+    f_n = labels[["f_n_1", "f_n_2", "f_n_3"]].to_numpy()
+    assert np.all(f_n >= labels[["fn_lower"]].to_numpy() - 1e-9)
+    assert np.all(f_n <= labels[["fn_upper"]].to_numpy() + 1e-9)
+    # Above the month's peak the band is the lowest one.
+    assert labels.loc[0, "fn_lower"] == pytest.approx(0.99)
+
+
+def test_every_point_starts_from_equal_soc_and_keeps_the_energy_balance(labels):
+    # From equal SoC the balanced dispatch charges every battery alike, up to the voltage
+    # ceiling's limit on shifting power between DGs.
+    p_bat = labels[["P_bat_1", "P_bat_2", "P_bat_3"]].to_numpy()
+    p_inv = labels[["P_inv_1", "P_inv_2", "P_inv_3"]].to_numpy()
+    p_pv = labels[["P_pv_1", "P_pv_2", "P_pv_3"]].to_numpy()
+    assert p_bat == pytest.approx(p_inv - p_pv, abs=1e-6)
+    soc = labels[["SoC_1", "SoC_2", "SoC_3"]].to_numpy()
+    assert np.abs(soc - 50.0).max() < 0.5  # one 5-minute step from 50 %
+
+
+def test_the_join_keeps_the_months_columns_and_tags_the_source(labels):
+    month = labels.drop(columns=["source"]).assign(time=pd.Timestamp("2020-05-01", tz="UTC"))
+    joined = combine_training_data(month, labels)
+    assert list(joined.columns) == list(month.columns) + ["source"]
+    assert (joined["source"] == "month").sum() == len(month)
+    assert (joined["source"] == "envelope").sum() == len(labels)
+    with pytest.raises(ValueError, match="P_bat_1"):
+        combine_training_data(month, labels.drop(columns=["P_bat_1"]))
+
+
+def test_reversed_envelope_load_range_is_rejected_by_name(default_config):
+    default_config["opf"]["envelope"]["load_pu"] = [2.0, 0.5]
+    with pytest.raises(ConfigError, match=r"opf\.envelope\.load_pu"):
+        validate_config(default_config)
+
+
+def test_envelope_soc_at_a_limit_is_rejected_by_name(default_config):
+    default_config["opf"]["envelope"]["soc_pct"] = default_config["battery"]["soc_min_pct"]
+    with pytest.raises(ConfigError, match=r"opf\.envelope\.soc_pct"):
+        validate_config(default_config)
