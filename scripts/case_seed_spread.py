@@ -1,0 +1,96 @@
+"""The paper's charging and discharging cases with every centralised network of one K.
+
+Usage::
+
+    python scripts/case_seed_spread.py [--run paper] [--steps 20] [--out spread.json]
+
+Runs each ``central_K{K}_h{hidden}_s{seed}`` of the ablation grid (``learning.hidden`` x
+``learning.seeds``) as the NN-EMS of the ``charging`` and ``discharging`` cases, with the
+case settings of ``config.yaml``, and prints the P_bat spread cut against the case's fixed
+droop trace (``results/{run}/sim/{case}/fixed_droop.metrics.json``, written by
+``snakemake -c2 simulate``). It shows how much the case result depends on the network
+drawn, rather than on the one configured as ``nn_central``. Two processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from multiprocessing import Pool
+from pathlib import Path
+
+import yaml
+
+from nnems.dynamics import simulate
+from nnems.stages.microgrid import microgrid_from_config
+from nnems.stages.simulation import (
+    build_case,
+    build_case_controller,
+    case_metrics,
+    simulation_parameters,
+)
+
+CASES = ("charging", "discharging")
+MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
+
+
+def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, dict]:
+    case_name, variant, run, cfg = job
+    model = {k: cfg[k] for k in MODEL_SECTIONS}
+    sim = cfg["simulation"]
+    network = f"results/{run}/network/network.json"
+    case = build_case(case_name, sim["cases"][case_name])
+    params = simulation_parameters(sim["dynamics"], model, network, f"results/{run}/pv/pv_fit.json")
+    net, _, _ = microgrid_from_config(model, network)
+    controller = build_case_controller(
+        "nn_central",
+        case,
+        sim["controllers"],
+        model_file=f"results/{run}/models/{variant}/model.pt",
+    )
+    frame = simulate(case, controller, params, net)
+    return case_name, variant, case_metrics(frame, metrics_cfg=sim["metrics"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", default="paper")
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--config", default="config.yaml")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    cfg = yaml.safe_load(Path(args.config).read_text())
+    learning = cfg["learning"]
+    variants = [
+        f"central_K{args.steps}_h{h}_s{s}" for h in learning["hidden"] for s in learning["seeds"]
+    ]
+    fixed = {
+        case: json.loads(Path(f"results/{args.run}/sim/{case}/fixed_droop.metrics.json").read_text())
+        for case in CASES
+    }
+    jobs = [(case, variant, args.run, cfg) for case in CASES for variant in variants]
+    with Pool(2) as pool:
+        results = pool.map(_one, jobs)
+    report: dict[str, dict[str, dict[str, float | None]]] = {}
+    for case, variant, metrics in results:
+        base = fixed[case]
+        cut = 100.0 * (1.0 - metrics["spread_after_kw"] / base["spread_after_kw"])
+        after_step = None
+        if "spread_after_load_step_mean_kw" in metrics:
+            after_step = 100.0 * (
+                1.0
+                - metrics["spread_after_load_step_mean_kw"] / base["spread_after_load_step_mean_kw"]
+            )
+        report.setdefault(variant, {})[case] = {
+            "cut_pct": cut,
+            "cut_after_load_step_pct": after_step,
+            "settling_time_s": metrics["settling_time_s"],
+        }
+        step = "" if after_step is None else f", after the load step {after_step:.1f} %"
+        print(f"{case:12s} {variant:22s} cut {cut:6.1f} %{step}")
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
