@@ -65,7 +65,9 @@ def main() -> None:
         f"central_K{args.steps}_h{h}_s{s}" for h in learning["hidden"] for s in learning["seeds"]
     ]
     fixed = {
-        case: json.loads(Path(f"results/{args.run}/sim/{case}/fixed_droop.metrics.json").read_text())
+        case: json.loads(
+            Path(f"results/{args.run}/sim/{case}/fixed_droop.metrics.json").read_text()
+        )
         for case in CASES
     }
     jobs = [(case, variant, args.run, cfg) for case in CASES for variant in variants]

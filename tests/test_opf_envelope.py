@@ -90,9 +90,7 @@ def labels() -> pd.DataFrame:
     # One point above the month's peak load: it must get the lowest band.
     frame.loc[0, "load_pu"] = 1.9
     solver = StepSolver(NET, DROOP, OpfSettings())
-    return solve_envelope(
-        solver, frame, steps=20, band=BAND, load_norm_pu=1.5, soc_pct=50.0
-    )
+    return solve_envelope(solver, frame, steps=20, band=BAND, load_norm_pu=1.5, soc_pct=50.0)
 
 
 def test_every_label_is_checked_by_the_exact_power_flow(labels):

@@ -64,6 +64,24 @@ def test_controllers_by_name(sim_config) -> None:
         build_case_controller("pid", case, cfg)
 
 
+def test_the_opf_samples_at_its_own_period_with_that_step(repo, sim_config, tmp_path) -> None:
+    cfg = yaml.safe_load((repo / "config.yaml").read_text())
+    sections = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
+    model = {k: cfg[k] for k in sections}
+    network = tmp_path / "network.json"
+    network.write_text(json.dumps(network_to_dict(cigre_lv_microgrid())))
+    controllers = json.loads(json.dumps(sim_config["controllers"]))
+    controllers["opf"]["sample_period_s"] = 0.25
+    case = charging_case()
+    ctrl = build_case_controller("opf", case, controllers, model=model, network=str(network))
+    assert isinstance(ctrl, SampledController) and isinstance(ctrl.inner, OpfInTheLoop)
+    assert ctrl.sample_period_s == 0.25  # not the NN's 10 ms
+    assert ctrl.delay_s == sim_config["controllers"]["ems"]["delay_s"]
+    settings = ctrl.inner.solver.settings
+    assert settings.step_hours == pytest.approx(0.25 / 3600.0)
+    assert settings.capacity_ah == case.capacity_ah
+
+
 def test_local_from_joint_keeps_each_dgs_own_output() -> None:
     def joint(x: np.ndarray) -> np.ndarray:  # output i = 10 P_pv_i + f
         return 10.0 * x[:, :3] + x[:, 3:4]

@@ -70,10 +70,13 @@ class EnvelopeSpec:
             raise ValueError(f"opf.envelope.samples must be >= 0, got {self.samples}")
         low, high = self.load_pu
         if not 0.0 < low < high:
-            raise ValueError(f"opf.envelope.load_pu must satisfy 0 < low < high, got {self.load_pu}")
+            raise ValueError(
+                f"opf.envelope.load_pu must satisfy 0 < low < high, got {self.load_pu}"
+            )
         if self.irradiance_max_w_m2 is not None and self.irradiance_max_w_m2 <= 0.0:
             raise ValueError(
-                f"opf.envelope.irradiance_max_w_m2 must be > 0 or null, got {self.irradiance_max_w_m2}"
+                "opf.envelope.irradiance_max_w_m2 must be > 0 or null, got "
+                f"{self.irradiance_max_w_m2}"
             )
 
     @classmethod
@@ -188,7 +191,9 @@ def solve_envelope(
         rows.append(step_row(pd.NaT, irr[k], inputs, result, net))
         if progress_every and (k + 1) % progress_every == 0:
             rate = (k + 1) / (time.perf_counter() - started)
-            logger.info("envelope K=%d: %d/%d points, %.0f points/s", steps, k + 1, len(points), rate)
+            logger.info(
+                "envelope K=%d: %d/%d points, %.0f points/s", steps, k + 1, len(points), rate
+            )
     frame = pd.DataFrame(rows)
     frame.insert(1, "K", steps)
     frame["source"] = "envelope"
@@ -217,7 +222,9 @@ def envelope_summary(frame: pd.DataFrame, label_check: Mapping[str, float]) -> d
         axis=1,
     )
     f_err = np.abs(frame["f"].to_numpy(float) - frame["f_exact"].to_numpy(float))
-    within = (p_err <= float(label_check["p_inv_tol_kw"])) & (f_err <= float(label_check["f_tol_pu"]))
+    within = (p_err <= float(label_check["p_inv_tol_kw"])) & (
+        f_err <= float(label_check["f_tol_pu"])
+    )
     p_bat = frame[[f"P_bat_{i + 1}" for i in range(n_dg)]].to_numpy(float)
     return {
         "points": int(len(frame)),
