@@ -29,6 +29,7 @@ from nnems.learning import (
     regression_metrics,
     split_indices,
     train_model,
+    two_layer_jacobian,
     write_model_card,
 )
 from nnems.learning.training import select_optimal
@@ -143,6 +144,21 @@ def test_model_jacobian_matches_forward_mode_jacobian() -> None:
     residual_fn, jacobian_fn = model_residuals(net, x, y, "forward_scaled")
     p = flatten_parameters(net)
     torch.testing.assert_close(jacobian_fn(p), jacfwd(residual_fn)(p), rtol=0, atol=1e-12)
+
+
+def test_closed_form_jacobian_equals_the_autodiff_jacobian() -> None:
+    net = fitted_central()
+    assert [name for name, _ in net.named_parameters()] == [
+        "hidden.weight",
+        "hidden.bias",
+        "output.weight",
+        "output.bias",
+    ]
+    x = raw_inputs(8)
+    _, jacobian_fn = model_residuals(net, x, torch.zeros(8, 3, dtype=F64), "forward_scaled")
+    p = flatten_parameters(net) + 0.1 * torch.randn(flatten_parameters(net).shape, dtype=F64)
+    closed = two_layer_jacobian(net.hidden, net.output, net.scale_inputs(x).detach())
+    torch.testing.assert_close(closed(p), jacobian_fn(p), rtol=0, atol=1e-12)
 
 
 # --- models ------------------------------------------------------------------------------

@@ -140,3 +140,28 @@ def test_envelope_soc_at_a_limit_is_rejected_by_name(default_config):
     default_config["opf"]["envelope"]["soc_pct"] = default_config["battery"]["soc_min_pct"]
     with pytest.raises(ConfigError, match=r"opf\.envelope\.soc_pct"):
         validate_config(default_config)
+
+
+def test_case_points_apply_the_events_and_share_a_point():
+    from nnems.figures.opf import case_operating_points
+
+    cases = {
+        "a": {
+            "irr_w_m2": [600.0, 600.0, 600.0],
+            "load_scale": 1.0,
+            "events": [
+                {"kind": "irradiation", "t_s": 4.0, "dg": 3, "irr_w_m2": 300.0},
+                {"kind": "load", "t_s": 30.0, "bus": 15, "p_kw": 5.0, "q_kvar": 3.0},
+            ],
+        },
+        "b": {
+            "irr_w_m2": [600.0, 600.0, 300.0],
+            "load_scale": 1.0,
+            "events": [],
+        },
+    }
+    points = case_operating_points(cases, c1=C1, c2=C2, n_panels=232, rated_load_kw=50.0)
+    p_pv = float(np.mean(np.asarray(panel_power(np.array([600.0, 600.0, 300.0]), C1, C2)))) * 0.232
+    assert [p["case"] for p in points] == ["a, b", "a after 30 s"]
+    assert points[0]["P_pv_kW"] == pytest.approx(p_pv)
+    assert points[1]["load_pu"] == pytest.approx(1.1)

@@ -122,6 +122,15 @@ def envelope_params(wildcards):
     }
 
 
+def case_specs(wildcards):
+    """The closed-loop cases (simulation.cases), for the envelope-coverage figure."""
+    return scenario(wildcards.run)["simulation"]["cases"]
+
+
+def pv_panel_count(wildcards):
+    return scenario(wildcards.run)["pv"]["n_panels"]
+
+
 def uses_envelope(run):
     cfg = scenario(run)
     return bool(cfg["learning"]["envelope"]) and cfg["opf"]["envelope"]["samples"] > 0
@@ -171,6 +180,8 @@ def stage_outputs_opf(run):
             f"results/{run}/figures/fig_droop_effect_K{steps}.png",
             f"results/{run}/figures/fig_fn_surface_K{steps}.png",
         ]
+        if scenario(run)["opf"]["envelope"]["samples"] > 0:
+            outputs.append(f"results/{run}/figures/fig_envelope_coverage_K{steps}.png")
     return outputs
 
 

@@ -149,6 +149,31 @@ rule plot_droop_effect:
         "../scripts/plot_droop_effect.py"
 
 
+rule plot_envelope_coverage:
+    input:
+        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        envelope="results/{run}/opf/K{steps}/envelope.parquet",
+        pv_fit="results/{run}/pv/pv_fit.json",
+        tracking=tracking_parent,
+    output:
+        figure=report(
+            "results/{run}/figures/fig_envelope_coverage_K{steps}.png",
+            caption="../report/fig_envelope_coverage.rst",
+            category="OPF",
+        ),
+    log:
+        "results/{run}/logs/plot_envelope_coverage/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_envelope_coverage/K{steps}.tsv"
+    params:
+        cases=case_specs,
+        n_panels=pv_panel_count,
+    message:
+        "Plotting where the month's and the envelope's labels lie, K={wildcards.steps} ({wildcards.run})"
+    script:
+        "../scripts/plot_envelope_coverage.py"
+
+
 rule plot_fn_surface:
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",

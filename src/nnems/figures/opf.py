@@ -4,7 +4,9 @@
   (irradiation, P_pv, load, P_bat, f and P_inv, SoC);
 - :func:`plot_droop_effect`: f against P_inv ("Droop effect lost" for K = 1, "Droop effect
   preserved" for K = 20);
-- :func:`plot_fn_surface`: f_n of DG 1 over (P_pv_1, f) ("Plot of f_n vs P_pv1 and f").
+- :func:`plot_fn_surface`: f_n of DG 1 over (P_pv_1, f) ("Plot of f_n vs P_pv1 and f");
+- :func:`plot_envelope_coverage` (beyond the paper): where the month's and the envelope's
+  labels lie in (P_pv, load), and where the closed-loop cases operate.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from nnems.outputs import savefig_atomic
+from nnems.pv import panel_power
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
@@ -111,4 +114,84 @@ def plot_fn_surface(frame: pd.DataFrame, *, steps: int, out: str | Path, dg: int
     ax.set_zlabel(f"$f_{{n{dg}}}$ [p.u.]")
     ax.set_title(f"$f_{{n{dg}}}$ vs $P_{{pv{dg}}}$ and $f$: K = {steps}", fontsize=10)
     figure.colorbar(points, ax=ax, shrink=0.6, label="$f_n$ [p.u.]")
+    savefig_atomic(figure, out)
+
+
+def case_operating_points(
+    cases: dict, *, c1: float, c2: float, n_panels: int, rated_load_kw: float
+) -> list[dict[str, float | str]]:
+    """Mean P_pv per DG [kW] and load [p.u.] of each case once its irradiation steps are in,
+    and again after each load step (``simulation.cases``); cases at one point share it."""
+    points: list[dict[str, float | str]] = []
+
+    def add(name: str, p_pv_kw: float, load_pu: float) -> None:
+        for point in points:
+            if np.isclose(point["P_pv_kW"], p_pv_kw) and np.isclose(point["load_pu"], load_pu):
+                point["case"] = f"{point['case']}, {name}"
+                return
+        points.append({"case": name, "P_pv_kW": p_pv_kw, "load_pu": load_pu})
+
+    for name, spec in cases.items():
+        irr = np.asarray(spec["irr_w_m2"], dtype=float).copy()
+        load = float(spec["load_scale"])
+        events = sorted(spec.get("events", []), key=lambda e: e["t_s"])
+        for event in events:
+            if event["kind"] == "irradiation":
+                irr[int(event["dg"]) - 1] = float(event["irr_w_m2"])
+        p_pv = np.asarray(panel_power(irr, c1, c2)) * n_panels / 1000.0
+        add(name, float(p_pv.mean()), load)
+        for event in events:
+            if event["kind"] == "load":
+                load += float(event["p_kw"]) / rated_load_kw
+                add(f"{name} after {event['t_s']:g} s", float(p_pv.mean()), load)
+    return points
+
+
+def plot_envelope_coverage(
+    month: pd.DataFrame,
+    envelope: pd.DataFrame,
+    *,
+    steps: int,
+    case_points: list[dict[str, float | str]],
+    out: str | Path,
+) -> None:
+    """The training data in (mean P_pv per DG, load): month rows, envelope points, the cases."""
+    n_dg = _n_dg(month)
+    columns = [f"P_pv_{i + 1}" for i in range(n_dg)]
+    figure = Figure(figsize=(6.5, 4.8), layout="constrained")
+    ax = figure.subplots()
+    ax.scatter(
+        envelope[columns].mean(axis=1),
+        envelope["load_pu"],
+        s=3,
+        color="tab:blue",
+        alpha=0.35,
+        label=f"envelope ({len(envelope)} points)",
+    )
+    ax.scatter(
+        month[columns].mean(axis=1),
+        month["load_pu"],
+        s=3,
+        color="black",
+        alpha=0.5,
+        label=f"month ({len(month)} steps)",
+    )
+    markers = ("*", "P", "X", "D", "s")
+    for k, point in enumerate(case_points):
+        ax.scatter(
+            point["P_pv_kW"],
+            point["load_pu"],
+            s=140,
+            marker=markers[k % len(markers)],
+            color="tab:red",
+            edgecolor="white",
+            linewidth=0.8,
+            zorder=5,
+            label=f"case {point['case']}",
+        )
+    ax.set_xlabel("mean $P_{pv}$ per DG [kW]")
+    ax.set_ylabel("load [p.u. of the rated total]")
+    ax.set_title(f"Where the K = {steps} labels lie, and where the cases operate", fontsize=10)
+    ax.legend(fontsize=8, markerscale=1.0, loc="upper right")
+    ax.grid(alpha=0.3)
     savefig_atomic(figure, out)

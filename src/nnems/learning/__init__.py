@@ -21,6 +21,7 @@ from nnems.learning.levenberg_marquardt import (
     load_flat_parameters,
     model_residuals,
     residual_jacobian,
+    two_layer_jacobian,
 )
 from nnems.learning.metrics import (
     evaluate_predictor,
@@ -81,6 +82,7 @@ __all__ = [
     "output_columns",
     "regression_metrics",
     "residual_jacobian",
+    "two_layer_jacobian",
     "select_optimal",
     "split_indices",
     "train_model",

@@ -11,7 +11,8 @@ rejected, ``mu`` is multiplied by 10 and the solve is repeated with the same Jac
 until a step is accepted or ``mu`` exceeds ``mu_max = 1e10``.
 
 Jacobians come from ``torch.func``: :func:`residual_jacobian` for any residual function,
-:func:`model_residuals` for a module's per-sample Jacobian (``vmap(jacrev)``).
+:func:`model_residuals` for a module's per-sample Jacobian (``vmap(jacrev)``); the two-layer
+networks of the NN-EMS use the closed form :func:`two_layer_jacobian`, checked against it.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ __all__ = [
     "load_flat_parameters",
     "model_residuals",
     "residual_jacobian",
+    "two_layer_jacobian",
 ]
 
 MU_INIT = 1e-3  # MATLAB trainlm defaults
@@ -294,6 +296,51 @@ def model_residuals(
         return per_sample(p, x).reshape(-1, p.numel())
 
     return residual_fn, jacobian_fn
+
+
+def two_layer_jacobian(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) -> JacobianFn:
+    """Closed-form Jacobian of ``z = W2 tanh(W1 u + b1) + b2`` on fixed inputs ``u``.
+
+    The same matrix as :func:`model_residuals`'s ``vmap(jacrev)`` for a tanh-linear network
+    whose parameters are ``hidden.weight, hidden.bias, output.weight, output.bias`` in that
+    order (:class:`nnems.learning.models.ScaledMLP`), at a fraction of its cost: LM needs one
+    Jacobian per epoch, and reverse mode spent most of the training time on it. For sample
+    ``n`` and output ``k`` with ``g_j = W2[k, j] (1 - h_j^2)``:
+
+    .. math:: \\partial z_k / \\partial W1_{ji} = g_j u_i, \\quad
+              \\partial z_k / \\partial b1_j = g_j, \\quad
+              \\partial z_k / \\partial W2_{k'j} = \\delta_{kk'} h_j, \\quad
+              \\partial z_k / \\partial b2_{k'} = \\delta_{kk'}.
+
+    Parameters
+    ----------
+    hidden, output : torch.nn.Linear
+        The layers (their shapes; the values come from the flat vector).
+    u : torch.Tensor
+        Inputs as the hidden layer sees them (already scaled), shape (n, k_in).
+
+    Returns
+    -------
+    callable
+        ``p -> J``, shape (n * k_out, n_params), rows ordered sample-major as the residuals.
+    """
+    n_hidden, n_in = hidden.weight.shape
+    n_out = output.weight.shape[0]
+    sizes = (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
+    eye = torch.eye(n_out, dtype=u.dtype, device=u.device)
+    n = u.shape[0]
+
+    def jacobian_fn(p: torch.Tensor) -> torch.Tensor:
+        w1, b1, w2, _ = torch.split(p, sizes)
+        w1, w2 = w1.reshape(n_hidden, n_in), w2.reshape(n_out, n_hidden)
+        h = torch.tanh(u @ w1.T + b1)  # (n, H)
+        g = w2[None, :, :] * (1.0 - h * h)[:, None, :]  # (n, O, H)
+        d_w1 = (g[:, :, :, None] * u[:, None, None, :]).reshape(n, n_out, -1)
+        d_w2 = (eye[None, :, :, None] * h[:, None, None, :]).reshape(n, n_out, -1)
+        d_b2 = eye.expand(n, n_out, n_out)
+        return torch.cat((d_w1, g, d_w2, d_b2), dim=2).reshape(n * n_out, -1)
+
+    return jacobian_fn
 
 
 class _MethodAdapter(nn.Module):

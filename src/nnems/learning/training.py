@@ -38,6 +38,7 @@ from nnems.learning.levenberg_marquardt import (
     lm_step,
     load_flat_parameters,
     model_residuals,
+    two_layer_jacobian,
 )
 from nnems.learning.models import DTYPE, DecentralisedEMS, ScaledMLP, Target
 
@@ -347,7 +348,11 @@ class _Monitor:
 def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
     x, fn = monitor.data["train"]
     scaled = net.scale_outputs(net.learned_target(x, fn))
-    residual_fn, jacobian_fn = model_residuals(net, x, scaled, "forward_scaled")
+    residual_fn, _ = model_residuals(net, x, scaled, "forward_scaled")
+    with torch.no_grad():
+        # The closed form of model_residuals' Jacobian (tests/test_learning.py), several
+        # times cheaper: reverse mode took most of the training time.
+        jacobian_fn = two_layer_jacobian(net.hidden, net.output, net.scale_inputs(x))
     params, mu = flatten_parameters(net), MU_INIT
     monitor.record(0, mu)
     for epoch in range(1, config.max_epochs + 1):

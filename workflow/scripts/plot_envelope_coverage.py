@@ -1,0 +1,14 @@
+from nnems.stages.figures import plot_envelope_coverage_figure
+from nnems.stages.job import Job
+
+if __name__ == "__main__":
+    plot_envelope_coverage_figure(
+        dataset=snakemake.input.dataset,
+        envelope=snakemake.input.envelope,
+        pv_fit=snakemake.input.pv_fit,
+        steps=int(snakemake.wildcards.steps),
+        cases=snakemake.params.cases,
+        n_panels=snakemake.params.n_panels,
+        out=snakemake.output.figure,
+        job=Job.from_snakemake(snakemake),
+    )
