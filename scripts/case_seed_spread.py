@@ -6,10 +6,11 @@ Usage::
 
 Runs each ``central_K{K}_h{hidden}_s{seed}`` of the ablation grid (``learning.hidden`` x
 ``learning.seeds``) as the NN-EMS of the ``charging`` and ``discharging`` cases, with the
-case settings of ``config.yaml``, and prints the P_bat spread cut against the case's fixed
-droop trace (``results/{run}/sim/{case}/fixed_droop.metrics.json``, written by
-``snakemake -c2 simulate``). It shows how much the case result depends on the network
-drawn, rather than on the one configured as ``nn_central``. Two processes.
+case settings of the scenario ``--run`` (``config.yaml`` with its overrides), and prints the
+P_bat spread cut against the case's fixed droop trace
+(``results/{run}/sim/{case}/fixed_droop.metrics.json``, written by ``snakemake -c2 simulate``).
+It shows how much the case result depends on the network drawn, rather than on the one
+configured as ``nn_central``. Two processes.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import yaml
 
+from nnems.config import scenario_config
 from nnems.dynamics import simulate
 from nnems.stages.microgrid import microgrid_from_config
 from nnems.stages.simulation import (
@@ -59,7 +61,7 @@ def main() -> None:
     parser.add_argument("--config", default="config.yaml")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
-    cfg = yaml.safe_load(Path(args.config).read_text())
+    cfg = scenario_config(yaml.safe_load(Path(args.config).read_text()), args.run)
     learning = cfg["learning"]
     variants = [
         f"central_K{args.steps}_h{h}_s{s}" for h in learning["hidden"] for s in learning["seeds"]

@@ -178,11 +178,14 @@ def main(argv: list[str] | None = None) -> int:
                 args.atol,
             ),
         )
-        envelope = args.cluster / opf / "envelope.parquet"
-        if envelope.exists() or (args.local / opf / "envelope.parquet").exists():
+        envelopes = (args.cluster / opf / "envelope.parquet", args.local / opf / "envelope.parquet")
+        if any(path.exists() for path in envelopes):
+            missing = [str(path) for path in envelopes if not path.exists()]
             report(
                 f"K={k} envelope equal (atol {args.atol:g}, without {sorted(TIMING_COLUMNS)})",
-                compare_datasets(envelope, args.local / opf / "envelope.parquet", args.atol),
+                [f"missing: {', '.join(missing)}"]
+                if missing
+                else compare_datasets(*envelopes, args.atol),
             )
         if not args.no_summaries:
             report(

@@ -165,3 +165,11 @@ def test_case_points_apply_the_events_and_share_a_point():
     assert [p["case"] for p in points] == ["a, b", "a after 30 s"]
     assert points[0]["P_pv_kW"] == pytest.approx(p_pv)
     assert points[1]["load_pu"] == pytest.approx(1.1)
+
+
+def test_training_on_an_empty_envelope_is_rejected_by_name(default_config):
+    default_config["opf"]["envelope"]["samples"] = 0
+    with pytest.raises(ConfigError, match=r"learning\.envelope"):
+        validate_config(default_config)
+    default_config["learning"]["envelope"] = False
+    validate_config(default_config)  # the month alone, as the paper

@@ -231,3 +231,18 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
     assert fit["test_envelope"]["rows"] > 0
     table = pd.read_csv(root / "with_envelope" / "central_K20.csv")
     assert {"test_month_mse_pu2", "test_envelope_mse_pu2"} <= set(table.columns)
+    # The fixed point iterates the month's rows of the network's own test split, none it
+    # was trained on.
+    summary = find_fixed_point(
+        dataset=str(workspace["dataset"]),
+        envelope=str(envelope_file),
+        network=str(workspace["network"]),
+        model_file=str(out),
+        steps=20,
+        variant=name,
+        learning=workspace["learning"],
+        model=workspace["model"],
+        out=str(root / "with_envelope" / "fixed_point_K20.json"),
+        job=untracked("find_fixed_point"),
+    )
+    assert summary["n_test"] == fit["test_month"]["rows"]

@@ -134,6 +134,12 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "the envelope's load range must be [low, high] with low < high",
     ),
     (
+        "learning.envelope",
+        lambda c: not c["learning"]["envelope"] or c["opf"]["envelope"]["samples"] > 0,
+        "learning.envelope is true but opf.envelope.samples is 0; set learning.envelope: false "
+        "to train on the month alone",
+    ),
+    (
         "opf.envelope.soc_pct",
         lambda c: (
             c["battery"]["soc_min_pct"]

@@ -12,7 +12,7 @@ the per-DG gains of ``profiles.gains`` and the load are drawn by a Latin hypercu
 (seeded), and every point is one independent step OPF from equal SoC (mid-range, away from
 the SoC limits, so that the label is the balanced dispatch: the SoC terms of the objective
 are then differences of equal SoC changes). The f_n band follows the month's rule: load
-normalised by the month's peak, capped at 1 (loads above the peak get the lowest band).
+normalised by the month's peak, capped at 1 (loads above the peak get the peak load's band).
 The rows have the month dataset's columns, with ``time`` empty and ``source`` =
 ``"envelope"``; their labels are checked against the exact droop power flow like the
 month's.

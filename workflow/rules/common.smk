@@ -128,12 +128,14 @@ def case_specs(wildcards):
 
 
 def pv_panel_count(wildcards):
-    return scenario(wildcards.run)["pv"]["n_panels"]
+    """Panels per DG of the dynamic model: the cases' P_pv, as simulate_case computes it."""
+    return scenario(wildcards.run)["simulation"]["dynamics"]["n_panels"]
 
 
 def uses_envelope(run):
+    """The envelope is training data: labelled only where the scenario trains on it."""
     cfg = scenario(run)
-    return bool(cfg["learning"]["envelope"]) and cfg["opf"]["envelope"]["samples"] > 0
+    return "learning" in cfg["stages"] and bool(cfg["learning"]["envelope"])
 
 
 def training_data(wildcards):
@@ -172,7 +174,7 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/dataset.parquet",
             f"results/{run}/opf/K{steps}/summary.json",
         ]
-        if scenario(run)["opf"]["envelope"]["samples"] > 0:
+        if uses_envelope(run):
             outputs.append(f"results/{run}/opf/K{steps}/envelope_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
         outputs += [
@@ -180,7 +182,7 @@ def stage_outputs_opf(run):
             f"results/{run}/figures/fig_droop_effect_K{steps}.png",
             f"results/{run}/figures/fig_fn_surface_K{steps}.png",
         ]
-        if scenario(run)["opf"]["envelope"]["samples"] > 0:
+        if uses_envelope(run):
             outputs.append(f"results/{run}/figures/fig_envelope_coverage_K{steps}.png")
     return outputs
 

@@ -73,7 +73,7 @@ rule find_fixed_point:
         learning=config_section("learning"),
         model=learning_model_params,
     input:
-        dataset="results/{run}/opf/K{steps}/dataset.parquet",
+        unpack(training_data),
         network="results/{run}/network/network.json",
         model=paper_variant_model,
         tracking=tracking_parent,

@@ -4,6 +4,7 @@ from nnems.stages.learning import find_fixed_point
 if __name__ == "__main__":
     find_fixed_point(
         dataset=snakemake.input.dataset,
+        envelope=snakemake.input.get("envelope"),
         network=snakemake.input.network,
         model_file=snakemake.input.model,
         steps=int(snakemake.wildcards.steps),

@@ -613,6 +613,7 @@ def _plain(value: Any) -> Any:
 def find_fixed_point(
     *,
     dataset: str,
+    envelope: str | None = None,
     network: str,
     model_file: str,
     steps: int,
@@ -622,9 +623,11 @@ def find_fixed_point(
     out: str,
     job: Job,
 ) -> dict[str, Any]:
-    """Iterate ``f -> NN -> f_n -> exact power flow -> f`` at every test operating point.
+    """Iterate ``f -> NN -> f_n -> exact power flow -> f`` at every month test row.
 
-    Each row starts from fixed droop: every f_n at the centre of the row's band
+    The test rows are those of the network's own split, drawn over the rows it was trained
+    on (the month's and, with ``envelope``, the envelope's: :func:`train_variants`); the
+    month's among them are iterated. Each row starts from fixed droop: every f_n at the centre of the row's band
     ``(fn_lower + fn_upper) / 2``, ``f0`` the exact power flow's frequency there. The
     plant is the exact droop power flow at the row's load (warm-started from its last
     solution); the controller is the exported model (numpy path). Reported: the fraction
@@ -633,10 +636,13 @@ def find_fixed_point(
     label (f and P_bat through the physics).
     """
     with job.tracked() as run:
-        frame = pd.read_parquet(dataset)
+        frame = combine_training_data(
+            pd.read_parquet(dataset), pd.read_parquet(envelope) if envelope else None
+        )
         kept, counts = training_rows(frame, learning["exclude"])
         seed = int(variant.rsplit("_s", 1)[1])
         test = kept.iloc[variant_split(kept, learning["split"], seed)["test"]]
+        test = test[test["source"] == "month"]
         controller = load_controller(model_file, backend="numpy")
         phys = _physics(model, network)
         net, droop, load_model = phys["net"], phys["droop"], phys["load_model"]

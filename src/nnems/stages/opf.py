@@ -153,6 +153,8 @@ def solve_opf_envelope_job(
     """
     with job.tracked() as run:
         spec = EnvelopeSpec.from_config(envelope)
+        if spec.samples == 0:
+            raise ValueError("opf.envelope.samples is 0: there is no envelope to label")
         month = pd.read_parquet(profiles)
         n_dg = len(model["network"]["dg_buses"])
         fit = json.loads(Path(pv_fit).read_text())
