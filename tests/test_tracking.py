@@ -12,6 +12,7 @@ from nnems.tracking import (
     PARENT_RUN_TAG,
     TrackingSettings,
     TrackingUnavailable,
+    flatten_metrics,
     flatten_params,
     start_parent_run,
     tracked_run,
@@ -145,3 +146,16 @@ def test_nested_params_flatten_to_dotted_keys():
         "a.c": "[1, 2]",
         "d": "x",
     }
+
+
+def test_flatten_metrics_keeps_numbers_only():
+    import numpy as np
+
+    summary = {
+        "a": {"b": 1.5, "c": True, "d": "text", "e": [1, 2]},
+        "n": np.int64(3),
+        "x": float("nan"),
+    }
+    assert flatten_metrics(summary).keys() == {"a.b", "n", "x"}
+    assert flatten_metrics(summary, finite_only=True) == {"a.b": 1.5, "n": 3}
+    assert flatten_metrics({"k": 2}, "run.") == {"run.k": 2}

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 logger = logging.getLogger(__name__)
 
 PARENT_RUN_TAG = "mlflow.parentRunId"
@@ -118,6 +120,28 @@ def provenance_tags(
         "lock_hash": lock_hash(root),
         "seed": "none" if seed is None else str(seed),
     }
+
+
+def is_number(value: Any) -> bool:
+    """A real number MLflow can log as a metric (python or numpy), not a bool."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
+def flatten_metrics(
+    data: Mapping[str, Any], prefix: str = "", *, finite_only: bool = False
+) -> dict[str, float]:
+    """The numbers of a nested summary as MLflow metrics ``a.b.c -> value``.
+
+    Strings, lists and bools are left out; with ``finite_only`` NaN and infinities too.
+    """
+    flat: dict[str, float] = {}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_metrics(value, f"{name}.", finite_only=finite_only))
+        elif is_number(value) and (not finite_only or np.isfinite(value)):
+            flat[name] = value
+    return flat
 
 
 def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:

@@ -56,6 +56,7 @@ from nnems.physics_eval import (
 from nnems.powerflow import PowerFlowDidNotConverge, solve_droop_power_flow
 from nnems.stages.job import Job
 from nnems.stages.microgrid import microgrid_from_config
+from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -182,17 +183,6 @@ def _evaluate_physics(
         tol=physics["tol"],
         max_iter=physics["max_iter"],
     )
-
-
-def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{name}."))
-        else:
-            flat[name] = value
-    return flat
 
 
 # -- one variant ----------------------------------------------------------------------------
@@ -441,7 +431,7 @@ def train_variants(
                 ]
             row.update(_physics_columns(phys))
             rows.append(row)
-            run.log_metrics({f"{name}.{k}": v for k, v in row.items() if _is_number(v)})
+            run.log_metrics(flatten_metrics(row, f"{name}."))
             run.log_artifact(folder / "metrics.json", artifact_path=name)
             run.log_artifact(folder / "model_card.md", artifact_path=name)
             run.log_model(
@@ -465,10 +455,6 @@ def train_variants(
             result.to_csv(tmp, index=False)
         run.log_artifact(out_table)
     return result
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
 
 
 def _physics_columns(phys: Mapping[str, Any]) -> dict[str, Any]:
@@ -627,8 +613,9 @@ def find_fixed_point(
 
     The test rows are those of the network's own split, drawn over the rows it was trained
     on (the month's and, with ``envelope``, the envelope's: :func:`train_variants`); the
-    month's among them are iterated. Each row starts from fixed droop: every f_n at the centre of the row's band
-    ``(fn_lower + fn_upper) / 2``, ``f0`` the exact power flow's frequency there. The
+    month's among them are iterated. Each row starts from fixed droop: every f_n at the
+    centre of the row's band ``(fn_lower + fn_upper) / 2``, ``f0`` the exact power flow's
+    frequency there. The
     plant is the exact droop power flow at the row's load (warm-started from its last
     solution); the controller is the exported model (numpy path). Reported: the fraction
     converged within ``learning.fixed_point.max_iter``, the iterations, the loop gain
@@ -751,7 +738,7 @@ def find_fixed_point(
             "physics_at_fixed_point": compare_with_labels(star_phys, label_phys, limits),
         }
         write_json_atomic(summary, out)
-        run.log_metrics({k: v for k, v in _flatten(summary).items() if _is_number(v)})
+        run.log_metrics(flatten_metrics(summary))
         run.log_artifact(out)
         logger.info(
             "%s closed loop: %.1f %% converged, iterations median %s, loop gain median %s max %s",

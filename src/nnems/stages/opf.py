@@ -23,6 +23,7 @@ from nnems.opf_envelope import EnvelopeSpec, envelope_summary, sample_envelope, 
 from nnems.outputs import write_json_atomic, write_parquet_atomic
 from nnems.stages.job import Job
 from nnems.stages.microgrid import microgrid_from_config
+from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -212,8 +213,7 @@ def summarise_opf(
         summary["K"] = steps
         summary["reconciliation"] = json.loads(Path(reconciliation).read_text())
         write_json_atomic(summary, out)
-        flat = {k: v for k, v in _flatten(summary).items() if isinstance(v, int | float)}
-        run.log_metrics(flat)
+        run.log_metrics(flatten_metrics(summary))
         run.log_artifact(out)
         run.log_artifact(dataset)
         logger.info(
@@ -228,17 +228,6 @@ def summarise_opf(
             100 * summary["label_check"]["share_within_both"],
         )
     return summary
-
-
-def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{name}."))
-        elif not isinstance(value, bool):
-            flat[name] = value
-    return flat
 
 
 def _quantiles(values: np.ndarray) -> dict[str, float]:

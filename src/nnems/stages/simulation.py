@@ -48,6 +48,7 @@ from nnems.outputs import write_json_atomic, write_parquet_atomic
 from nnems.sim_metrics import balancing_metrics, p_bat_spread, window_mean
 from nnems.stages.job import Job
 from nnems.stages.microgrid import microgrid_from_config
+from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -74,18 +75,6 @@ CONTROLLERS = (
     "opf",
 )
 NN_CONTROLLERS = ("nn_central", "nn_decentral", "nn_decentral_best")
-
-
-def _flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
-    flat: dict[str, float] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            flat.update(_flatten(value, f"{name}."))
-        elif isinstance(value, int | float) and not isinstance(value, bool):
-            if np.isfinite(value):
-                flat[name] = float(value)
-    return flat
 
 
 # -- building cases and controllers -----------------------------------------------------------
@@ -340,7 +329,7 @@ def simulate_case_job(
             }
         write_parquet_atomic(frame, out_frame)
         write_json_atomic(metrics, out_metrics)
-        run.log_metrics(_flatten(metrics))
+        run.log_metrics(flatten_metrics(metrics, finite_only=True))
         run.log_artifact(out_metrics)
         logger.info(
             "%s / %s: P_bat spread %.3f -> %.3f kW (%.1f %%), settling %.2f s, loop %s, "
@@ -450,7 +439,7 @@ def summarise_cases_job(
             target_within_s=cfg["settle_s"],
         )
         write_json_atomic(summary, out)
-        run.log_metrics(_flatten(summary))
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
         run.log_artifact(out)
         for case, target in summary["targets"].items():
             logger.info(
@@ -722,7 +711,7 @@ def summarise_month_job(
         write_json_atomic(summary, out_summary)
         with atomic_path(out_table) as tmp:
             Path(tmp).write_text(month_table(summary))
-        run.log_metrics(_flatten(summary))
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
         run.log_artifact(out_summary)
         run.log_artifact(out_table)
         for name, m in summary["controllers"].items():
