@@ -56,7 +56,7 @@ import pandas as pd
 
 from nnems.network import Network, cigre_lv_microgrid, incidence
 from nnems.powerflow import DroopParams, LoadModel, solve_droop_power_flow
-from nnems.pv import panel_power
+from nnems.pv import array_power_kw
 
 logger = logging.getLogger(__name__)
 
@@ -639,9 +639,7 @@ def simulate(
             raise ValueError(f"load event on bus {event.bus}: the buses are 1..{net.n_bus}")
 
     def p_mppt_kw(irradiation: np.ndarray) -> np.ndarray:
-        return np.asarray(panel_power(irradiation, params.pv_c1, params.pv_c2)) * (
-            params.n_panels / 1000.0
-        )
+        return np.asarray(array_power_kw(irradiation, params.pv_c1, params.pv_c2, params.n_panels))
 
     steady = solve_droop_power_flow(
         net,

@@ -7,11 +7,12 @@ re-solved by HiGHS for every step; a step's SoC is the next step's start.
 
 The network model is linear: LinDistFlow-style line flows and voltage drops on the radial
 feeder, with the line losses as a first-order Taylor expansion. The expansion point is an
-exact droop power flow (:mod:`nnems.powerflow`); after each MILP solve the label's ``f_n``
-is re-solved exactly and, while the MILP and the exact solution disagree by more than the
-configured tolerances, the linearisation is moved to the exact point and the MILP solved
-again (successive linear programming). At the fixed point the linear model is exact at the
-label, which is what makes every label physically consistent.
+exact droop power flow (:mod:`nnems.powerflow`); after each solve (the LP relaxation where
+its optimum is feasible for the MILP, which makes it the MILP's optimum; the MILP otherwise)
+the label's ``f_n`` is re-solved exactly and, while the linear model and the exact solution
+disagree by more than the configured tolerances, the linearisation is moved to the exact
+point and the step solved again (successive linear programming). At the fixed point the
+linear model is exact at the label, which is what makes every label physically consistent.
 
 Every constraint family has its own ``define_<family>_constraints`` function with its
 equation in the docstring. Variables and equations are in per unit on S_base, SoC in %.
@@ -428,11 +429,8 @@ class StepOpf:
             "power_sharing": define_power_sharing_constraints,
             "loss_limit": define_loss_constraints,
         }
-        self.constraints_by_family: dict[str, list[cp.Constraint]] = {}
         for family in self.families:
-            family_constraints = builders[family](self)
-            self.constraints_by_family[family] = family_constraints
-            constraints += family_constraints
+            constraints += builders[family](self)
         # The slacks' own bounds belong to no family: they must always hold.
         constraints += [v["p_pv"] <= p["p_pv_avail"]]
         objective, tie_break_constraints = define_objective(self)
@@ -625,7 +623,9 @@ def define_power_sharing_constraints(opf: StepOpf) -> list[cp.Constraint]:
 def define_loss_constraints(opf: StepOpf) -> list[cp.Constraint]:
     """Line losses limited to a share of the total rated load.
 
-    .. math:: P_{loss} \\le 0.1 \\sum_k P_{L,k}^{rated}
+    .. math:: P_{loss} \\le \\lambda_{loss} \\sum_k P_{L,k}^{rated}
+
+    with ``lambda_loss = settings.loss_max_frac_rated_load`` (0.1, the paper).
     """
     limit = opf.settings.loss_max_frac_rated_load * float(opf.net.p_load_rated_pu.sum())
     return [opf.expr["p_loss"] <= limit]
@@ -680,6 +680,8 @@ class StepSolver:
         As for :class:`StepOpf`.
     power_flow_tol : float
         Mismatch tolerance of the exact droop power flow [p.u.].
+    power_flow_max_iter : int
+        Newton steps of the exact droop power flow at most.
     """
 
     def __init__(

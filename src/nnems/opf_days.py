@@ -14,8 +14,8 @@ start. To solve days at once, a cheap sequential pre-pass of the aggregate energ
 - any other day is re-solved from its true start.
 
 The result equals a purely sequential solve (:func:`solve_month_sequential`); a test
-proves it. Every step restarts the linearisation of the network model at the band's centre
-on the first step of a day, so that a day's result depends on its start SoC only.
+proves it. The first step of each day linearises the network model at its band's centre,
+not at the previous day's last label, so that a day's result depends on its start SoC only.
 """
 
 from __future__ import annotations
@@ -37,18 +37,18 @@ class OpfDayFailed(RuntimeError):
     """A step of a day could not be solved; the message names the day, step and reason."""
 
 
-def day_labels(times: pd.Series) -> list[str]:
-    """The distinct days (UTC, ``YYYY-MM-DD``) of a time column, in order."""
-    return list(dict.fromkeys(pd.DatetimeIndex(times).tz_convert("UTC").strftime("%Y-%m-%d")))
-
-
 def step_bands(
-    load_pu: np.ndarray, steps: int, band: Mapping[str, float | bool]
+    load_pu: np.ndarray,
+    steps: int,
+    band: Mapping[str, float | bool],
+    load_norm_pu: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """f_n band of every step of the horizon: load normalised by its horizon maximum."""
+    """f_n band of every step: load normalised by ``load_norm_pu`` (default: its horizon
+    maximum), capped at 1 (a load above the norm gets the norm's band)."""
     load = np.asarray(load_pu, dtype=float)
+    norm = load.max() if load_norm_pu is None else float(load_norm_pu)
     return fn_band(
-        load / load.max(),
+        np.minimum(load / norm, 1.0),
         steps,
         low_pu=float(band["low_pu"]),
         high_pu=float(band["high_pu"]),
@@ -174,6 +174,17 @@ def solve_day(
                 (len(frame) - k - 1) / rate,
             )
     return pd.DataFrame(rows)
+
+
+def label_errors(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Each label against its exact re-solve: the largest ``|P_inv_i - P_inv_exact_i|`` over
+    the DGs [kW] and ``|f - f_exact|`` [p.u.], per row of a dataset (:func:`step_row`)."""
+    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_exact_"))
+    p_inv = frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+    p_exact = frame[[f"P_inv_exact_{i + 1}" for i in range(n_dg)]].to_numpy(float)
+    dp_kw = np.abs(p_inv - p_exact).max(axis=1)
+    df_pu = np.abs(frame["f"].to_numpy(float) - frame["f_exact"].to_numpy(float))
+    return dp_kw, df_pu
 
 
 def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict:

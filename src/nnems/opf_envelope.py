@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver, fn_band
-from nnems.opf_days import step_row
-from nnems.pv import panel_power
+from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver
+from nnems.opf_days import label_errors, step_bands, step_row
+from nnems.pv import array_power_kw
 
 logger = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ def sample_envelope(
     load = spec.load_pu[0] + unit[:, -1] * (spec.load_pu[1] - spec.load_pu[0])
     frame = {f"irr_{i + 1}": irr[:, i] for i in range(n_dg)}
     for i in range(n_dg):
-        frame[f"P_pv_{i + 1}"] = np.asarray(panel_power(irr[:, i], c1, c2)) * (n_panels / 1000.0)
+        frame[f"P_pv_{i + 1}"] = np.asarray(array_power_kw(irr[:, i], c1, c2, n_panels))
     frame["load_pu"] = load
     return pd.DataFrame(frame)
 
@@ -160,13 +160,7 @@ def solve_envelope(
     net = solver.net
     n_dg, s_base = net.n_dg, net.s_base_kva
     load = points["load_pu"].to_numpy(float)
-    lower, upper = fn_band(
-        np.minimum(load / load_norm_pu, 1.0),
-        steps,
-        low_pu=float(band["low_pu"]),
-        high_pu=float(band["high_pu"]),
-        higher_load_lower_band=bool(band["higher_load_lower_band"]),
-    )
+    lower, upper = step_bands(load, steps, band, load_norm_pu)
     p_pv = points[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy(float) / s_base
     irr = points[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float)
     soc = np.full(n_dg, float(soc_pct))
@@ -214,14 +208,7 @@ def combine_training_data(month: pd.DataFrame, envelope: pd.DataFrame | None) ->
 def envelope_summary(frame: pd.DataFrame, label_check: Mapping[str, float]) -> dict[str, float]:
     """Counts and the label check of an envelope dataset (for its summary and MLflow)."""
     n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_exact_"))
-    p_err = np.max(
-        np.abs(
-            frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-            - frame[[f"P_inv_exact_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-        ),
-        axis=1,
-    )
-    f_err = np.abs(frame["f"].to_numpy(float) - frame["f_exact"].to_numpy(float))
+    p_err, f_err = label_errors(frame)
     within = (p_err <= float(label_check["p_inv_tol_kw"])) & (
         f_err <= float(label_check["f_tol_pu"])
     )

@@ -25,7 +25,7 @@ A violation is an excess above ``eps``; counts are reported above ``eps``, ``10 
 ``100 eps`` for the predictions and, through the same power flow, for the labels themselves
 (the labels come from a linearised MILP, so they too can leave a band by its linearisation
 error). Defaults: ``eps = 1e-6 p.u.`` for V and f (the label check's frequency tolerance,
-about 1000 times the power flow's mismatch tolerance) and ``1e-3 %`` for sharing.
+10^4 times the power flow's mismatch tolerance) and ``1e-3 %`` for sharing.
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from nnems.pv import panel_power
+from nnems.pv import array_power_kw
 from nnems.readers import InputDataError, read_profile
 
 logger = logging.getLogger(__name__)
@@ -409,7 +409,7 @@ def build_profiles(
             irradiance * gains[f"g_{i}"], period_start, period_end, step_minutes
         )
     for i in range(1, n_dg + 1):
-        columns[f"P_pv_{i}"] = panel_power(columns[f"irr_{i}"], c1, c2) * (n_panels / 1000.0)
+        columns[f"P_pv_{i}"] = array_power_kw(columns[f"irr_{i}"], c1, c2, n_panels)
     columns["load_pu"] = to_resolution(load_pu, period_start, period_end, step_minutes)
 
     profiles = pd.DataFrame(columns)

@@ -23,6 +23,7 @@ __all__ = [
     "PanelLineFit",
     "cec_crosscheck",
     "fit_panel_line",
+    "array_power_kw",
     "panel_power",
     "pv_fit_summary",
     "read_panel_table",
@@ -159,6 +160,21 @@ def panel_power(irr: ArrayLike, c1: float, c2: float) -> ArrayLike:
     if np.ndim(irr) == 0:
         return float(power)
     return power
+
+
+def array_power_kw(irr: ArrayLike, c1: float, c2: float, n_panels: int) -> ArrayLike:
+    """A DG's PV array output: :func:`panel_power` of ``n_panels`` panels [kW].
+
+    Parameters
+    ----------
+    irr : numeric
+        Irradiance on the array [W/m2]; a pandas object keeps its index.
+    c1, c2 : float
+        The panel line [W per W/m2], [W].
+    n_panels : int
+        Panels per DG.
+    """
+    return panel_power(irr, c1, c2) * (n_panels / 1000.0)
 
 
 def cec_crosscheck(

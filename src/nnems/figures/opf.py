@@ -18,7 +18,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from nnems.outputs import savefig_atomic
-from nnems.pv import panel_power
+from nnems.pv import array_power_kw
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
@@ -138,7 +138,7 @@ def case_operating_points(
         for event in events:
             if event["kind"] == "irradiation":
                 irr[int(event["dg"]) - 1] = float(event["irr_w_m2"])
-        p_pv = np.asarray(panel_power(irr, c1, c2)) * n_panels / 1000.0
+        p_pv = np.asarray(array_power_kw(irr, c1, c2, n_panels))
         add(name, float(p_pv.mean()), load)
         for event in events:
             if event["kind"] == "load":

@@ -31,12 +31,13 @@ where torch's per-call overhead dominates.
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import numpy as np
 import torch
 from torch import nn
+
+from nnems.powerflow import DroopParams
 
 __all__ = [
     "DTYPE",
@@ -50,8 +51,9 @@ __all__ = [
 ]
 
 DTYPE = torch.float64
+# Defaults only: the stage passes the configured droop slope and power base (train_model).
 S_BASE_KVA = 100.0  # [kVA] MODEL.md "Bases and units"
-M_P_PU = 0.005 * S_BASE_KVA / (2 * math.pi * 50)  # [p.u./p.u.] 1.5915e-3, MODEL.md
+M_P_PU = DroopParams.from_physical(s_base_kva=S_BASE_KVA).m_p  # [p.u./p.u.] 1.5915e-3
 
 Target = Literal["f_n", "power_setpoint"]
 TARGETS: tuple[str, ...] = ("f_n", "power_setpoint")

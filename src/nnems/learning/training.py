@@ -40,7 +40,14 @@ from nnems.learning.levenberg_marquardt import (
     model_residuals,
     two_layer_jacobian,
 )
-from nnems.learning.models import DTYPE, DecentralisedEMS, ScaledMLP, Target
+from nnems.learning.models import (
+    DTYPE,
+    M_P_PU,
+    S_BASE_KVA,
+    DecentralisedEMS,
+    ScaledMLP,
+    Target,
+)
 
 __all__ = [
     "OPTIMAL_STATUSES",
@@ -214,6 +221,22 @@ def select_optimal(
     return np.flatnonzero(keep), int((~keep).sum())
 
 
+def split_positions(
+    frame: pd.DataFrame,
+    split: Sequence[float],
+    seed: int,
+    statuses: Sequence[str] = OPTIMAL_STATUSES,
+) -> tuple[dict[str, np.ndarray], int]:
+    """The train / val / test ``iloc`` positions of the optimal rows, and the rows left out.
+
+    Depends on the rows and the seed only (not on the hidden size or the formulation), so
+    every variant of one seed, and its baselines, share one split.
+    """
+    kept, n_excluded = select_optimal(frame, statuses)
+    train, val, test = split_indices(kept.size, tuple(split), seed)
+    return {"train": kept[train], "val": kept[val], "test": kept[test]}, n_excluded
+
+
 def split_indices(
     n: int, split: tuple[float, float, float] = (0.8, 0.1, 0.1), seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -310,6 +333,11 @@ class _Monitor:
         log_every: int,
     ) -> None:
         self.net, self.data, self.label, self.log_every = net, data, label, log_every
+        # The targets in the network's scaled space: fixed once the scaling is fitted.
+        with torch.no_grad():
+            self.scaled = {
+                name: net.scale_outputs(net.learned_target(x, fn)) for name, (x, fn) in data.items()
+            }
         self.history: list[dict] = []
         self.best_val = math.inf
         self.best_epoch = 0
@@ -320,8 +348,7 @@ class _Monitor:
         row: dict = {"net": self.label, "epoch": epoch, "mu": mu}
         with torch.no_grad():
             for name, (x, fn) in self.data.items():
-                scaled = self.net.scale_outputs(self.net.learned_target(x, fn))
-                row[f"{name}_loss"] = _mse(self.net.forward_scaled(x) - scaled)
+                row[f"{name}_loss"] = _mse(self.net.forward_scaled(x) - self.scaled[name])
                 row[f"{name}_mse"] = _mse(self.net(x) - fn)
         self.history.append(row)
         val = row["val_loss"]
@@ -346,8 +373,7 @@ class _Monitor:
 
 
 def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
-    x, fn = monitor.data["train"]
-    scaled = net.scale_outputs(net.learned_target(x, fn))
+    x, scaled = monitor.data["train"][0], monitor.scaled["train"]
     residual_fn, _ = model_residuals(net, x, scaled, "forward_scaled")
     with torch.no_grad():
         # The closed form of model_residuals' Jacobian (tests/test_learning.py), several
@@ -373,9 +399,7 @@ def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
 def _fit_adam(
     net: ScaledMLP, monitor: _Monitor, config: TrainingConfig, generator: torch.Generator
 ) -> str:
-    x, fn = monitor.data["train"]
-    with torch.no_grad():
-        scaled = net.scale_outputs(net.learned_target(x, fn))
+    x, scaled = monitor.data["train"][0], monitor.scaled["train"]
     optimiser = torch.optim.Adam(net.parameters(), lr=config.adam_lr)
     monitor.record(0, math.nan)
     for epoch in range(1, config.adam_epochs + 1):
@@ -429,6 +453,8 @@ def train_model(
     target: Target = "f_n",
     config: TrainingConfig | None = None,
     statuses: Sequence[str] = OPTIMAL_STATUSES,
+    m_p: float = M_P_PU,
+    s_base_kva: float = S_BASE_KVA,
 ) -> TrainedModel:
     """Train a centralised or decentralised NN-EMS on an OPF dataset.
 
@@ -440,11 +466,15 @@ def train_model(
     kind : {"central", "decentral"}
         One network for all DGs, or one network per DG on ``(P_pv_i, f)``.
     target : {"f_n", "power_setpoint"}
-        Learn ``f_n`` directly, or the droop power ``(f_n - f) / m_p`` [kW].
+        Learn ``f_n`` directly, or the droop power ``(f_n - f) / m_p * S_base`` [kW].
     config : TrainingConfig, optional
         Defaults to ``TrainingConfig()``.
     statuses : sequence of str
         ``status`` values treated as optimal; other rows are excluded and counted.
+    m_p : float
+        Frequency droop slope [p.u./p.u.] of the power-setpoint target (the microgrid's).
+    s_base_kva : float
+        Power base [kVA] of the power-setpoint target.
 
     Returns
     -------
@@ -455,7 +485,7 @@ def train_model(
         raise ValueError(f"kind must be 'central' or 'decentral', got {kind!r}")
     n_dg = dg_count(frame)
     inputs, outputs = input_columns(n_dg), output_columns(n_dg)
-    kept, n_excluded = select_optimal(frame, statuses)
+    split, n_excluded = split_positions(frame, config.split, config.seed, statuses)
     if n_excluded:
         logger.warning(
             "excluded %d of %d rows whose status is not in %s",
@@ -463,8 +493,6 @@ def train_model(
             len(frame),
             list(statuses),
         )
-    train, val, test = split_indices(kept.size, config.split, config.seed)
-    split = {"train": kept[train], "val": kept[val], "test": kept[test]}
     x = torch.as_tensor(frame[inputs].to_numpy(dtype=np.float64), dtype=DTYPE)
     fn = torch.as_tensor(frame[outputs].to_numpy(dtype=np.float64), dtype=DTYPE)
     fit_split = {"train": split["train"], "val": split["val"]}
@@ -473,11 +501,14 @@ def train_model(
     with _deterministic(config.seed, config.threads):
         if kind == "central":
             module: ScaledMLP | DecentralisedEMS = ScaledMLP(
-                n_dg + 1, n_dg, config.hidden, target=target
+                n_dg + 1, n_dg, config.hidden, target=target, m_p=m_p, s_base_kva=s_base_kva
             )
             fits = [_fit_network(module, x, fn, fit_split, config, config.seed, "central")]
         else:
-            nets = [ScaledMLP(2, 1, config.hidden, target=target) for _ in range(n_dg)]
+            nets = [
+                ScaledMLP(2, 1, config.hidden, target=target, m_p=m_p, s_base_kva=s_base_kva)
+                for _ in range(n_dg)
+            ]
             module = DecentralisedEMS(nets)
             fits = [
                 _fit_network(

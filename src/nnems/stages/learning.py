@@ -8,7 +8,8 @@ raw ``P_pv_1..N`` [kW], ``f`` [p.u.] -> ``f_n_1..N`` [p.u.]), ``metrics.json`` a
 
 Variant names: ``{formulation}_K{K}_h{hidden}_s{seed}``, formulation one of
 :data:`FORMULATIONS` (``central`` and ``decentral`` learn f_n, the paper's formulation;
-``-pset`` learns the droop power set-point ``(f_n - f) / m_p`` [kW] and converts back).
+``-pset`` learns the droop power set-point ``(f_n - f) / m_p * S_base`` [kW] and converts
+back).
 
 Rows with load shedding or PV curtailment are left out of training and evaluation by
 default (``learning.exclude``): there the droop relation between ``(P_pv, f)`` and f_n
@@ -28,7 +29,6 @@ import numpy as np
 import pandas as pd
 
 from nnems.learning import (
-    OPTIMAL_STATUSES,
     TrainedModel,
     TrainingConfig,
     evaluate_trained,
@@ -39,12 +39,10 @@ from nnems.learning import (
     loop_map,
     module_predictor,
     regression_metrics,
-    select_optimal,
-    split_indices,
     train_model,
     write_model_card,
 )
-from nnems.learning.training import dg_count, input_columns, output_columns
+from nnems.learning.training import dg_count, input_columns, output_columns, split_positions
 from nnems.opf_envelope import combine_training_data
 from nnems.outputs import atomic_path, write_json_atomic
 from nnems.physics_eval import (
@@ -136,14 +134,9 @@ def training_rows(
 
 
 def variant_split(kept: pd.DataFrame, split: Sequence[float], seed: int) -> dict[str, np.ndarray]:
-    """The train / val / test positions :func:`nnems.learning.train_model` uses.
-
-    Depends on the seed only (not on the hidden size or the formulation), so every
-    variant of one seed, and its baselines, share one split.
-    """
-    positions, _ = select_optimal(kept, OPTIMAL_STATUSES)
-    train, val, test = split_indices(positions.size, tuple(split), seed)
-    return {"train": positions[train], "val": positions[val], "test": positions[test]}
+    """The train / val / test positions :func:`nnems.learning.train_model` uses
+    (:func:`nnems.learning.training.split_positions`)."""
+    return split_positions(kept, split, seed)[0]
 
 
 def _training_config(
@@ -199,12 +192,15 @@ def _fit_summary(table: pd.DataFrame) -> dict[str, float]:
     }
 
 
-def _export_checked(trained: TrainedModel, x_test: np.ndarray, path: Path) -> float:
-    """Export TorchScript atomically; the largest |scripted - module| on the test inputs."""
+def _export_checked(
+    trained: TrainedModel, x_test: np.ndarray, y_test: np.ndarray, path: Path
+) -> float:
+    """Export TorchScript atomically; the largest |scripted - module| on the test inputs,
+    ``y_test`` being the module's own predictions there."""
     with atomic_path(path) as tmp:
         export_torchscript(trained.module, tmp)
         scripted = load_controller(tmp, backend="torchscript")
-        diff = float(np.max(np.abs(scripted(x_test) - module_predictor(trained.module)(x_test))))
+        diff = float(np.max(np.abs(scripted(x_test) - y_test)))
     if diff > 1e-12:
         raise RuntimeError(f"{path}: TorchScript output differs from the module by {diff:.2e}")
     return diff
@@ -303,12 +299,11 @@ def train_variants(
                 kind=kind,
                 target=target,
                 config=_training_config(learning, hidden, seed, threads),
+                m_p=physics["droop"].m_p,
+                s_base_kva=physics["net"].s_base_kva,
             )
             split = trained.split
             if seed not in per_seed:
-                expected = variant_split(kept, learning["split"], seed)
-                if not all(np.array_equal(expected[k], split[k]) for k in split):
-                    raise RuntimeError("train_model's split differs from variant_split")
                 test_rows = kept.iloc[split["test"]]
                 label_phys = _evaluate_physics(physics, y_all[split["test"]], test_rows)
                 baselines = {}
@@ -340,7 +335,7 @@ def train_variants(
             phys = compare_with_labels(
                 _evaluate_physics(physics, y_hat, test_rows), cached["label_phys"], limits
             )
-            export_diff = _export_checked(trained, x_all[split["test"]], Path(model_path))
+            export_diff = _export_checked(trained, x_all[split["test"]], y_hat, Path(model_path))
             facts = {
                 "variant": name,
                 "formulation": formulation,

@@ -53,6 +53,40 @@ def microgrid_from_config(
     return net, droop_params, load_model
 
 
+def step_solver_from_config(
+    config: Mapping[str, Any],
+    network_file: str | Path | None = None,
+    *,
+    threads: int = 1,
+    capacity_ah: float | None = None,
+    step_hours: float | None = None,
+):
+    """The step OPF (:class:`nnems.opf.StepSolver`) of the sections ``bases``, ``network``,
+    ``droop``, ``power_flow``, ``battery``, ``period`` and ``opf``.
+
+    ``capacity_ah`` [Ah] and ``step_hours`` [h] replace the battery's capacity and the
+    period's step (the closed-loop cases' small batteries and EMS sample period).
+    """
+    from dataclasses import replace
+
+    from nnems.opf import OpfSettings, StepSolver  # cvxpy: only for the jobs that solve
+
+    net, droop, load_model = microgrid_from_config(config, network_file)
+    settings = OpfSettings.from_config(config, threads=threads)
+    if capacity_ah is not None:
+        settings = replace(settings, capacity_ah=capacity_ah)
+    if step_hours is not None:
+        settings = replace(settings, step_hours=step_hours)
+    return StepSolver(
+        net,
+        droop,
+        settings,
+        load_model,
+        power_flow_tol=config["power_flow"]["tolerance_pu"],
+        power_flow_max_iter=config["power_flow"]["max_iterations"],
+    )
+
+
 def build_network_job(*, model: Mapping[str, Any], out: str, job: Job) -> None:
     """Write the per-unit network (buses, lines, loads, DGs) as JSON."""
     with job.tracked() as run:

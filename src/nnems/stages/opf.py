@@ -11,10 +11,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.opf import OpfSettings, StepSolver
+from nnems.opf import OpfSettings
 from nnems.opf_days import (
     OpfDayFailed,
     day_problems,
+    label_errors,
     plan_day_starts,
     reconcile_days,
     solve_day,
@@ -22,22 +23,10 @@ from nnems.opf_days import (
 from nnems.opf_envelope import EnvelopeSpec, envelope_summary, sample_envelope, solve_envelope
 from nnems.outputs import write_json_atomic, write_parquet_atomic
 from nnems.stages.job import Job
-from nnems.stages.microgrid import microgrid_from_config
+from nnems.stages.microgrid import microgrid_from_config, step_solver_from_config
 from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
-
-
-def _step_solver(model: Mapping[str, Any], network: str, threads: int = 1) -> StepSolver:
-    net, droop, load_model = microgrid_from_config(model, network)
-    return StepSolver(
-        net,
-        droop,
-        OpfSettings.from_config(model, threads=threads),
-        load_model,
-        power_flow_tol=model["power_flow"]["tolerance_pu"],
-        power_flow_max_iter=model["power_flow"]["max_iterations"],
-    )
 
 
 def plan_opf_days(
@@ -78,7 +67,7 @@ def solve_opf_day_job(
                 f"day {day} is not in the profiles ({min(problems)}..{max(problems)})"
             )
         starts = json.loads(Path(plan).read_text())
-        solver = _step_solver(model, network, threads)
+        solver = step_solver_from_config(model, network, threads=threads)
         logger.info("K=%d, day %s from SoC %s", steps, day, np.round(starts[day], 6))
         frame = solve_day(solver, problems[day], starts[day])
         write_parquet_atomic(frame, out)
@@ -109,7 +98,7 @@ def assemble_opf_dataset(
 
         def resolve(day: str, soc_start: np.ndarray) -> pd.DataFrame:
             nonlocal solver
-            solver = solver or _step_solver(model, network)
+            solver = solver or step_solver_from_config(model, network)
             return solve_day(solver, problems[day], soc_start)
 
         days_cfg = model["opf"]["days"]
@@ -169,7 +158,7 @@ def solve_opf_envelope_job(
             n_panels=int(envelope["n_panels"]),
             month_irradiance_max_w_m2=irr_max,
         )
-        solver = _step_solver(model, network)
+        solver = step_solver_from_config(model, network)
         frame = solve_envelope(
             solver,
             points,
@@ -258,8 +247,7 @@ def opf_summary(frame: pd.DataFrame, model: Mapping[str, Any]) -> dict[str, Any]
     sharing = 100 * np.abs(p_inv[defined] - p_avg[defined]) / np.abs(p_avg[defined])
     soc = frame[cols("SoC")].to_numpy()
     spread = soc.max(axis=1) - soc.min(axis=1)
-    dp_exact = np.abs(p_inv - frame[cols("P_inv_exact")].to_numpy()).max(axis=1)
-    df_exact = np.abs(frame["f"].to_numpy() - frame["f_exact"].to_numpy())
+    dp_exact, df_exact = label_errors(frame)
     dv_exact = np.abs(frame["V_min"].to_numpy() - frame["V_min_exact"].to_numpy())
     check = model["opf"]["label_check"]
     within_p = dp_exact <= check["p_inv_tol_kw"]

@@ -27,7 +27,6 @@ import json
 import logging
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +46,7 @@ from nnems.dynamics import Case, Event, SimulationParameters, simulate
 from nnems.outputs import write_json_atomic, write_parquet_atomic
 from nnems.sim_metrics import balancing_metrics, p_bat_spread, window_mean
 from nnems.stages.job import Job
-from nnems.stages.microgrid import microgrid_from_config
+from nnems.stages.microgrid import microgrid_from_config, step_solver_from_config
 from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
@@ -140,23 +139,6 @@ def build_case(name: str, spec: Mapping[str, Any]) -> Case:
     )
 
 
-def _opf_solver(model: Mapping[str, Any], network: str, capacity_ah: float, step_hours: float):
-    from nnems.opf import OpfSettings, StepSolver
-
-    net, droop, load_model = microgrid_from_config(model, network)
-    settings = replace(
-        OpfSettings.from_config(model), capacity_ah=capacity_ah, step_hours=step_hours
-    )
-    return StepSolver(
-        net,
-        droop,
-        settings,
-        load_model,
-        power_flow_tol=model["power_flow"]["tolerance_pu"],
-        power_flow_max_iter=model["power_flow"]["max_iterations"],
-    )
-
-
 def _nn_policy(controller: str, model_file: str) -> PolicyFromCallable:
     from nnems.learning import load_controller
 
@@ -222,7 +204,9 @@ def build_case_controller(
         capacity = case.capacity_ah if case.capacity_ah is not None else model["battery"][
             "capacity_ah"]  # fmt: skip
         period = cfg["sample_period_s"]
-        solver = _opf_solver(model, network, capacity, period / 3600.0)
+        solver = step_solver_from_config(
+            model, network, capacity_ah=capacity, step_hours=period / 3600.0
+        )
         policy = OpfInTheLoop(
             solver,
             cfg["steps"],
@@ -507,8 +491,11 @@ def run_month(
     soc0 = model["battery"]["soc_initial_pct"]
     f_n0 = month["fixed_droop_f_n_pu"]
     if controller == "opf":
-        solver = _opf_solver(
-            model, network, model["battery"]["capacity_ah"], month["step_minutes"] / 60.0
+        solver = step_solver_from_config(
+            model,
+            network,
+            capacity_ah=model["battery"]["capacity_ah"],
+            step_hours=month["step_minutes"] / 60.0,
         )
         lower, upper = step_bands(
             profiles["load_pu"].to_numpy(), month["opf_steps"], model["opf"]["fn_band"]
