@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from nnems.config import scenario_config
 from nnems.stages.job import untracked
 from nnems.stages.simulation import (
     plot_case_job,
@@ -43,9 +44,9 @@ from nnems.stages.simulation import (
 MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
 
 
-def load_config(root: Path) -> dict:
-    """The default configuration (config.yaml)."""
-    return yaml.safe_load((root / "config.yaml").read_text())
+def load_config(root: Path, run: str) -> dict:
+    """The scenario's configuration: config.yaml with its overrides."""
+    return scenario_config(yaml.safe_load((root / "config.yaml").read_text()), run)
 
 
 def main() -> None:
@@ -59,7 +60,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(__file__).resolve().parents[1]
     os.chdir(root)
-    config = load_config(root)
+    config = load_config(root, args.run)
     sim = config["simulation"]
     model = {key: config[key] for key in MODEL_SECTIONS}
     run = args.run

@@ -172,3 +172,20 @@ def test_month_metrics_on_a_hand_made_trace() -> None:
 def test_measurement_carries_the_load() -> None:
     m = Measurement(1.0, np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), np.ones(3))
     assert m.load_pu is None
+
+
+def test_the_month_and_the_opf_share_one_soc_law():
+    from nnems.opf import OpfSettings
+
+    settings = OpfSettings(step_hours=5 / 60)
+    limits = BatteryLimits(
+        v_bat_v=settings.v_bat_v,
+        capacity_ah=settings.capacity_ah,
+        eta_charge=settings.eta_charge,
+        eta_discharge=settings.eta_discharge,
+    )
+    p_bat = np.array([30.0, 0.0, -30.0])  # discharging, idle, charging [kW]
+    month = limits.soc_change(p_bat, 5 / 60)
+    np.testing.assert_array_equal(month, settings.soc_change_pct(p_bat))
+    # 30 kW for 5 minutes from 2475 kWh: -0.1063 % discharging (1/0.95), +0.0960 % charging.
+    np.testing.assert_allclose(month, [-100 * 2.5 / 0.95 / 2475, 0.0, 100 * 2.5 * 0.95 / 2475])

@@ -29,6 +29,8 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from nnems.powerflow import per_dg
+
 __all__ = [
     "Controller",
     "FixedDroop",
@@ -95,15 +97,6 @@ class Controller(Protocol):
         ...
 
 
-def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, what: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return np.full(n_dg, float(array))
-    if array.shape != (n_dg,):
-        raise ValueError(f"{what} needs one value or {n_dg} values (one per DG), got {array}")
-    return array.copy()
-
-
 class FixedDroop:
     """Conventional droop: constant set-points.
 
@@ -119,7 +112,7 @@ class FixedDroop:
 
     def reset(self, n_dg: int) -> None:
         """Broadcast the set-points to ``n_dg`` DGs."""
-        self._f_n = _per_dg(self.f_n, n_dg, "f_n")
+        self._f_n = per_dg(self.f_n, n_dg, "f_n", copy=True)
 
     def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
         """The constant set-points [p.u.]."""
@@ -242,7 +235,7 @@ class SampledController:
     def _fixed(self, measurement: Measurement) -> np.ndarray:
         if self.fixed_f_n is None:
             return np.array(measurement.f_n, dtype=float)
-        return _per_dg(self.fixed_f_n, np.size(measurement.f_n), "fixed_f_n")
+        return per_dg(self.fixed_f_n, np.size(measurement.f_n), "fixed_f_n", copy=True)
 
     def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
         """Set-points to apply at ``t`` [s]: the last arrived sample, or the fixed ones."""
@@ -282,9 +275,10 @@ class SocAdaptiveDroop:
     Gain: a set-point difference of ``k_soc dSoC`` moves ``k_soc dSoC / m_p`` p.u. between
     DGs; the default 1e-4 p.u./% moves about 6.3 kW per % of SoC difference (m_p =
     1.5915e-3). With battery energy ``E`` [kWh] the SoC differences decay with the time
-    constant ``tau = 0.36 E m_p / k_soc`` [s] (lossless), 16 s for the
-    cases' 2.75 kWh and 3.9 h for 2475 kWh; a persistent PV difference ``dP_pv`` [p.u.] leaves
-    a SoC difference of ``m_p dP_pv / k_soc`` [%].
+    constant ``tau = 3600 E m_p / (100 S_base k_soc)`` [s] (lossless; ``S_base`` [kVA], 0.36
+    E m_p / k_soc at 100 kVA), 16 s for the cases' 2.75 kWh and 3.9 h for 2475 kWh; a
+    persistent PV difference ``dP_pv`` [p.u.] leaves a SoC difference of ``m_p dP_pv / k_soc``
+    [%].
 
     Parameters
     ----------
@@ -319,7 +313,7 @@ class SocAdaptiveDroop:
     def __call__(self, measurement: Measurement) -> np.ndarray:
         """Set-points from each DG's own SoC [p.u.]."""
         soc = np.asarray(measurement.soc_pct, dtype=float)
-        f_n0 = _per_dg(self.f_n0, soc.size, "f_n0")
+        f_n0 = per_dg(self.f_n0, soc.size, "f_n0", copy=True)
         f_n = f_n0 + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
         return np.clip(f_n, self.f_n_min, self.f_n_max)
 

@@ -47,15 +47,15 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import pandas as pd
 
+from nnems.battery import energy_kwh
 from nnems.network import Network, cigre_lv_microgrid, incidence
-from nnems.powerflow import DroopParams, LoadModel, solve_droop_power_flow
+from nnems.powerflow import DroopParams, LoadModel, per_dg, solve_droop_power_flow
 from nnems.pv import array_power_kw
 
 logger = logging.getLogger(__name__)
@@ -502,8 +502,9 @@ class _Plant:
         self.tau_pv = params.tau_pv_s
         self.eta_charge = params.eta_charge
         self.eta_discharge = params.eta_discharge
-        # dSoC/dt [%/s] per kW of dc battery power: 100 % / (E [kWh] * 3600 s/h).
-        self.soc_per_kw_s = 100.0 / (params.v_bat_v * capacity_ah / 1000.0 * 3600.0)
+        # dSoC/dt [%/s] per kW of cell power: 100 % / (E [kWh] * 3600 s/h), the rate form of
+        # nnems.battery.soc_change_pct (kept inline: rhs is the integration's hot path).
+        self.soc_per_kw_s = 100.0 / (energy_kwh(params.v_bat_v, capacity_ah) * 3600.0)
         self.network: _AlgebraicNetwork | None = None
 
     def frequencies(self, x: np.ndarray, f_n: np.ndarray) -> tuple[np.ndarray, float]:
@@ -549,15 +550,6 @@ class _Plant:
         dx[3] = (p_mppt_kw - x[3]) / self.tau_pv
         dx[4] = -self.soc_per_kw_s * p_cells_kw
         return dx, s_dg, f, v_l
-
-
-def _per_dg(value: float | Sequence[float], n_dg: int, what: str) -> np.ndarray:
-    array = np.asarray(value, dtype=float)
-    if array.ndim == 0:
-        return np.full(n_dg, float(array))
-    if array.shape != (n_dg,):
-        raise ValueError(f"{what} needs one value or {n_dg} values (one per DG), got {array}")
-    return array.copy()
 
 
 def _columns(n_dg: int) -> list[str]:
@@ -623,9 +615,9 @@ def simulate(
     net = cigre_lv_microgrid() if net is None else net
     n_dg = net.n_dg
     capacity_ah = params.capacity_ah if case.capacity_ah is None else case.capacity_ah
-    f_n_fixed = _per_dg(case.f_n, n_dg, "case.f_n")
-    irr = _per_dg(case.irr_w_m2, n_dg, "case.irr_w_m2")
-    soc0 = _per_dg(case.soc_pct, n_dg, "case.soc_pct")
+    f_n_fixed = per_dg(case.f_n, n_dg, "case.f_n", copy=True)
+    irr = per_dg(case.irr_w_m2, n_dg, "case.irr_w_m2", copy=True)
+    soc0 = per_dg(case.soc_pct, n_dg, "case.soc_pct", copy=True)
     p0 = np.asarray(net.p_load_rated_pu, dtype=float) * case.load_scale
     # The EMS's load measurement: total nominal load over the total rated load [-].
     rated_p_total = float(np.sum(net.p_load_rated_pu))

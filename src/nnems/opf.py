@@ -30,6 +30,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from nnems import battery as battery_law
 from nnems.network import Network, downstream_buses, path_lines
 from nnems.powerflow import (
     DroopParams,
@@ -147,17 +148,16 @@ class OpfSettings:
     @property
     def energy_kwh(self) -> float:
         """Battery energy capacity ``V_bat C`` [kWh]."""
-        return self.v_bat_v * self.capacity_ah / 1000.0
+        return battery_law.energy_kwh(self.v_bat_v, self.capacity_ah)
 
     def soc_change_pct(self, p_bat_kw: np.ndarray | float) -> np.ndarray:
         """SoC change over one step for a battery power (> 0 discharging) [kW] -> [%].
 
-        The same law as the OPF's battery constraints: discharging draws ``P / eta_d`` from
-        the store, charging stores ``eta_c P``.
+        :func:`nnems.battery.soc_change_pct`, the law of the OPF's battery constraints.
         """
-        p = np.asarray(p_bat_kw, dtype=float)
-        drawn = np.where(p > 0, p / self.eta_discharge, p * self.eta_charge)
-        return -100.0 * self.step_hours * drawn / self.energy_kwh
+        return battery_law.soc_change_pct(
+            p_bat_kw, self.step_hours, self.energy_kwh, self.eta_charge, self.eta_discharge
+        )
 
 
 # --- f_n bands -----------------------------------------------------------------------------

@@ -291,13 +291,18 @@ def _static(net: Network) -> _Static:
     )
 
 
-def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, what: str) -> np.ndarray:
+def per_dg(
+    value: float | Sequence[float] | np.ndarray, n_dg: int, what: str, *, copy: bool = False
+) -> np.ndarray:
+    """One value per DG from a scalar or an ``(n_dg,)`` sequence; ``what`` names it in the
+    error. ``copy``: never a view of ``value`` (for callers that keep the array); the power
+    flow's hot path reads it only."""
     array = np.asarray(value, dtype=float)
     if array.ndim == 0:
         return np.full(n_dg, float(array))
     if array.shape != (n_dg,):
         raise ValueError(f"{what} needs one value or {n_dg} values (one per DG), got {array}")
-    return array
+    return array.copy() if copy else array
 
 
 def _per_bus(value: np.ndarray | Sequence[float], n_bus: int, what: str) -> np.ndarray:
@@ -460,8 +465,8 @@ def droop_mismatch_jacobian(
         float(f),
         np.asarray(v, dtype=float),
         np.asarray(theta, dtype=float),
-        _per_dg(f_n, net.n_dg, "f_n"),
-        _per_dg(droop.v_n, net.n_dg, "v_n"),
+        per_dg(f_n, net.n_dg, "f_n"),
+        per_dg(droop.v_n, net.n_dg, "v_n"),
         droop.m_p,
         droop.n_q,
         p0,
@@ -524,8 +529,8 @@ def solve_droop_power_flow(
         being finite, the Jacobian is singular, or a voltage magnitude becomes non-positive.
     """
     static = _static(net)
-    f_n_array = _per_dg(f_n, net.n_dg, "f_n")
-    v_n = _per_dg(droop.v_n, net.n_dg, "v_n")
+    f_n_array = per_dg(f_n, net.n_dg, "f_n")
+    v_n = per_dg(droop.v_n, net.n_dg, "v_n")
     p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
     n_bus = static.n_bus
 

@@ -49,12 +49,13 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from nnems import battery as battery_law
 from nnems.controllers import Controller, Measurement
 from nnems.learning.fixed_point import loop_map
 from nnems.network import Network
@@ -107,13 +108,14 @@ class BatteryLimits:
     @property
     def energy_kwh(self) -> float:
         """Energy capacity ``V_bat C`` [kWh]."""
-        return self.v_bat_v * self.capacity_ah / 1000.0
+        return battery_law.energy_kwh(self.v_bat_v, self.capacity_ah)
 
     def soc_change(self, p_bat_kw: np.ndarray, dt_h: float) -> np.ndarray:
-        """SoC change over ``dt_h`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]."""
-        p = np.asarray(p_bat_kw, dtype=float)
-        cells = np.where(p > 0.0, p / self.eta_discharge, p * self.eta_charge)
-        return -100.0 * cells * dt_h / self.energy_kwh
+        """SoC change over ``dt_h`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]:
+        :func:`nnems.battery.soc_change_pct`, the OPF's law."""
+        return battery_law.soc_change_pct(
+            p_bat_kw, dt_h, self.energy_kwh, self.eta_charge, self.eta_discharge
+        )
 
     def max_discharge_kw(self, soc: np.ndarray, dt_h: float) -> np.ndarray:
         """Largest ac-side discharge power that keeps SoC >= soc_min over the step [kW]."""
@@ -141,7 +143,9 @@ class LoopSettings:
     fd_step_pu : float
         Half-width of the central difference of the loop gain [p.u.].
     loop_gain : bool
-        Measure the loop gain at every step's fixed point (two power flows each).
+        Measure the loop gain (two power flows) where the samples are iterated directly;
+        at a Steffensen fixed point it is always measured, since the settling estimate
+        needs it.
     """
 
     sample_period_s: float = 0.1
@@ -481,13 +485,22 @@ def closed_loop_month(
             )  # fmt: skip
             return np.asarray(controller.setpoints(t, m), dtype=float)
 
+        # Within a step every power flow starts from the previous step's solution, so a
+        # set-point seen before has the same solution: Steffensen's last evaluations and the
+        # final re-solve repeat earlier ones. ``power_flows`` counts evaluations (reported as
+        # loop_iterations), solved or recalled.
+        solved: dict[bytes, DroopSolution | None] = {}
+
         def solve(f_n: np.ndarray) -> DroopSolution | None:
             nonlocal power_flows
             power_flows += 1
-            try:
-                return plant.solve(f_n, load, x0=previous)
-            except PowerFlowDidNotConverge:
-                return None
+            key = np.asarray(f_n, dtype=float).tobytes()
+            if key not in solved:
+                try:
+                    solved[key] = plant.solve(f_n, load, x0=previous)
+                except PowerFlowDidNotConverge:
+                    solved[key] = None
+            return solved[key]
 
         def plant_f(f_n: np.ndarray) -> float:
             solution = solve(f_n)
@@ -811,8 +824,3 @@ def month_metrics(
             ),
         }
     return metrics
-
-
-def with_step_hours(settings: Any, step_hours: float) -> Any:
-    """A copy of ``OpfSettings`` with another step length [h]."""
-    return replace(settings, step_hours=step_hours)

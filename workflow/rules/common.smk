@@ -64,10 +64,6 @@ def shared_input_files(wildcards):
     }
 
 
-def scenario_config_hash(wildcards):
-    return config_hash(scenario(wildcards.run))
-
-
 def config_section(*keys):
     """A params function returning one slice of the scenario's configuration."""
 

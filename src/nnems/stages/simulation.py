@@ -107,7 +107,7 @@ def simulation_parameters(
         eta_discharge=battery["eta_discharge"],
         droop=droop,
         load_model=load_model,
-        n_panels=int(dynamics.get("n_panels", 232)),
+        n_panels=int(dynamics["n_panels"]),
         **pv,
     )
 
@@ -483,10 +483,16 @@ def run_month(
 ) -> pd.DataFrame:
     """One controller over the month (``simulation.month``), from ``battery.soc_initial``."""
     from nnems.opf_days import step_bands
-    from nnems.quasi_static import LoopSettings, MonthPlant, closed_loop_month, opf_month
+    from nnems.quasi_static import (
+        LoopSettings,
+        MonthPlant,
+        closed_loop_month,
+        opf_month,
+        resample_profiles,
+    )
 
     month = simulation["month"]
-    profiles = _month_profiles(profiles, month["step_minutes"])
+    profiles = resample_profiles(profiles, month["step_minutes"])
     battery = _battery(model)
     soc0 = model["battery"]["soc_initial_pct"]
     f_n0 = month["fixed_droop_f_n_pu"]
@@ -541,12 +547,6 @@ def run_month(
         profiles, ctrl, plant, battery, soc0, loop=loop, f_n_initial=f_n0,
         progress_every=progress_every, label=f"month {controller}",
     )  # fmt: skip
-
-
-def _month_profiles(profiles: pd.DataFrame, step_minutes: int) -> pd.DataFrame:
-    from nnems.quasi_static import resample_profiles
-
-    return resample_profiles(profiles, step_minutes)
 
 
 def simulate_month_job(
