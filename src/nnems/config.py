@@ -10,6 +10,7 @@ misspelt or impossible value stops the run before any job starts.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 from collections.abc import Callable, Iterator, Mapping
@@ -55,10 +56,15 @@ def _key_path(parts: Iterator[Any] | list[Any]) -> str:
     return text or "<top level>"
 
 
+@functools.lru_cache(maxsize=4)
+def _schema_validator(schema_path: str) -> jsonschema.Draft202012Validator:
+    # Parsed once per process: the Snakefile validates every scenario, every job again.
+    return jsonschema.Draft202012Validator(load_yaml(schema_path))
+
+
 def validate_schema(config: Mapping[str, Any], schema_path: str | Path = SCHEMA_PATH) -> None:
     """Check ``config`` against the JSON schema; the first error names its key."""
-    schema = load_yaml(schema_path)
-    validator = jsonschema.Draft202012Validator(schema)
+    validator = _schema_validator(str(schema_path))
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if not errors:
         return

@@ -236,7 +236,7 @@ def variant_files(name):
     """The files of every (hidden, seed) variant of one job, wildcards run/formulation/steps
     left in place (an output pattern)."""
     return [
-        f"results/{{run}}/models/{{formulation}}_K{{steps}}_h{hidden}_s{seed}/{name}"
+        variant_path("{run}", "{formulation}", "{steps}", hidden, seed, name)
         for hidden in LEARNING_HIDDEN
         for seed in LEARNING_SEEDS
     ]
