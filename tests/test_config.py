@@ -122,3 +122,39 @@ def test_a_stage_without_the_one_before_is_rejected(default_config):
     default_config["stages"] = ["inputs", "learning"]
     with pytest.raises(ConfigError, match="learning needs opf"):
         validate_config(default_config)
+
+
+@pytest.mark.parametrize("split", [[0.9, 0.1, 0.0], [1.0, 0.0, 0.0], [0.0, 0.5, 0.5]])
+def test_split_needs_three_parts_above_zero(default_config, split):
+    default_config["learning"]["split"] = split
+    with pytest.raises(ConfigError, match=r"learning\.split: three fractions"):
+        validate_config(default_config)
+
+
+def test_unparseable_period_start_is_blamed_on_start(default_config):
+    default_config["period"]["start"] = "first of May"
+    with pytest.raises(ConfigError) as error:
+        validate_config(default_config)
+    message = str(error.value)
+    assert "period.start: 'first of May' is not an ISO 8601 timestamp" in message
+    assert "period.end" not in message
+
+
+def test_unparseable_period_end_is_blamed_on_end(default_config):
+    default_config["period"]["end"] = "June"
+    with pytest.raises(ConfigError, match=r"period\.end: 'June' is not an ISO 8601"):
+        validate_config(default_config)
+
+
+@pytest.mark.parametrize("profile", ["irradiance", "load"])
+def test_unknown_time_zone_is_named_at_parse_time(default_config, profile):
+    default_config["profiles"][profile]["timezone"] = "Mars/Olympus"
+    with pytest.raises(
+        ConfigError, match=rf"profiles\.{profile}\.timezone: 'Mars/Olympus' is not an IANA"
+    ):
+        validate_config(default_config)
+
+
+def test_known_time_zone_is_accepted(default_config):
+    default_config["profiles"]["load"]["timezone"] = "Europe/Oslo"
+    validate_config(default_config)

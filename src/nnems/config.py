@@ -14,6 +14,7 @@ import functools
 import hashlib
 import json
 from collections.abc import Callable, Iterator, Mapping
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -178,6 +179,12 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "the train, validation and test fractions must sum to 1",
     ),
     (
+        "learning.split",
+        lambda c: len(c["learning"]["split"]) == 3 and all(x > 0 for x in c["learning"]["split"]),
+        "three fractions (train, validation, test), each above 0: early stopping needs a "
+        "validation set and the reported metrics a test set",
+    ),
+    (
         "learning.paper_variant",
         lambda c: (
             c["learning"]["paper_variant"]["K"] in c["opf"]["fn_band"]["steps"]
@@ -205,20 +212,75 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "simulation needs learning)",
     ),
     (
+        "period.start",
+        lambda c: _timestamp(c["period"]["start"], "period.start") is not None,
+        "",
+    ),
+    (
         "period.end",
-        lambda c: _timestamp(c["period"]["start"]) < _timestamp(c["period"]["end"]),
+        lambda c: _timestamp(c["period"]["end"], "period.end") is not None,
+        "",
+    ),
+    (
+        "period.end",
+        lambda c: _period_is_ordered(c["period"]),
         "the period must end after it starts",
+    ),
+    (
+        "profiles.irradiance.timezone",
+        lambda c: _known_zone(c["profiles"]["irradiance"]["timezone"], "profiles.irradiance"),
+        "",
+    ),
+    (
+        "profiles.load.timezone",
+        lambda c: _known_zone(c["profiles"]["load"]["timezone"], "profiles.load"),
+        "",
     ),
 ]
 
 
-def _timestamp(text: str):  # noqa: ANN202 - pandas is imported lazily: parse-time speed
+def _timestamp(text: str, key: str):  # noqa: ANN202 - pandas is imported lazily: parse speed
+    """The tz-aware timestamp of ``text``; a ConfigError naming ``key`` when it is not one."""
     import pandas as pd
 
-    stamp = pd.Timestamp(text)
+    try:
+        # fromisoformat first: pandas alone would read "June" as a date of the current year.
+        stamp = pd.Timestamp(datetime.fromisoformat(str(text)))
+    except (ValueError, TypeError) as error:
+        raise ConfigError(
+            f"{key}: {text!r} is not an ISO 8601 timestamp (e.g. 2020-05-01T00:00:00+00:00): "
+            f"{error}"
+        ) from None
+    if stamp is pd.NaT:
+        raise ConfigError(f"{key}: {text!r} is not a timestamp")
     if stamp.tzinfo is None:
-        raise ConfigError(f"period: timestamp {text!r} needs an explicit UTC offset")
+        raise ConfigError(f"{key}: timestamp {text!r} needs an explicit UTC offset")
     return stamp
+
+
+def _period_is_ordered(period: Mapping[str, Any]) -> bool:
+    """start < end; True when either does not parse (its own check names it)."""
+    try:
+        start = _timestamp(period["start"], "period.start")
+        end = _timestamp(period["end"], "period.end")
+    except ConfigError:
+        return True
+    return start < end
+
+
+def _known_zone(zone: str | None, key: str) -> bool:
+    """True for None or an IANA zone the machine's tz database knows; else a named error."""
+    if zone is None:
+        return True
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(zone)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise ConfigError(
+            f"{key}.timezone: {zone!r} is not an IANA time zone (e.g. Europe/Oslo, UTC)"
+        ) from None
+    return True
 
 
 def validate_cross_fields(config: Mapping[str, Any]) -> None:
