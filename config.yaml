@@ -15,6 +15,9 @@ run:
   # Sweep files (config/sweeps/*.yaml): each expands a grid into scenarios that are built
   # beside run.names, e.g. `snakemake -c2 compare --configfile config/run_sweeps.yaml`.
   sweeps: []
+  # The number of scenarios and an estimate of the jobs are logged when the workflow is
+  # parsed; above this many scenarios (run.names plus every sweep point) a warning is added.
+  sweep_warn_scenarios: 50
 
 # Stages built for a scenario (a sweep usually stops after the OPF).
 stages: [inputs, opf, learning, simulation]

@@ -2,8 +2,9 @@
 
 import pandas as pd
 
-from nnems.config import config_hash, load_yaml, validate_all_scenarios
-from nnems.sweeps import sweep_members
+from nnems.config import config_hash, validate_all_scenarios
+from nnems.sweeps import comparison_rows, load_sweep_scenarios, log_plan
+from snakemake.logging import logger
 
 # Validate at parse time: a bad key stops the run here, naming the key, before any job.
 SCENARIOS = validate_all_scenarios(config)
@@ -362,23 +363,37 @@ def stage_outputs_simulation(run):
     return outputs
 
 
-# Sweeps: name -> (file, member scenarios, grid), for the comparison rule.
-SWEEPS = {}
-for _path in config["run"]["sweeps"]:
-    _spec = load_yaml(_path)
-    SWEEPS[_spec["name"]] = {"members": sweep_members(_path), "grid": _spec["grid"]}
+# Sweeps: name -> its points and the rows of its comparison (scenario x K), for the rule.
+_SWEEP_MEMBERS = {}
+for _member in load_sweep_scenarios(config["run"]["sweeps"]):
+    _SWEEP_MEMBERS.setdefault(_member.sweep, []).append(_member)
+SWEEPS = {
+    name: {"members": members, "rows": comparison_rows(members, SCENARIOS)}
+    for name, members in _SWEEP_MEMBERS.items()
+}
+
+# The size of the run, once per invocation (not again in every job of a cluster run).
+if workflow.is_main_process:
+    log_plan(
+        log=logger,
+        configs=SCENARIOS,
+        days=opf_days,
+        input_sets=len(INPUT_OWNERS),
+        sweeps={name: [m.name for m in s["members"]] for name, s in SWEEPS.items()},
+        warn_scenarios=config["run"]["sweep_warn_scenarios"],
+    )
 
 
-def sweep_member_names(wildcards):
-    return SWEEPS[wildcards.sweep]["members"]
-
-
-def sweep_grid(wildcards):
-    return SWEEPS[wildcards.sweep]["grid"]
+def sweep_rows(wildcards):
+    """The compared rows: scenario, band count K and grid point, one per summary."""
+    return SWEEPS[wildcards.sweep]["rows"]
 
 
 def sweep_summaries(wildcards):
-    return [f"results/{run}/opf/K20/summary.json" for run in sweep_member_names(wildcards)]
+    return [
+        f"results/{row['scenario']}/opf/K{row['K']}/summary.json"
+        for row in SWEEPS[wildcards.sweep]["rows"]
+    ]
 
 
 def sweep_targets():

@@ -1,4 +1,4 @@
-# Sweeps: compare the scenarios a sweep file expands into.
+# Sweeps: compare the scenarios a sweep file expands into, at every K of each.
 
 
 rule compare_sweep:
@@ -16,8 +16,7 @@ rule compare_sweep:
     benchmark:
         "results/comparison/benchmarks/{sweep}.tsv"
     params:
-        members=sweep_member_names,
-        grid=sweep_grid,
+        rows=sweep_rows,
     message:
         "Comparing the scenarios of sweep {wildcards.sweep}"
     script:

@@ -35,6 +35,9 @@ properties:
       sweeps:
         type: array
         items: {type: string}
+      # Not required: config.yaml holds the default, and configs built in code (tests) may
+      # leave it out; the Snakefile reads it from config.yaml.
+      sweep_warn_scenarios: {type: integer, minimum: 1}
   stages:
     type: array
     minItems: 1

@@ -3,8 +3,8 @@ from nnems.stages.sweeps import compare_sweep
 
 if __name__ == "__main__":
     compare_sweep(
-        summaries=dict(zip(snakemake.params.members, snakemake.input.summaries, strict=True)),
-        grid=snakemake.params.grid,
+        rows=snakemake.params.rows,
+        summaries=snakemake.input.summaries,
         name=snakemake.wildcards.sweep,
         out_table=snakemake.output.table,
         out_figure=snakemake.output.figure,
