@@ -62,6 +62,24 @@ profiles:
     rescale_pu: [0.85, 1.5]
   # Gaps up to this length are filled by linear interpolation and reported; longer ones stop.
   max_gap_hours: 3
+  # Plausibility of each raw series over the period, before any rescaling (one mistyped
+  # hour would otherwise rescale the whole load); a finding stops the job naming the file,
+  # the time and the value (nnems.profiles.check_plausibility). Constant series always stop.
+  plausibility:
+    # Robust outlier test: a value this many robust deviations (1.4826 MAD) from the centre
+    # stops. Load: median of all hours, both sides. Irradiance: median of the daily peaks,
+    # upper side only (night zeros would make the MAD tiny); more room, as overcast and clear
+    # days mix. Shipped data: at most 2.3 (load) and 2.9 (irradiance).
+    max_robust_deviations:
+      irradiance: 15.0
+      load: 10.0
+    # Irradiance [W/m2] whose highest hour in the period stays below this looks like kW/m2.
+    irradiance_min_peak_w_m2: 10.0
+    # A load in pu whose median lies outside this range looks like W, kW or MW.
+    load_pu_median_range: [0.05, 5.0]
+    # Profiles used despite findings, on purpose (e.g. [irradiance] for a polar-night month):
+    # each finding is logged as a warning and tracked (MLflow tag implausible_accepted).
+    accept: [] # [] | [irradiance] | [load] | [irradiance, load]
   # Unequal irradiation: Irr_i = Irr * g_i, g_i uniform in [low, high], one draw per DG and
   # per hourly sample, before the interpolation to 5 minutes (MODEL.md "PV").
   gains:

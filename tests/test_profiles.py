@@ -10,7 +10,12 @@ import pandas as pd
 import pytest
 
 from nnems.profiles import (
+    ImplausibleInputError,
+    PlausibilitySettings,
+    ProfileReport,
+    _daily_peaks,  # documented helper of the irradiance test
     build_profiles,
+    check_plausibility,
     draw_irradiance_gains,
     rescale_load,
     to_resolution,
@@ -118,6 +123,11 @@ def test_negative_load_raises() -> None:
     series.iloc[8] = -0.1
     with pytest.raises(InputDataError, match="load -0.1 at 2020-05-01T08:00Z is negative"):
         validate(series, unit="pu", quantity="load")
+
+
+def test_irradiance_unit_with_superscript_two_is_w_per_m2() -> None:
+    _, repairs = validate(day_of(), unit="W/m²")
+    assert repairs == []
 
 
 def test_irradiance_in_kw_is_the_wrong_unit() -> None:
@@ -237,7 +247,7 @@ def raw_files(tmp_path: Path) -> tuple[Path, Path]:
     )
 
 
-def build(raw_files: tuple[Path, Path], seed: int = 3) -> tuple[pd.DataFrame, list[str]]:
+def build(raw_files: tuple[Path, Path], seed: int = 3) -> tuple[pd.DataFrame, ProfileReport]:
     irradiance_path, load_path = raw_files
     return build_profiles(
         irradiance_path=irradiance_path,
@@ -262,13 +272,14 @@ def build(raw_files: tuple[Path, Path], seed: int = 3) -> tuple[pd.DataFrame, li
 
 
 def test_build_profiles_has_the_documented_columns(raw_files: tuple[Path, Path]) -> None:
-    profiles, repairs = build(raw_files)
+    profiles, report = build(raw_files)
     assert list(profiles.columns) == [
         "time", "irr_1", "irr_2", "irr_3", "P_pv_1", "P_pv_2", "P_pv_3", "load_pu",
     ]  # fmt: skip
     assert len(profiles) == 288
     assert str(profiles["time"].dt.tz) == "UTC"
-    assert repairs == []
+    assert report.repairs == []
+    assert report.accepted == []
 
 
 def test_pv_power_is_never_negative(raw_files: tuple[Path, Path]) -> None:
@@ -305,3 +316,256 @@ def test_write_profiles_leaves_no_temporary_file(
     profiles, _ = build(raw_files)
     write_profiles(profiles, tmp_path / "out" / "profiles.parquet")
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["profiles.parquet"]
+
+
+# --- plausibility ------------------------------------------------------------------------
+
+MAY_END = pd.Timestamp("2020-06-01T00:00Z")
+
+
+def shipped(repo: Path, quantity: str) -> Path:
+    return repo / f"data/raw/{quantity}_trondheim_2020-05.csv"
+
+
+def copy_with(source: Path, target: Path, value_of) -> Path:
+    """The plain file ``source`` with each value replaced by ``value_of(time, value)``."""
+    lines = source.read_text().splitlines()
+    out = [lines[0]]
+    for text in lines[1:]:
+        stamp, value = text.split(",")
+        out.append(f"{stamp},{value_of(stamp, float(value))}")
+    target.write_text("\n".join(out) + "\n")
+    return target
+
+
+def build_may(
+    repo: Path,
+    *,
+    irradiance: Path | None = None,
+    load: Path | None = None,
+    plausibility: PlausibilitySettings | None = None,
+    load_rescale: tuple[float, float] | None = (0.85, 1.5),
+) -> tuple[pd.DataFrame, ProfileReport]:
+    """The whole of May through build_profiles, the shipped files unless replaced."""
+    return build_profiles(
+        irradiance_path=irradiance or shipped(repo, "irradiance"),
+        irradiance_format="plain",
+        load_path=load or shipped(repo, "load"),
+        load_format="plain",
+        irradiance_timezone=None,
+        load_timezone=None,
+        period_start=START,
+        period_end=MAY_END,
+        step_minutes=60,
+        max_gap_hours=3,
+        n_dg=3,
+        gain_low=1.0,
+        gain_high=1.14,
+        seed=3,
+        load_rescale=load_rescale,
+        c1=0.3072,
+        c2=-2.1944,
+        n_panels=232,
+        plausibility=plausibility,
+    )
+
+
+def mistyped_load(repo: Path, tmp_path: Path, value: str) -> Path:
+    """The shipped load with the hour 2020-05-03 14:00Z replaced by ``value``."""
+    return copy_with(
+        shipped(repo, "load"),
+        tmp_path / "load.csv",
+        lambda stamp, v: value if stamp.startswith("2020-05-03T14:00") else v,
+    )
+
+
+def kw_per_m2_irradiance(repo: Path, tmp_path: Path) -> Path:
+    """The shipped irradiance divided by 1000, still under its W/m2 header."""
+    return copy_with(shipped(repo, "irradiance"), tmp_path / "irr.csv", lambda _, v: v / 1000)
+
+
+def zero_irradiance(repo: Path, tmp_path: Path) -> Path:
+    return copy_with(shipped(repo, "irradiance"), tmp_path / "irr.csv", lambda _, v: 0.0)
+
+
+def constant_load(repo: Path, tmp_path: Path) -> Path:
+    return copy_with(shipped(repo, "load"), tmp_path / "load.csv", lambda _, v: 1.0)
+
+
+def test_default_settings_are_config_yaml_s(default_config: dict) -> None:
+    from_config = PlausibilitySettings.from_config(default_config["profiles"]["plausibility"])
+    assert from_config == PlausibilitySettings()
+
+
+def test_shipped_data_passes_every_check_with_the_config(default_config: dict, repo: Path) -> None:
+    settings = PlausibilitySettings.from_config(default_config["profiles"]["plausibility"])
+    profiles, report = build_may(repo, plausibility=settings)
+    assert (report.repairs, report.accepted) == ([], [])
+    assert profiles["load_pu"].median() == pytest.approx(1.19, abs=0.01)
+
+
+@pytest.mark.parametrize(("typed", "shown"), [("890.864", "890.864"), ("1e6", "1e\\+06")])
+def test_one_mistyped_load_hour_is_refused_naming_time_and_value(
+    repo: Path, tmp_path: Path, typed: str, shown: str
+) -> None:
+    load = mistyped_load(repo, tmp_path, typed)
+    with pytest.raises(
+        ImplausibleInputError,
+        match=f"load.csv: load {shown} at 2020-05-03T14:00Z is [0-9]+ robust deviations "
+        "from the median 1.19 pu.*profiles.plausibility.accept",
+    ):
+        build_may(repo, load=load)
+
+
+def test_irradiance_in_kw_per_m2_under_a_w_per_m2_header_is_refused(
+    repo: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(
+        ImplausibleInputError,
+        match="irr.csv: irradiance never reaches 10 W/m2.*1.0261 at 2020-05-18T11:00Z.*kW/m2",
+    ):
+        build_may(repo, irradiance=kw_per_m2_irradiance(repo, tmp_path))
+
+
+def test_all_zero_irradiance_month_is_refused(repo: Path, tmp_path: Path) -> None:
+    with pytest.raises(
+        ImplausibleInputError,
+        match="irr.csv: irradiance is 0 W/m2 at every hour from 2020-05-01T00:00Z to "
+        "2020-06-01T00:00Z",
+    ):
+        build_may(repo, irradiance=zero_irradiance(repo, tmp_path))
+
+
+def test_constant_load_is_refused(repo: Path, tmp_path: Path) -> None:
+    with pytest.raises(ImplausibleInputError, match="load.csv: load is 1 pu at every hour"):
+        build_may(repo, load=constant_load(repo, tmp_path))
+
+
+def test_load_in_w_under_a_pu_header_is_refused(repo: Path, tmp_path: Path) -> None:
+    load = copy_with(shipped(repo, "load"), tmp_path / "load.csv", lambda _, v: v * 1000)
+    with pytest.raises(ImplausibleInputError, match="load median 1187.28 pu is outside"):
+        build_may(repo, load=load)
+
+
+@pytest.mark.parametrize(
+    ("make", "quantity", "rescale", "found"),
+    [
+        (lambda r, t: mistyped_load(r, t, "890.864"), "load", (0.85, 1.5), "890.864 at"),
+        (lambda r, t: mistyped_load(r, t, "1e6"), "load", (0.85, 1.5), "1e+06 at"),
+        (kw_per_m2_irradiance, "irradiance", (0.85, 1.5), "never reaches"),
+        (zero_irradiance, "irradiance", (0.85, 1.5), "is 0 W/m2 at every hour"),
+        (constant_load, "load", None, "is 1 pu at every hour"),
+    ],
+)
+def test_accept_switch_passes_a_flagged_series_with_a_warning(
+    repo: Path,
+    tmp_path: Path,
+    caplog: pytest.LogCaptureFixture,
+    make,
+    quantity: str,
+    rescale,
+    found: str,
+) -> None:
+    path = make(repo, tmp_path)
+    files = {quantity: path}
+    with caplog.at_level(logging.WARNING, logger="nnems.profiles"):
+        profiles, report = build_may(
+            repo,
+            **files,
+            load_rescale=rescale,
+            plausibility=PlausibilitySettings(accept=(quantity,)),
+        )
+    assert len(report.accepted) == 1
+    assert report.accepted[0].startswith(f"{path}: accepted by profiles.plausibility.accept")
+    assert found in report.accepted[0]
+    assert report.accepted[0] in caplog.text
+    assert len(profiles) == 31 * 24
+
+
+def test_accepting_one_quantity_does_not_accept_the_other(repo: Path, tmp_path: Path) -> None:
+    load = mistyped_load(repo, tmp_path, "890.864")
+    with pytest.raises(ImplausibleInputError, match="890.864"):
+        build_may(repo, load=load, plausibility=PlausibilitySettings(accept=("irradiance",)))
+
+
+def test_accepted_constant_load_that_rescale_cannot_map_names_file_and_key(
+    repo: Path, tmp_path: Path
+) -> None:
+    load = constant_load(repo, tmp_path)
+    with pytest.raises(
+        InputDataError, match="load.csv: load is constant.*profiles.load.rescale_pu"
+    ):
+        build_may(repo, load=load, plausibility=PlausibilitySettings(accept=("load",)))
+
+
+def may_of_days(peaks: np.ndarray) -> pd.Series:
+    """Hourly irradiance: each day a half-sine from 04:00 to 20:00 UTC with the given peak."""
+    hours = np.arange(24)
+    shape = np.clip(np.sin(np.pi * (hours - 4) / 16.0), 0.0, None)
+    return hourly(np.concatenate([peak * shape for peak in peaks]))
+
+
+def check(series: pd.Series, quantity: str = "irradiance", unit: str = "W/m2") -> list[str]:
+    return check_plausibility(
+        series,
+        unit,
+        name=quantity,
+        path="data.csv",
+        quantity=quantity,
+        settings=PlausibilitySettings(),
+    )
+
+
+def test_irradiance_test_is_not_blind_in_a_dark_month() -> None:
+    # Dim month: peaks of 60..140 W/m2; one hour of 900 W/m2 stays under the 1400 W/m2
+    # bound but is far beyond what any day reaches (18 robust deviations).
+    peaks = 100.0 + 40.0 * np.sin(np.arange(31))
+    series = may_of_days(peaks)
+    assert check(series) == []
+    series["2020-05-10T12:00Z"] = 900.0
+    with pytest.raises(
+        ImplausibleInputError, match="irradiance 900 at 2020-05-10T12:00Z is [0-9]+ robust"
+    ):
+        check(series)
+
+
+def test_irradiance_test_does_not_flag_a_lone_clear_noon_in_an_overcast_month() -> None:
+    # Mostly night zeros and overcast days (peaks 60..450 W/m2), one clear day: the MAD of
+    # all hours is 0 and that of the non-zero hours small, yet a clear noon is a daily peak.
+    peaks = np.random.default_rng(1).permutation(np.geomspace(60.0, 450.0, 31))
+    peaks[5] = 900.0
+    assert check(may_of_days(peaks)) == []
+
+
+def test_daily_peaks_split_at_the_darkest_hour_not_at_utc_midnight() -> None:
+    # A site near 180 deg: solar noon at 00:00 UTC, so a UTC date holds one day's noon
+    # and the next day's morning; split there, a dim day would take its neighbour's peak.
+    peaks = np.array([800.0, 200.0, 700.0, 300.0, 600.0])
+    series = may_of_days(peaks)
+    series.index = series.index - pd.Timedelta(hours=12)
+    assert _daily_peaks(series).round(6).tolist() == peaks.tolist()
+
+
+def test_load_below_the_median_is_an_outlier_too() -> None:
+    load = hourly(1.0 + 0.05 * np.sin(np.arange(745) * 2 * np.pi / 24))
+    load.iloc[300] = 1.0e-4  # 0.0001 typed for a p.u. load of about 1
+    with pytest.raises(ImplausibleInputError, match="load 0.0001 at 2020-05-13T12:00Z"):
+        check(load, quantity="load", unit="pu")
+
+
+def test_load_in_kw_is_not_level_checked() -> None:
+    assert check(hourly(2500.0 + np.arange(745) % 24), quantity="load", unit="kW") == []
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        ({"accept": ("pv",)}, "accept"),
+        ({"load_pu_median_range": (5.0, 0.05)}, "load_pu_median_range"),
+        ({"max_robust_deviations": {"irradiance": 15.0, "load": 0.0}}, "max_robust_deviations"),
+        ({"max_robust_deviations": {"load": 10.0}}, "max_robust_deviations"),
+    ],
+)
+def test_bad_plausibility_settings_are_named(change: dict, key: str) -> None:
+    with pytest.raises(ValueError, match=f"profiles.plausibility.{key}"):
+        PlausibilitySettings(**change)

@@ -176,3 +176,22 @@ def test_committed_load_passes_validation_with_the_papers_range() -> None:
     assert repairs == []
     assert series.min() == 0.85
     assert series.max() == 1.5
+
+
+def test_panel_table_in_cp1252_is_read(tmp_path):
+    # A spreadsheet export on Windows writes the header's superscript two as byte 0xb2.
+    table = tmp_path / "panel.csv"
+    table.write_bytes(
+        "irradiance [W/m\u00b2],p_panel [W]\n0,0.0\n500,151.1\n1000,305.2\n".encode("cp1252")
+    )
+    frame = read_panel_table(table)
+    assert frame["p_panel_W"].tolist() == [0.0, 151.1, 305.2]
+
+
+def test_gzipped_panel_table_is_named(tmp_path):
+    import gzip
+
+    table = tmp_path / "panel.csv"
+    table.write_bytes(gzip.compress(b"irradiance [W/m2],p_panel [W]\n0,0.0\n"))
+    with pytest.raises(InputDataError, match=r"panel\.csv: not a text file: gzip"):
+        read_panel_table(table)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gzip
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -149,6 +151,97 @@ def test_plain_empty_value_is_nan_not_dropped(tmp_path: Path) -> None:
     assert np.isnan(series.iloc[1])
 
 
+@pytest.mark.parametrize("token", ["inf", "-inf", "Infinity", "1e999"])
+def test_plain_infinite_value_names_file_line_and_value(tmp_path: Path, token: str) -> None:
+    path = write(tmp_path, PLAIN.replace("12.5", token))
+    with pytest.raises(InputDataError, match=f"{path}, line 3: value '{token}' is infinite"):
+        read_plain_csv(path)
+
+
+def test_pvgis_infinite_value_names_the_line(tmp_path: Path) -> None:
+    with pytest.raises(InputDataError, match="line 12: value 'inf' is infinite"):
+        read_pvgis_hourly(write(tmp_path, PVGIS.replace("35.2", "inf")))
+
+
+# --- encodings ---------------------------------------------------------------------------
+
+PLAIN_W_M2_SUPERSCRIPT = PLAIN.replace("[W/m2]", "[W/m²]")
+
+
+def write_bytes(tmp_path: Path, data: bytes, name: str = "profile.csv") -> Path:
+    path = tmp_path / name
+    path.write_bytes(data)
+    return path
+
+
+def test_utf8_file_has_no_decoding_repair(tmp_path: Path) -> None:
+    series, unit = read_plain_csv(write(tmp_path, PLAIN_W_M2_SUPERSCRIPT))
+    assert unit == "W/m²"
+    assert series.attrs["repairs"] == []
+
+
+@pytest.mark.parametrize("encoding", ["latin-1", "cp1252"])
+def test_latin1_and_cp1252_exports_are_read_as_cp1252_and_logged(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, encoding: str
+) -> None:
+    path = write_bytes(tmp_path, PLAIN_W_M2_SUPERSCRIPT.encode(encoding))
+    with caplog.at_level(logging.WARNING, logger="nnems.readers"):
+        series, unit = read_plain_csv(path)
+    assert unit == "W/m²"
+    assert series.tolist() == [0.0, 12.5, 40.0]
+    (note,) = series.attrs["repairs"]
+    assert (
+        note == f"{path}: not UTF-8 (byte 0xb2 at line 1); read as cp1252 (Windows-1252 / Latin-1)"
+    )
+    assert note in caplog.text
+
+
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-be", "utf-32"])
+def test_utf16_and_utf32_with_a_byte_order_mark_are_decoded(tmp_path: Path, encoding: str) -> None:
+    data = PLAIN_W_M2_SUPERSCRIPT.encode(encoding)
+    if encoding == "utf-16-be":
+        data = b"\xfe\xff" + data  # Python writes the mark only for the generic codec
+    series, unit = read_plain_csv(write_bytes(tmp_path, data))
+    assert (series.tolist(), unit) == ([0.0, 12.5, 40.0], "W/m²")
+    assert "read as UTF-" in series.attrs["repairs"][0]
+
+
+def test_utf16_without_byte_order_mark_is_refused_with_the_conversion(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, PLAIN.encode("utf-16-le"))
+    with pytest.raises(InputDataError, match=f"{path}: looks like UTF-16LE .*iconv -f UTF-16LE"):
+        read_plain_csv(path)
+
+
+def test_gzip_file_is_refused_naming_the_magic_bytes(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, gzip.compress(PLAIN.encode()), name="profile.csv.gz")
+    with pytest.raises(InputDataError, match=f"{path}: not a text file: gzip.*1f 8b"):
+        read_plain_csv(path)
+
+
+def test_xlsx_workbook_is_refused_as_a_zip_archive(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, b"PK\x03\x04\x14\x00\x06\x00" + bytes(range(256)))
+    with pytest.raises(InputDataError, match=f"{path}: not a text file: a ZIP archive.*xlsx"):
+        read_pvgis_hourly(path)
+
+
+def test_binary_file_is_refused_naming_the_nul_byte(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, PLAIN.encode() + b"\x00\x13\x37\xff\n")
+    with pytest.raises(InputDataError, match=f"{path}, line 5: not a text file: NUL byte at byte"):
+        read_entsoe_load(path)
+
+
+def test_control_characters_are_not_read_as_cp1252_text(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, PLAIN.encode() + b"\xb2\x02\x03\n")
+    with pytest.raises(InputDataError, match=f"{path}, line 5: not a text file: control"):
+        read_plain_csv(path)
+
+
+def test_bytes_undefined_in_cp1252_are_refused_naming_the_line(tmp_path: Path) -> None:
+    path = write_bytes(tmp_path, PLAIN.replace("12.5", "12\x815").encode("latin-1"))
+    with pytest.raises(InputDataError, match=f"{path}, line 3: neither UTF-8 nor cp1252 .*0x81"):
+        read_plain_csv(path)
+
+
 # --- PVGIS -------------------------------------------------------------------------------
 
 
@@ -253,6 +346,43 @@ def test_entsoe_nonexistent_spring_hour_raises(tmp_path: Path) -> None:
     text += entsoe_row("29.03.2020 03:00", "29.03.2020 04:00", "0", "3")
     with pytest.raises(InputDataError, match="line 3: .*does not exist"):
         read_entsoe_load(write(tmp_path, text))
+
+
+@pytest.mark.parametrize("missing", ["N/A", "-", "", "n/e"])
+def test_entsoe_listed_spring_hour_without_value_is_dropped_and_reported(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, missing: str
+) -> None:
+    text = ENTSOE_HEADER
+    text += entsoe_row("29.03.2020 01:00", "29.03.2020 02:00", "0", "1")
+    text += entsoe_row("29.03.2020 02:00", "29.03.2020 03:00", "0", missing)
+    text += entsoe_row("29.03.2020 03:00", "29.03.2020 04:00", "0", "3")
+    path = write(tmp_path, text)
+    with caplog.at_level(logging.WARNING, logger="nnems.readers"):
+        series, _ = read_entsoe_load(path)
+    assert series.tolist() == [1.0, 3.0]
+    expected = pd.DatetimeIndex(["2020-03-29T00:00Z", "2020-03-29T01:00Z"], name="time")
+    assert series.index.equals(expected)
+    (repair,) = series.attrs["repairs"]
+    assert repair.startswith(f"{path}, line 3: dropped interval '29.03.2020 02:00 - 29.03.2020")
+    assert f"missing value {missing!r}" in repair
+    assert "2020-03-29T02:00:00 does not exist in Europe/Brussels" in repair
+    assert repair in caplog.text
+
+
+def test_entsoe_listed_spring_quarter_hours_without_value_are_dropped(tmp_path: Path) -> None:
+    text = ENTSOE_HEADER
+    for hour, value in ((1, "10"), (2, "N/A"), (3, "30")):
+        for minute in (0, 15, 30, 45):
+            end_hour, end_minute = divmod(hour * 60 + minute + 15, 60)
+            text += entsoe_row(
+                f"29.03.2020 {hour:02d}:{minute:02d}",
+                f"29.03.2020 {end_hour:02d}:{end_minute:02d}",
+                "0",
+                value,
+            )
+    series, _ = read_entsoe_load(write(tmp_path, text))
+    assert series.tolist() == [10.0, 30.0]
+    assert len(series.attrs["repairs"]) == 4
 
 
 def test_entsoe_quarter_hours_are_averaged_to_hours(tmp_path: Path) -> None:

@@ -174,6 +174,14 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "every K drawn must be one of opf.fn_band.steps",
     ),
     (
+        "profiles.plausibility.load_pu_median_range",
+        lambda c: (
+            c["profiles"]["plausibility"]["load_pu_median_range"][0]
+            < c["profiles"]["plausibility"]["load_pu_median_range"][1]
+        ),
+        "the range must be [low, high] with low < high",
+    ),
+    (
         "learning.split",
         lambda c: abs(sum(c["learning"]["split"]) - 1.0) < 1e-9,
         "the train, validation and test fractions must sum to 1",

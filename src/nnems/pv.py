@@ -8,6 +8,7 @@ module, which gives an independent check of the table (:func:`cec_crosscheck`).
 
 from __future__ import annotations
 
+import io
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, TypeVar
@@ -16,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pvlib
 
-from nnems.readers import InputDataError
+from nnems.readers import InputDataError, read_text_lines
 
 __all__ = [
     "CEC_MODULE",
@@ -77,8 +78,10 @@ def read_panel_table(path: str | Path) -> pd.DataFrame:
         increasing, or a negative value; the message names file and line.
     """
     path = Path(path)
+    # Decoded like the profiles (cp1252 exports, byte-order marks; binary refused, named).
+    lines = read_text_lines(path)
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+        raw = pd.read_csv(io.StringIO("\n".join(lines) + "\n"), dtype=str, keep_default_na=False)
     except (pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
         raise InputDataError(f"{path}: cannot read as CSV: {exc}") from None
     if raw.shape[1] != 2:

@@ -7,6 +7,13 @@ Readers only parse; they keep gaps, NaN values and odd spacing as found, so that
 :class:`InputDataError`, whose message names the file, the line (1-based, as an editor
 shows it) and the problem.
 
+Files are read as UTF-8 (a UTF-8 byte-order mark is dropped). A file that is not UTF-8 but
+is text is read as cp1252 (Windows-1252, which covers Latin-1's printable characters, as
+European tools still export), and a file with a UTF-16 byte-order mark as UTF-16; both are
+logged. Compressed (gzip), ZIP (e.g. ``.xlsx``) and other binary files are refused, naming
+what was found. Each such decision, and every row a reader drops, is kept as a message in
+``series.attrs["repairs"]`` (a list of str) and logged as a warning.
+
 Formats
 -------
 ``plain``
@@ -54,6 +61,23 @@ _ENTSOE_INTERVAL = re.compile(
 _ENTSOE_MISSING = {"", "-", "N/A", "n/e", "NaN", "nan"}
 # ENTSO-E's CET/CEST is the common central European rule; any zone using it will do.
 _ENTSOE_LOCAL_ZONE = "Europe/Brussels"
+# Files that are not text, by their first bytes.
+_MAGIC_BYTES = (
+    (b"\x1f\x8b", "gzip-compressed data (magic bytes 1f 8b); decompress it first, e.g. gunzip"),
+    (
+        b"PK\x03\x04",
+        "a ZIP archive (magic bytes 50 4b 03 04; an .xlsx workbook?); export the sheet as CSV",
+    ),
+)
+# UTF-32 before UTF-16: the UTF-32-LE mark starts with the UTF-16-LE one.
+_BYTE_ORDER_MARKS = (
+    (b"\xff\xfe\x00\x00", "utf-32"),
+    (b"\x00\x00\xfe\xff", "utf-32"),
+    (b"\xff\xfe", "utf-16"),
+    (b"\xfe\xff", "utf-16"),
+)
+# C0 control characters other than tab, line feed, form feed and carriage return.
+_CONTROL_CHARACTER = re.compile(r"[\x00-\x08\x0b\x0e-\x1f\x7f]")
 
 
 class InputDataError(ValueError):
@@ -65,34 +89,130 @@ def _error(path: Path, line: int | None, problem: str) -> InputDataError:
     return InputDataError(f"{where}: {problem}")
 
 
-def _read_lines(path: Path) -> list[str]:
-    """Lines of a text file, refusing empty and truncated files.
+def _line_of(raw: bytes, offset: int) -> int:
+    """1-based line number of byte ``offset`` in ``raw``."""
+    return raw.count(b"\n", 0, offset) + 1
+
+
+def _decode(path: Path, raw: bytes) -> tuple[str, list[str]]:
+    """Text of the file's bytes and the notes on how it was decoded.
+
+    Order of the tests: magic bytes of compressed or archive files, byte-order marks
+    (UTF-16/32 contain NUL bytes, so they come before the NUL test), NUL bytes (binary,
+    or UTF-16 without a byte-order mark), UTF-8, then cp1252. cp1252 leaves five bytes
+    undefined and its result is refused if it holds control characters, so that binary
+    data is not read as text.
+    """
+    for magic, found in _MAGIC_BYTES:
+        if raw.startswith(magic):
+            raise _error(path, None, f"not a text file: {found}")
+    for bom, encoding in _BYTE_ORDER_MARKS:
+        if raw.startswith(bom):
+            try:
+                text = raw.decode(encoding)
+            except UnicodeDecodeError as exc:
+                raise _error(
+                    path,
+                    None,
+                    f"starts with a {encoding.upper()} byte-order mark but byte {exc.start} "
+                    f"is not {encoding.upper()}; convert it, e.g. "
+                    f"iconv -f {encoding.upper()} -t UTF-8",
+                ) from None
+            note = f"{path}: read as {encoding.upper()} (byte-order mark {bom.hex(' ')})"
+            return text, [note]
+    nul = raw.find(b"\x00")
+    if nul >= 0:
+        head = raw[:4096]
+        if len(head) >= 4 and head[1::2].count(0) == len(head[1::2]):
+            guess = "UTF-16LE"
+        elif len(head) >= 4 and head[0::2].count(0) == len(head[0::2]):
+            guess = "UTF-16BE"
+        else:
+            raise _error(
+                path,
+                _line_of(raw, nul),
+                f"not a text file: NUL byte at byte {nul} (binary data?)",
+            )
+        raise _error(
+            path,
+            None,
+            f"looks like {guess} text without a byte-order mark (every other byte is NUL); "
+            f"convert it, e.g. iconv -f {guess} -t UTF-8",
+        )
+    try:
+        return raw.decode("utf-8-sig"), []
+    except UnicodeDecodeError as exc:
+        first_bad = exc.start
+    try:
+        text = raw.decode("cp1252")
+    except UnicodeDecodeError as exc:
+        raise _error(
+            path,
+            _line_of(raw, exc.start),
+            f"neither UTF-8 nor cp1252 text (byte 0x{raw[exc.start]:02x}); convert it to "
+            "UTF-8, e.g. iconv -f <its encoding> -t UTF-8",
+        ) from None
+    control = _CONTROL_CHARACTER.search(text)
+    if control is not None:
+        raise _error(
+            path,
+            text.count("\n", 0, control.start()) + 1,
+            f"not a text file: control character {control.group()!r} (binary data?)",
+        )
+    note = (
+        f"{path}: not UTF-8 (byte 0x{raw[first_bad]:02x} at line {_line_of(raw, first_bad)}); "
+        "read as cp1252 (Windows-1252 / Latin-1)"
+    )
+    return text, [note]
+
+
+def _read_lines(path: Path) -> tuple[list[str], list[str]]:
+    """Lines of a text file and the notes on its decoding; refuses empty and truncated files.
+
+    See :func:`_decode` for the encodings read; each note is logged as a warning.
 
     A file whose last line has no line end is treated as truncated: every writer this
     project reads from ends its last line, and a cut line can otherwise look valid
     (``...,12`` cut from ``...,125``).
     """
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        raw = path.read_bytes()
     except FileNotFoundError as exc:
         raise _error(path, None, "file not found") from exc
+    text, notes = _decode(path, raw)
+    for note in notes:
+        logger.warning(note)
     if not text.strip():
         raise _error(path, None, "file is empty")
     if not text.endswith(("\n", "\r")):
         n_lines = len(text.splitlines())
         raise _error(path, n_lines, "last line has no line end: file truncated?")
-    return text.splitlines()
+    return text.splitlines(), notes
+
+
+def read_text_lines(path: str | Path) -> list[str]:
+    """The lines of a small text input file, decoded as :func:`_read_lines` does (UTF-8, a
+    byte-order mark, or cp1252, each logged); empty, truncated and binary files raise
+    :class:`InputDataError` naming the file."""
+    return _read_lines(Path(path))[0]
 
 
 def _to_float(text: str, path: Path, line: int, missing: set[str] | None = None) -> float:
-    """Parse a numeric field; ``missing`` tokens (and an empty field) become NaN."""
+    """Parse a numeric field; ``missing`` tokens (and an empty field) become NaN.
+
+    Infinite values (``inf``, ``-inf``, or a number too large for a float, such as
+    ``1e999``) raise: no profile has them, and later checks would only see a NaN.
+    """
     token = text.strip()
     if token == "" or (missing is not None and token in missing):
         return np.nan
     try:
-        return float(token)
+        value = float(token)
     except ValueError:
         raise _error(path, line, f"value {text!r} is not a number") from None
+    if np.isinf(value):
+        raise _error(path, line, f"value {text!r} is infinite")
+    return value
 
 
 def _zone(timezone: str, path: Path) -> ZoneInfo:
@@ -121,6 +241,12 @@ def _localise(naive: datetime, zone: ZoneInfo, path: Path, line: int, fold: int 
             "(clocks jump forward over it)",
         )
     return naive.replace(tzinfo=zone, fold=fold)
+
+
+def _exists(naive: datetime, zone: ZoneInfo) -> bool:
+    """False for a wall-clock time that the spring change of ``zone`` skips."""
+    first = naive.replace(tzinfo=zone, fold=0)
+    return first.astimezone(UTC).astimezone(zone).replace(tzinfo=None) == naive
 
 
 def _is_ambiguous(naive: datetime, zone: ZoneInfo) -> bool:
@@ -170,11 +296,11 @@ def read_plain_csv(path: str | Path, *, timezone: str | None = None) -> tuple[pd
     ------
     InputDataError
         Empty or truncated file, a header without unit, a line without exactly two
-        fields, an unparseable or naive timestamp, a non-numeric value, or a file mixing
-        timestamps with and without offset.
+        fields, an unparseable or naive timestamp, a non-numeric or infinite value, a file
+        mixing timestamps with and without offset, or a file that is not text.
     """
     path = Path(path)
-    lines = _read_lines(path)
+    lines, repairs = _read_lines(path)
     header = next(csv.reader(lines[:1]))
     if len(header) != 2 or header[0].strip() != "time":
         raise _error(path, 1, f"header must be 'time,<quantity> [<unit>]', got {lines[0]!r}")
@@ -219,7 +345,9 @@ def read_plain_csv(path: str | Path, *, timezone: str | None = None) -> tuple[pd
         values.append(_to_float(fields[1], path, line, missing={"NaN", "nan"}))
     if not times:
         raise _error(path, len(lines), "no data lines after the header")
-    return _series(times, values, quantity), unit
+    series = _series(times, values, quantity)
+    series.attrs["repairs"] = repairs
+    return series, unit
 
 
 def read_pvgis_hourly(path: str | Path) -> tuple[pd.Series, str]:
@@ -254,10 +382,11 @@ def read_pvgis_hourly(path: str | Path) -> tuple[pd.Series, str]:
     ------
     InputDataError
         No header line, no irradiance column, a line with the wrong number of fields, an
-        unparseable time, a non-numeric value, or a truncated file.
+        unparseable time, a non-numeric or infinite value, a truncated file or one that is
+        not text.
     """
     path = Path(path)
-    lines = _read_lines(path)
+    lines, repairs = _read_lines(path)
     header_line = next(
         (number for number, text in enumerate(lines, start=1) if text.startswith("time,")),
         None,
@@ -300,6 +429,7 @@ def read_pvgis_hourly(path: str | Path) -> tuple[pd.Series, str]:
     series = _series(times, values, "irradiance")
     series.attrs["sample_minute"] = sorted(minutes)
     series.attrs["slope_deg"] = slope_deg
+    series.attrs["repairs"] = repairs
     return series, "W/m2"
 
 
@@ -327,7 +457,8 @@ def read_entsoe_load(path: str | Path) -> tuple[pd.Series, str]:
     and are kept for validation to report.
 
     Local CET/CEST times are converted with the daylight saving rule: the spring hour
-    that does not exist must not appear (it raises if it does), and the autumn hour that
+    that does not exist may appear only with a missing value, and that row is dropped and
+    reported in ``series.attrs["repairs"]`` (with a number it raises), and the autumn hour that
     exists twice appears twice in the export, first in summer time, then in winter time;
     the order of the lines decides which is which. Sub-hourly exports (15 or 30 min) are
     averaged to hours; an hour with any missing sub-interval is NaN, not an average of
@@ -348,12 +479,12 @@ def read_entsoe_load(path: str | Path) -> tuple[pd.Series, str]:
     Raises
     ------
     InputDataError
-        Missing columns, a malformed interval, a nonexistent local time, a local time
-        appearing more than twice, a non-numeric value, an interval length other than
-        15, 30 or 60 minutes, or a truncated file.
+        Missing columns, a malformed interval, a nonexistent local time with a value, a
+        local time appearing more than twice, a non-numeric or infinite value, an interval
+        length other than 15, 30 or 60 minutes, a truncated file or one that is not text.
     """
     path = Path(path)
-    lines = _read_lines(path)
+    lines, repairs = _read_lines(path)
     rows = _csv_rows(lines, 1)
     _, header = next(rows)
     header = [name.strip() for name in header]
@@ -399,6 +530,18 @@ def read_entsoe_load(path: str | Path) -> tuple[pd.Series, str]:
             end = datetime.strptime(match["end"], "%d.%m.%Y %H:%M")
         except ValueError:
             raise _error(path, line, f"interval {fields[time_column]!r} is not a date") from None
+        value = _to_float(fields[load_column], path, line, missing=_ENTSOE_MISSING)
+        if zone is not None and not _exists(start, zone) and np.isnan(value):
+            # Real exports list the skipped spring hour with a missing value; it has no
+            # data and no UTC time, so the row goes (a number there still raises below).
+            message = (
+                f"{path}, line {line}: dropped interval {fields[time_column].strip()!r} "
+                f"with missing value {fields[load_column].strip()!r}: local time "
+                f"{start.isoformat()} does not exist in {zone.key} (clocks jump forward)"
+            )
+            logger.warning(message)
+            repairs.append(message)
+            continue
         # Wall-clock lengths; only used to find the resolution (DST intervals are odd).
         durations.add((end - start).total_seconds() / 60.0)
         if zone is None:
@@ -412,7 +555,7 @@ def read_entsoe_load(path: str | Path) -> tuple[pd.Series, str]:
                 seen_ambiguous[start] = fold
             stamp = _localise(start, zone, path, line, fold=fold)
         starts.append(stamp)
-        values.append(_to_float(fields[load_column], path, line, missing=_ENTSOE_MISSING))
+        values.append(value)
     if not starts:
         raise _error(path, 1, "no data lines after the header")
 
@@ -420,6 +563,7 @@ def read_entsoe_load(path: str | Path) -> tuple[pd.Series, str]:
     series = _series(starts, values, "load")
     if step < 60:
         series = _hourly_mean_strict(series, per_hour=60 // step)
+    series.attrs["repairs"] = repairs
     return series, unit
 
 

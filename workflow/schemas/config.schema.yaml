@@ -73,7 +73,7 @@ properties:
   profiles:
     type: object
     additionalProperties: false
-    required: [irradiance, load, max_gap_hours, gains]
+    required: [irradiance, load, max_gap_hours, plausibility, gains]
     properties:
       irradiance:
         allOf:
@@ -85,6 +85,28 @@ properties:
           - required: [rescale_pu]
             properties: {format: {enum: [plain, entsoe]}}
       max_gap_hours: {type: integer, minimum: 0}
+      plausibility:
+        type: object
+        additionalProperties: false
+        required: [max_robust_deviations, irradiance_min_peak_w_m2, load_pu_median_range, accept]
+        properties:
+          max_robust_deviations:
+            type: object
+            additionalProperties: false
+            required: [irradiance, load]
+            properties:
+              irradiance: {type: number, exclusiveMinimum: 0}
+              load: {type: number, exclusiveMinimum: 0}
+          irradiance_min_peak_w_m2: {type: number, minimum: 0, maximum: 1400}
+          load_pu_median_range:
+            type: array
+            items: {type: number, exclusiveMinimum: 0}
+            minItems: 2
+            maxItems: 2
+          accept:
+            type: array
+            uniqueItems: true
+            items: {enum: [irradiance, load]}
       gains:
         type: object
         additionalProperties: false

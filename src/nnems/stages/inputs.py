@@ -11,7 +11,7 @@ from typing import Any
 
 from nnems.figures.pv_fit import plot_pv_fit
 from nnems.outputs import write_json_atomic
-from nnems.profiles import build_profiles, write_profiles
+from nnems.profiles import PlausibilitySettings, build_profiles, write_profiles
 from nnems.pv import PanelLineFit, cec_crosscheck, fit_panel_line, read_panel_table
 from nnems.stages.job import Job
 
@@ -78,13 +78,15 @@ def build_profiles_job(
 ) -> None:
     """Validate the hourly inputs, draw the per-DG gains, interpolate, compute P_pv per DG.
 
-    Repairs (short gaps filled) are logged as warnings, counted in MLflow and listed in the
-    run's ``repairs`` tag; anything else wrong stops the job with an error naming the file,
-    the row or the time range.
+    Repairs (short gaps filled, a file read as cp1252, a row dropped) are logged as
+    warnings, counted in MLflow and listed in the run's ``repairs`` tag; implausible series
+    accepted by ``profiles.plausibility.accept`` likewise, as the metric and tag
+    ``implausible_accepted``. Anything else wrong stops the job with an error naming the
+    file, the row or the time range.
     """
     with job.tracked() as run:
         fit = json.loads(Path(pv_fit).read_text())
-        frame, repairs = build_profiles(
+        frame, report = build_profiles(
             irradiance_path=irradiance,
             irradiance_format=profiles["irradiance"]["format"],
             load_path=load,
@@ -103,11 +105,14 @@ def build_profiles_job(
             c1=fit["c1"],
             c2=fit["c2"],
             n_panels=n_panels,
+            plausibility=PlausibilitySettings.from_config(profiles["plausibility"]),
         )
+        repairs, accepted = report.repairs, report.accepted
         write_profiles(frame, out)
         p_pv = frame[[f"P_pv_{i + 1}" for i in range(n_dg)]]
         logger.info(
-            "%d steps from %s to %s; P_pv peak %.1f kW, load %.3f..%.3f p.u.; %d repairs",
+            "%d steps from %s to %s; P_pv peak %.1f kW, load %.3f..%.3f p.u.; %d repairs; "
+            "%d implausible finding(s) accepted",
             len(frame),
             frame["time"].iloc[0],
             frame["time"].iloc[-1],
@@ -115,11 +120,13 @@ def build_profiles_job(
             float(frame["load_pu"].min()),
             float(frame["load_pu"].max()),
             len(repairs),
+            len(accepted),
         )
         run.log_metrics(
             {
                 "steps": len(frame),
                 "repairs": len(repairs),
+                "implausible_accepted": len(accepted),
                 "p_pv_peak_kW": float(p_pv.to_numpy().max()),
                 "p_pv_energy_kWh": float(p_pv.to_numpy().sum() * period["step_minutes"] / 60),
                 "load_pu_min": float(frame["load_pu"].min()),
@@ -128,4 +135,6 @@ def build_profiles_job(
         )
         if repairs:
             run.set_tags({"repairs": "; ".join(repairs)})
+        if accepted:
+            run.set_tags({"implausible_accepted": "; ".join(accepted)})
         run.log_artifact(out)
