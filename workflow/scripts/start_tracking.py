@@ -1,5 +1,6 @@
 from nnems.config import scenario_config
 from nnems.stages.job import configure_logging
+from nnems.sweeps import sweep_points
 from nnems.tracking import TrackingSettings, start_parent_run
 
 if __name__ == "__main__":
@@ -9,4 +10,5 @@ if __name__ == "__main__":
         scenario=snakemake.wildcards.run,
         scenario_config=scenario_config(snakemake.config, snakemake.wildcards.run),
         out=snakemake.output.parent,
+        sweep=sweep_points(snakemake.config["run"]["sweeps"]).get(snakemake.wildcards.run),
     )

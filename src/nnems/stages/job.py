@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from nnems.tracking import TrackedRun, tracked_run
+from nnems.tracking import TrackedRun, TrackingUnavailable, tracked_run
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -75,7 +75,12 @@ class Job:
 
     @contextlib.contextmanager
     def tracked(self) -> Iterator[TrackedRun]:
-        """Configure logging and open the job's child run (a no-op run when untracked)."""
+        """Configure logging and open the job's child run (a no-op run when untracked).
+
+        A tracking store that fails (:class:`~nnems.tracking.TrackingUnavailable`, under
+        ``tracking.on_unreachable: error``) is logged as one line naming the store and the
+        problem, and raised without the store's chained traceback.
+        """
         configure_logging(self.log)
         try:
             if self.parent is None:
@@ -90,6 +95,11 @@ class Job:
                 seed=self.seed,
             ) as run:
                 yield run
+        except TrackingUnavailable as error:
+            # The message names the store and the problem; the store's own traceback (SQLite,
+            # HTTP) would only bury it.
+            logging.getLogger(__name__).error("%s failed: %s", self.rule, error)
+            raise error from None
         except Exception:
             # Snakemake points the user at the job's log: the reason must be in it.
             logging.getLogger(__name__).exception("%s failed", self.rule)
