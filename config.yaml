@@ -2,7 +2,7 @@
 #
 # Every physical default of ../shared/MODEL.md lives here, by section, with its unit in the
 # key name or the comment. The file is validated when the Snakefile is parsed
-# (workflow/schemas/config.schema.yaml plus the cross-field checks in src/nnems/config.py):
+# (workflow/schemas/config.schema.yaml plus the cross-field checks in src/nnems/pipeline/config.py):
 # an unknown key, a wrong type or an impossible value stops the run and names the key.
 # A change of default is documented in README.md with its reason.
 
@@ -64,7 +64,7 @@ profiles:
   max_gap_hours: 3
   # Plausibility of each raw series over the period, before any rescaling (one mistyped
   # hour would otherwise rescale the whole load); a finding stops the job naming the file,
-  # the time and the value (nnems.profiles.check_plausibility). Constant series always stop.
+  # the time and the value (nnems.data.profiles.check_plausibility). Constant series always stop.
   plausibility:
     # Robust outlier test: a value this many robust deviations (1.4826 MAD) from the centre
     # stops. Load: median of all hours, both sides. Irradiance: median of the daily peaks,
@@ -177,7 +177,7 @@ opf:
   label_check:
     p_inv_tol_kw: 0.05
     f_tol_pu: 1.0e-6
-  # Labels over the operating envelope (nnems.opf_envelope), added to the month's for
+  # Labels over the operating envelope (nnems.opf.envelope), added to the month's for
   # training (learning.envelope): the month never pairs 40 kW of PV per DG with 1 p.u. of load
   # (the paper's charging case) and never exceeds 1.5 p.u. (its discharging case runs at 1.66).
   # A Latin hypercube over the common irradiance, the per-DG gains (profiles.gains) and the
@@ -243,7 +243,7 @@ learning:
 
 # --- Closed-loop simulation (issue 5): the paper's 40 s cases and the month in closed loop --
 simulation:
-  # Reduced-order phasor model of the droop inverters (nnems.dynamics.SimulationParameters,
+  # Reduced-order phasor model of the droop inverters (nnems.closed_loop.dynamics.SimulationParameters,
   # Pogaku, Prodanovic & Green 2007). Battery voltage and efficiencies come from `battery`,
   # droop and load model from `droop` and `network`, the PV line from the fitted pv_fit.json.
   dynamics:
@@ -257,7 +257,7 @@ simulation:
     n_panels: 232 # panels per DG (pv.n_panels)
   # The paper's cases (MODEL.md "The paper's test cases"). capacity_ah: the paper does not
   # state its Simulink batteries' capacity; 5 Ah (2.75 kWh) makes SoC_dif move visibly in
-  # 40 s as in its figures (4500 Ah would move it 1000 times slower; nnems.dynamics).
+  # 40 s as in its figures (4500 Ah would move it 1000 times slower; nnems.closed_loop.dynamics).
   # Events: irradiation {t_s, dg, irr_w_m2}; load {t_s, bus, p_kw, q_kvar} (added on the
   # paper's bus); enable {t_s} (the controller takes over from the fixed droop f_n_pu).
   # controllers: which controllers run the case; ems: the one drawn dotted in its figure.
@@ -323,7 +323,7 @@ simulation:
       nn_central: central_K20_h10_s0 # the paper's network
       nn_decentral: decentral_K20_h10_s0 # the paper's decentralised structure
       nn_decentral_best: best_decentral # the learning stage's best decentralised variant
-    # Lu et al. (2015) double-quadrant SoC droop, small-signal form (nnems.controllers):
+    # Lu et al. (2015) double-quadrant SoC droop, small-signal form (nnems.closed_loop.controllers):
     # f_n = f_n0 + k (SoC - SoC_ref), clipped. In the cases f_n0 is the case's f_n_pu and
     # SoC_ref its initial mean SoC; in the month, month.fixed_droop_f_n_pu and soc_ref_pct.
     # 1e-4 p.u./% moves 6.3 kW per % of SoC difference (time constant 16 s at 2.75 kWh,
@@ -343,7 +343,7 @@ simulation:
       steps: 20
       load_norm_pu: 1.5
       sample_period_s: 0.1
-  # Balancing metrics of the cases (nnems.sim_metrics.balancing_metrics), and the target.
+  # Balancing metrics of the cases (nnems.closed_loop.metrics.balancing_metrics), and the target.
   metrics:
     before_window_s: 1.0 # spread "before": [enable - 1 s, enable)
     settle_s: 5.0 # spread "after": from enable + 5 s to the load step or the end
@@ -351,7 +351,7 @@ simulation:
     final_window_s: 1.0 # settled spread and the loop-convergence check: the last second
     loop_tol_pu: 1.0e-6 # converged: f_n moved by at most this over the final window
     target_reduction_pct: 90.0 # issue 5: >= 90 % less P_bat spread than fixed droop
-  # The month in closed loop (nnems.quasi_static): quasi-static, one exact droop power flow
+  # The month in closed loop (nnems.closed_loop.quasi_static): quasi-static, one exact droop power flow
   # per step, from battery.soc_initial_pct with battery.capacity_ah and the efficiencies.
   month:
     step_minutes: 5 # 5 (the profiles) or 1 (profiles interpolated linearly)

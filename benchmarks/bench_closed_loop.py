@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from nnems.config import scenario_config
-from nnems.stages.job import untracked
+from nnems.pipeline.config import scenario_config
+from nnems.pipeline.job import untracked
 from nnems.stages.simulation import (
     plot_case_job,
     plot_month_job,

@@ -11,7 +11,7 @@ network (:class:`nnems.learning.NumpyMLP`, the controller's default path), throu
 TorchScript module with numpy in and out, and with a tensor in and out; medians over
 repeated blocks [us]. Batch throughput is over the month's 8928 rows [samples/s].
 
-The OPF step is :meth:`nnems.opf.StepSolver.solve` on ``--steps`` consecutive rows of
+The OPF step is :meth:`nnems.opf.step.StepSolver.solve` on ``--steps`` consecutive rows of
 ``results/{run}/opf/K{K}/dataset.parquet`` (K from the variant), each warm-started from
 the previous row's exact solution and SoC as in the pipeline, one HiGHS thread; its
 median wall time [ms] gives the speed-up of a decision over an OPF step.
@@ -33,9 +33,9 @@ import torch
 import yaml
 from timing import decision_timings  # benchmarks/timing.py
 
-from nnems.config import scenario_config
 from nnems.learning import load_controller
-from nnems.opf import OpfSettings, StepInputs, StepSolver
+from nnems.opf.step import OpfSettings, StepInputs, StepSolver
+from nnems.pipeline.config import scenario_config
 from nnems.stages.microgrid import microgrid_from_config
 
 

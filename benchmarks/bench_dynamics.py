@@ -22,10 +22,21 @@ from pathlib import Path
 
 import numpy as np
 
-from nnems.controllers import Controller, FixedDroop, SampledController, SocAdaptiveDroop
-from nnems.dynamics import Case, SimulationParameters, charging_case, discharging_case, simulate
-from nnems.network import cigre_lv_microgrid
-from nnems.sim_metrics import balancing_metrics
+from nnems.closed_loop.controllers import (
+    Controller,
+    FixedDroop,
+    SampledController,
+    SocAdaptiveDroop,
+)
+from nnems.closed_loop.dynamics import (
+    Case,
+    SimulationParameters,
+    charging_case,
+    discharging_case,
+    simulate,
+)
+from nnems.closed_loop.metrics import balancing_metrics
+from nnems.grid.network import cigre_lv_microgrid
 
 
 def time_case(

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nnems.network import cigre_lv_microgrid
-from nnems.powerflow import DroopParams, DroopSolution, solve_droop_power_flow
+from nnems.grid.network import cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams, DroopSolution, solve_droop_power_flow
 
 N_STEPS = 8928  # 31 days x 288 five-minute steps
 SEED = 20200501

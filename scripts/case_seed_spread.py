@@ -22,8 +22,8 @@ from pathlib import Path
 
 import yaml
 
-from nnems.config import scenario_config
-from nnems.dynamics import simulate
+from nnems.closed_loop.dynamics import simulate
+from nnems.pipeline.config import scenario_config
 from nnems.stages.microgrid import microgrid_from_config
 from nnems.stages.simulation import (
     build_case,

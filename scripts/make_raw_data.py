@@ -207,9 +207,7 @@ def make_irradiance() -> pd.DataFrame:
     )["poa_global"].to_numpy()
     poa = np.where(ghi > 0.0, np.nan_to_num(poa, nan=0.0), 0.0)
     poa = np.round(np.clip(poa, 0.0, None), 1) + 0.0
-    return pd.DataFrame(
-        {"ghi": ghi, "poa": poa, "ghi_clear": ghi_clear, "k": k}, index=times
-    )
+    return pd.DataFrame({"ghi": ghi, "poa": poa, "ghi_clear": ghi_clear, "k": k}, index=times)
 
 
 def make_load() -> pd.Series:

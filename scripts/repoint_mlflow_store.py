@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nnems.tracking import repoint_store
+from nnems.pipeline.tracking import repoint_store
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from nnems.config import (
+from nnems.pipeline.config import (
     ConfigError,
     config_hash,
     deep_merge,

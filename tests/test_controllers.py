@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nnems.controllers import (
+from nnems.closed_loop.controllers import (
     Controller,
     FixedDroop,
     Measurement,
@@ -13,9 +13,9 @@ from nnems.controllers import (
     SampledController,
     SocAdaptiveDroop,
 )
-from nnems.dynamics import Case, Event, simulate
-from nnems.network import cigre_lv_microgrid
-from nnems.sim_metrics import p_bat_spread
+from nnems.closed_loop.dynamics import Case, Event, simulate
+from nnems.closed_loop.metrics import p_bat_spread
+from nnems.grid.network import cigre_lv_microgrid
 
 
 def _measurement(

@@ -1,6 +1,6 @@
 """Tests of the reduced-order droop-inverter model and of the metrics read from its traces.
 
-The model's equilibria are the droop power flow's; the metrics (``nnems.sim_metrics``) are
+The model's equilibria are the droop power flow's; the metrics (``nnems.closed_loop.metrics``) are
 checked on a hand-made trace where every number is known.
 """
 
@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.controllers import FixedDroop, Measurement
-from nnems.dynamics import (
+from nnems.closed_loop.controllers import FixedDroop, Measurement
+from nnems.closed_loop.dynamics import (
     Case,
     Event,
     SimulationParameters,
@@ -19,10 +19,10 @@ from nnems.dynamics import (
     discharging_case,
     simulate,
 )
-from nnems.network import Network, cigre_lv_microgrid
-from nnems.powerflow import DroopParams, LoadModel, solve_droop_power_flow
-from nnems.pv import panel_power
-from nnems.sim_metrics import balancing_metrics, p_bat_spread, settling_time
+from nnems.closed_loop.metrics import balancing_metrics, p_bat_spread, settling_time
+from nnems.data.pv import panel_power
+from nnems.grid.network import Network, cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams, LoadModel, solve_droop_power_flow
 
 DROOP = DroopParams.from_physical()
 PV_KW_PER_W_M2 = 0.30717 * 232 / 1000  # slope of P_pv [kW per W/m2] above the threshold
@@ -258,7 +258,7 @@ def test_euler_scheme_keeps_the_same_steady_state(net: Network) -> None:
     np.testing.assert_allclose(frame.iloc[-1][_cols("P_inv")] / 100, exact.p_inv, rtol=0, atol=1e-5)
 
 
-# --- nnems.sim_metrics on a hand-made trace -------------------------------------------------
+# --- nnems.closed_loop.metrics on a hand-made trace -----------------------------------
 
 TRACE_T = np.round(np.arange(0.0, 20.0 + 1e-9, 0.01), 9)
 ENABLE = 10.0

@@ -11,9 +11,9 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from nnems.profiles import ImplausibleInputError
+from nnems.data.profiles import ImplausibleInputError
+from nnems.pipeline.job import Job
 from nnems.stages.inputs import build_profiles_job
-from nnems.stages.job import Job
 
 
 class RecordedRun:

@@ -10,6 +10,7 @@ import pytest
 import torch
 from torch.func import jacfwd
 
+from nnems.closed_loop.loop import iterate_fixed_point
 from nnems.learning import (
     M_P_PU,
     DecentralisedEMS,
@@ -21,7 +22,6 @@ from nnems.learning import (
     export_torchscript,
     fit_baseline,
     flatten_parameters,
-    iterate_fixed_point,
     levenberg_marquardt,
     lm_step,
     load_controller,

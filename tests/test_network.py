@@ -1,10 +1,10 @@
-"""Tests of nnems.network: the islanded CIGRE LV residential feeder."""
+"""Tests of nnems.grid.network: the islanded CIGRE LV residential feeder."""
 
 import numpy as np
 import pandapower.networks as pn
 import pytest
 
-from nnems.network import (
+from nnems.grid.network import (
     Network,
     cigre_lv_microgrid,
     downstream_buses,

@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nnems.network import cigre_lv_microgrid
-from nnems.opf import (
+from nnems.grid.network import cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
+from nnems.opf.step import (
     OpfInfeasible,
     OpfSettings,
     StepInputs,
     StepSolver,
     fn_band,
 )
-from nnems.powerflow import DroopParams, solve_droop_power_flow
 
 NET = cigre_lv_microgrid()
 DROOP = DroopParams.from_physical()

@@ -6,9 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.network import cigre_lv_microgrid
-from nnems.opf import OpfSettings, StepSolver
-from nnems.opf_days import (
+from nnems.data.profiles import build_profiles
+from nnems.grid.network import cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams
+from nnems.opf.days import (
     OpfDayFailed,
     day_problems,
     plan_day_starts,
@@ -18,8 +19,7 @@ from nnems.opf_days import (
     solve_day,
     solve_month_sequential,
 )
-from nnems.powerflow import DroopParams
-from nnems.profiles import build_profiles
+from nnems.opf.step import OpfSettings, StepSolver
 
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
 NET = cigre_lv_microgrid()

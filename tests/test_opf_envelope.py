@@ -6,18 +6,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.config import ConfigError, validate_config
-from nnems.network import cigre_lv_microgrid
-from nnems.opf import OpfSettings, StepSolver
-from nnems.opf_envelope import (
+from nnems.data.pv import panel_power
+from nnems.grid.network import cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams
+from nnems.opf.envelope import (
     EnvelopeSpec,
     combine_training_data,
     envelope_summary,
     sample_envelope,
     solve_envelope,
 )
-from nnems.powerflow import DroopParams
-from nnems.pv import panel_power
+from nnems.opf.step import OpfSettings, StepSolver
+from nnems.pipeline.config import ConfigError, validate_config
 
 NET = cigre_lv_microgrid()
 DROOP = DroopParams.from_physical()

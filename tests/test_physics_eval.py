@@ -1,4 +1,4 @@
-"""Evaluation of set-points through the exact droop power flow (nnems.physics_eval)."""
+"""Evaluation of set-points through the exact droop power flow (nnems.learning.physics)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.network import Network, cigre_lv_microgrid
-from nnems.physics_eval import (
+from nnems.grid.network import Network, cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams
+from nnems.learning.physics import (
     PhysicsLimits,
     compare_with_labels,
     constraint_excess,
@@ -15,7 +16,6 @@ from nnems.physics_eval import (
     served_load_scale,
     violation_counts,
 )
-from nnems.powerflow import DroopParams
 
 DROOP = DroopParams.from_physical(0.005, 0.1)
 

@@ -1,11 +1,11 @@
-"""Tests of nnems.powerflow: the exact droop power flow of the islanded microgrid."""
+"""Tests of nnems.grid.powerflow: the exact droop power flow of the islanded microgrid."""
 
 import numpy as np
 import pandapower as pp
 import pytest
 
-from nnems.network import Network, cigre_lv_microgrid, incidence, to_pandapower
-from nnems.powerflow import (
+from nnems.grid.network import Network, cigre_lv_microgrid, incidence, to_pandapower
+from nnems.grid.powerflow import (
     DroopParams,
     DroopSolution,
     LoadModel,

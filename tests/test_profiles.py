@@ -1,4 +1,4 @@
-"""Tests of nnems.profiles: validation, gap repair, interpolation, gains and assembly."""
+"""Tests of nnems.data.profiles: validation, gap repair, interpolation, gains and assembly."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.profiles import (
+from nnems.data.profiles import (
     ImplausibleInputError,
     PlausibilitySettings,
     ProfileReport,
@@ -22,7 +22,7 @@ from nnems.profiles import (
     validate_hourly,
     write_profiles,
 )
-from nnems.readers import InputDataError
+from nnems.data.readers import InputDataError
 
 START = pd.Timestamp("2020-05-01T00:00Z")
 END = pd.Timestamp("2020-06-01T00:00Z")  # exclusive end of the 5-minute steps
@@ -153,7 +153,7 @@ def test_span_starting_late_raises() -> None:
 def test_two_hour_gap_is_filled_linearly_and_reported(caplog: pytest.LogCaptureFixture) -> None:
     series = hourly(np.arange(25.0) * 10.0)
     holed = series.drop(series.index[[5, 6]])
-    with caplog.at_level(logging.WARNING, logger="nnems.profiles"):
+    with caplog.at_level(logging.WARNING, logger="nnems.data.profiles"):
         repaired, repairs = validate(holed, max_gap_hours=3)
     assert repaired.tolist() == series.tolist()
     assert len(repairs) == 1
@@ -468,7 +468,7 @@ def test_accept_switch_passes_a_flagged_series_with_a_warning(
 ) -> None:
     path = make(repo, tmp_path)
     files = {quantity: path}
-    with caplog.at_level(logging.WARNING, logger="nnems.profiles"):
+    with caplog.at_level(logging.WARNING, logger="nnems.data.profiles"):
         profiles, report = build_may(
             repo,
             **files,

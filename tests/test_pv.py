@@ -1,4 +1,4 @@
-"""Tests of nnems.pv, the PV fit figure, and the committed raw data."""
+"""Tests of nnems.data.pv, the PV fit figure, and the committed raw data."""
 
 from __future__ import annotations
 
@@ -9,16 +9,16 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.figures.pv_fit import plot_pv_fit
-from nnems.profiles import validate_hourly
-from nnems.pv import (
+from nnems.data.profiles import validate_hourly
+from nnems.data.pv import (
     cec_crosscheck,
     fit_panel_line,
     panel_power,
     pv_fit_summary,
     read_panel_table,
 )
-from nnems.readers import InputDataError, read_plain_csv
+from nnems.data.readers import InputDataError, read_plain_csv
+from nnems.figures.pv_fit import plot_pv_fit
 
 RAW = Path(__file__).resolve().parents[1] / "data" / "raw"
 PANEL_TABLE = RAW / "pv_panel_spr305e.csv"

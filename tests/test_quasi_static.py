@@ -1,4 +1,4 @@
-"""Tests of the month in closed loop (``nnems.quasi_static``) on small synthetic profiles."""
+"""The month in closed loop (``nnems.closed_loop.quasi_static``) on small synthetic profiles."""
 
 from __future__ import annotations
 
@@ -6,10 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.controllers import FixedDroop, Measurement, PolicyFromCallable
-from nnems.network import Network, cigre_lv_microgrid
-from nnems.powerflow import DroopParams, solve_droop_power_flow
-from nnems.quasi_static import (
+from nnems.closed_loop.controllers import FixedDroop, Measurement, PolicyFromCallable
+from nnems.closed_loop.quasi_static import (
     BatteryLimits,
     LoopSettings,
     MonthPlant,
@@ -18,6 +16,8 @@ from nnems.quasi_static import (
     resample_profiles,
     soc_spread,
 )
+from nnems.grid.network import Network, cigre_lv_microgrid
+from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
 
 DROOP = DroopParams.from_physical()
 
@@ -175,7 +175,7 @@ def test_measurement_carries_the_load() -> None:
 
 
 def test_the_month_and_the_opf_share_one_soc_law():
-    from nnems.opf import OpfSettings
+    from nnems.opf.step import OpfSettings
 
     settings = OpfSettings(step_hours=5 / 60)
     limits = BatteryLimits(

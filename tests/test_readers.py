@@ -1,4 +1,4 @@
-"""Tests of nnems.readers: each reader on a small realistic file, and each malformed case."""
+"""Tests of nnems.data.readers: each reader on a small realistic file, and each malformed case."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from nnems.readers import (
+from nnems.data.readers import (
     InputDataError,
     read_entsoe_load,
     read_plain_csv,
@@ -185,7 +185,7 @@ def test_latin1_and_cp1252_exports_are_read_as_cp1252_and_logged(
     tmp_path: Path, caplog: pytest.LogCaptureFixture, encoding: str
 ) -> None:
     path = write_bytes(tmp_path, PLAIN_W_M2_SUPERSCRIPT.encode(encoding))
-    with caplog.at_level(logging.WARNING, logger="nnems.readers"):
+    with caplog.at_level(logging.WARNING, logger="nnems.data.readers"):
         series, unit = read_plain_csv(path)
     assert unit == "W/m²"
     assert series.tolist() == [0.0, 12.5, 40.0]
@@ -357,7 +357,7 @@ def test_entsoe_listed_spring_hour_without_value_is_dropped_and_reported(
     text += entsoe_row("29.03.2020 02:00", "29.03.2020 03:00", "0", missing)
     text += entsoe_row("29.03.2020 03:00", "29.03.2020 04:00", "0", "3")
     path = write(tmp_path, text)
-    with caplog.at_level(logging.WARNING, logger="nnems.readers"):
+    with caplog.at_level(logging.WARNING, logger="nnems.data.readers"):
         series, _ = read_entsoe_load(path)
     assert series.tolist() == [1.0, 3.0]
     expected = pd.DatetimeIndex(["2020-03-29T00:00Z", "2020-03-29T01:00Z"], name="time")

@@ -10,11 +10,11 @@ import pandas as pd
 import pytest
 import torch
 
+from nnems.grid.network import cigre_lv_microgrid, network_to_dict
+from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
 from nnems.learning import TrainingConfig, load_controller, train_model
-from nnems.network import cigre_lv_microgrid, network_to_dict
-from nnems.outputs import write_json_atomic
-from nnems.powerflow import DroopParams, solve_droop_power_flow
-from nnems.stages.job import untracked
+from nnems.pipeline.job import untracked
+from nnems.pipeline.outputs import write_json_atomic
 from nnems.stages.learning import (
     assemble_ablation,
     find_fixed_point,

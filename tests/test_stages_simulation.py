@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from nnems.controllers import (
+from nnems.closed_loop.controllers import (
     FixedDroop,
     LocalFromJoint,
     Measurement,
@@ -19,9 +19,9 @@ from nnems.controllers import (
     SampledController,
     SocAdaptiveDroop,
 )
-from nnems.dynamics import charging_case, discharging_case
-from nnems.network import cigre_lv_microgrid, network_to_dict
-from nnems.stages.job import untracked
+from nnems.closed_loop.dynamics import charging_case, discharging_case
+from nnems.grid.network import cigre_lv_microgrid, network_to_dict
+from nnems.pipeline.job import untracked
 from nnems.stages.simulation import (
     build_case,
     build_case_controller,

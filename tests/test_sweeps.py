@@ -11,10 +11,9 @@ import pytest
 import yaml
 from checkout import clean_checkout, snakemake
 
-from nnems.config import ConfigError, deep_merge, validate_config
-from nnems.stages.job import Job
-from nnems.stages.sweeps import compare_sweep, sweep_table
-from nnems.sweeps import (
+from nnems.pipeline.config import ConfigError, deep_merge, validate_config
+from nnems.pipeline.job import Job
+from nnems.pipeline.sweeps import (
     MAX_NAME_LENGTH,
     comparison_rows,
     estimate_jobs,
@@ -26,7 +25,8 @@ from nnems.sweeps import (
     sweep_points,
     sweep_scenarios,
 )
-from nnems.tracking import flatten_params
+from nnems.pipeline.tracking import flatten_params
+from nnems.stages.sweeps import compare_sweep, sweep_table
 
 
 def test_grid_expands_to_the_cartesian_product():

@@ -7,8 +7,8 @@ import json
 import pytest
 from mlflow.tracking import MlflowClient
 
-from nnems.stages.job import Job
-from nnems.tracking import (
+from nnems.pipeline.job import Job
+from nnems.pipeline.tracking import (
     PARENT_RUN_TAG,
     TrackingSettings,
     TrackingUnavailable,
@@ -224,7 +224,7 @@ def test_a_logged_model_lands_in_the_runs_experiment_under_the_artifact_root(
 BLOCKING_JOB = """
 import os, sys, time
 from pathlib import Path
-from nnems.tracking import tracked_run
+from nnems.pipeline.tracking import tracked_run
 
 parent, day, ready = sys.argv[1:4]
 with tracked_run(
@@ -372,7 +372,7 @@ def test_a_corrupt_store_under_warn_runs_the_job_untracked(tmp_path, monkeypatch
     assert json.loads(out.read_text())["on_unreachable"] == "warn"
     _corrupt(tmp_path / "mlflow.db")
     result = tmp_path / "summary.json"
-    with caplog.at_level("WARNING", logger="nnems.tracking"):
+    with caplog.at_level("WARNING", logger="nnems.pipeline.tracking"):
         with tracked_run(
             parent=out, rule="summarise_opf", wildcards={"run": "paper"}, params={}, config_hash="x"
         ) as run:
@@ -389,7 +389,7 @@ def test_a_store_that_breaks_during_a_job_under_warn_stops_tracking_it(
 ):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     out, _ = _parent(tmp_path, on_unreachable="warn")
-    with caplog.at_level("WARNING", logger="nnems.tracking"):
+    with caplog.at_level("WARNING", logger="nnems.pipeline.tracking"):
         with tracked_run(
             parent=out, rule="summarise_opf", wildcards={"run": "paper"}, params={}, config_hash="x"
         ) as run:
@@ -422,7 +422,7 @@ def test_a_read_only_store_under_warn_runs_the_job_untracked(tmp_path, monkeypat
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     out, _ = _parent(tmp_path, on_unreachable="warn")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", _read_only_uri(tmp_path / "mlflow.db"))
-    with caplog.at_level("WARNING", logger="nnems.tracking"):
+    with caplog.at_level("WARNING", logger="nnems.pipeline.tracking"):
         with tracked_run(
             parent=out, rule="summarise_opf", wildcards={"run": "paper"}, params={}, config_hash="x"
         ) as run:
@@ -481,7 +481,7 @@ def test_a_store_made_read_only_with_chmod_fails_the_job(tmp_path, monkeypatch):
 TRACKED_SCENARIO = """
 import json, sys
 import pandas as pd, torch
-from nnems.tracking import TrackingSettings, start_parent_run, tracked_run
+from nnems.pipeline.tracking import TrackingSettings, start_parent_run, tracked_run
 
 settings = TrackingSettings(
     enabled=True,

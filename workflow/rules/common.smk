@@ -2,8 +2,8 @@
 
 import pandas as pd
 
-from nnems.config import config_hash, validate_all_scenarios
-from nnems.sweeps import comparison_rows, load_sweep_scenarios, log_plan
+from nnems.pipeline.config import config_hash, validate_all_scenarios
+from nnems.pipeline.sweeps import comparison_rows, load_sweep_scenarios, log_plan
 from snakemake.logging import logger
 
 # Validate at parse time: a bad key stops the run here, naming the key, before any job.

@@ -1,6 +1,6 @@
 # JSON schema of config.yaml (and of each scenario after its overrides are merged).
 # additionalProperties: false everywhere, so a misspelt key stops the run.
-# Cross-field checks (f_min < f_max, ...) live in src/nnems/config.py.
+# Cross-field checks (f_min < f_max, ...) live in src/nnems/pipeline/config.py.
 $schema: "https://json-schema.org/draft/2020-12/schema"
 type: object
 additionalProperties: false

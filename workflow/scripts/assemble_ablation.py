@@ -1,4 +1,4 @@
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 from nnems.stages.learning import assemble_ablation
 
 if __name__ == "__main__":

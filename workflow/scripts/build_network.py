@@ -1,4 +1,4 @@
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 from nnems.stages.microgrid import build_network_job
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
+from nnems.pipeline.job import Job
 from nnems.stages.inputs import build_profiles_job
-from nnems.stages.job import Job
 
 if __name__ == "__main__":
     build_profiles_job(

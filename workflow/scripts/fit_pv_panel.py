@@ -1,5 +1,5 @@
+from nnems.pipeline.job import Job
 from nnems.stages.inputs import fit_pv_panel
-from nnems.stages.job import Job
 
 if __name__ == "__main__":
     fit_pv_panel(

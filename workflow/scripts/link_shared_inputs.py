@@ -1,5 +1,5 @@
-from nnems.outputs import link_or_copy
-from nnems.stages.job import configure_logging
+from nnems.pipeline.job import configure_logging
+from nnems.pipeline.outputs import link_or_copy
 
 if __name__ == "__main__":
     configure_logging(snakemake.log[0])

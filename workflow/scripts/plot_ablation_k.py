@@ -1,4 +1,4 @@
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 from nnems.stages.learning import plot_ablation_k_figure
 
 if __name__ == "__main__":

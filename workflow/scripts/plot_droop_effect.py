@@ -1,5 +1,5 @@
+from nnems.pipeline.job import Job
 from nnems.stages.figures import plot_droop_effect_figure
-from nnems.stages.job import Job
 
 if __name__ == "__main__":
     plot_droop_effect_figure(

@@ -1,5 +1,5 @@
+from nnems.pipeline.job import Job
 from nnems.stages.inputs import plot_pv_fit_figure
-from nnems.stages.job import Job
 
 if __name__ == "__main__":
     plot_pv_fit_figure(

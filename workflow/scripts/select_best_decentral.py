@@ -1,4 +1,4 @@
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 from nnems.stages.learning import select_best_decentral
 
 if __name__ == "__main__":

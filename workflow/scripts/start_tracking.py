@@ -1,7 +1,7 @@
-from nnems.config import scenario_config
-from nnems.stages.job import configure_logging
-from nnems.sweeps import sweep_points
-from nnems.tracking import TrackingSettings, start_parent_run
+from nnems.pipeline.config import scenario_config
+from nnems.pipeline.job import configure_logging
+from nnems.pipeline.sweeps import sweep_points
+from nnems.pipeline.tracking import TrackingSettings, start_parent_run
 
 if __name__ == "__main__":
     configure_logging(snakemake.log[0])

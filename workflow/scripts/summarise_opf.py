@@ -1,4 +1,4 @@
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 from nnems.stages.opf import summarise_opf
 
 if __name__ == "__main__":

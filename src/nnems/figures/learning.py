@@ -16,7 +16,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import NullLocator
 
-from nnems.outputs import savefig_atomic
+from nnems.pipeline.outputs import savefig_atomic
 
 COLOURS = {
     "central": "tab:blue",

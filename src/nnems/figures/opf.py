@@ -17,8 +17,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from nnems.outputs import savefig_atomic
-from nnems.pv import array_power_kw
+from nnems.data.pv import array_power_kw
+from nnems.pipeline.outputs import savefig_atomic
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from nnems.pv import PanelLineFit
+from nnems.data.pv import PanelLineFit
 
 __all__ = ["plot_pv_fit"]
 
@@ -36,7 +36,7 @@ def plot_pv_fit(
     fit : PanelLineFit
         The fitted line.
     cec : mapping, optional
-        The result of :func:`nnems.pv.cec_crosscheck` (``irr_W_m2``, ``p_mp_W``).
+        The result of :func:`nnems.data.pv.cec_crosscheck` (``irr_W_m2``, ``p_mp_W``).
     out : str or pathlib.Path
         The PNG file, written at 150 dpi.
 

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from nnems.outputs import savefig_atomic
+from nnems.pipeline.outputs import savefig_atomic
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
@@ -38,7 +38,7 @@ def plot_case(
     Parameters
     ----------
     fixed, ems : pandas.DataFrame
-        ``nnems.dynamics.simulate`` frames of the same case.
+        ``nnems.closed_loop.dynamics.simulate`` frames of the same case.
     out : str or pathlib.Path
         PNG file.
     ems_label : str
@@ -101,12 +101,12 @@ def plot_month_soc_spread(
     Parameters
     ----------
     frames : mapping of str to pandas.DataFrame
-        ``nnems.quasi_static`` month frames by controller name.
+        ``nnems.closed_loop.quasi_static`` month frames by controller name.
     out : str or pathlib.Path
         PNG file.
     title : str
     """
-    from nnems.quasi_static import soc_spread
+    from nnems.closed_loop.quasi_static import soc_spread
 
     figure = Figure(figsize=(12.0, 7.0), layout="constrained")
     top, bottom = figure.subplots(2, 1, sharex=True)

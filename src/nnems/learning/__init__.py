@@ -11,7 +11,6 @@ from nnems.learning.export import (
     load_controller,
     write_model_card,
 )
-from nnems.learning.fixed_point import FixedPoint, iterate_fixed_point, loop_map
 from nnems.learning.levenberg_marquardt import (
     LMResult,
     LMStep,
@@ -56,7 +55,6 @@ __all__ = [
     "Baseline",
     "Controller",
     "DecentralisedEMS",
-    "FixedPoint",
     "LMResult",
     "LMStep",
     "NumpyMLP",
@@ -70,12 +68,10 @@ __all__ = [
     "fit_baseline",
     "flatten_parameters",
     "input_columns",
-    "iterate_fixed_point",
     "levenberg_marquardt",
     "lm_step",
     "load_controller",
     "load_flat_parameters",
-    "loop_map",
     "mapminmax_params",
     "model_residuals",
     "module_predictor",

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from nnems.powerflow import DroopParams
+from nnems.grid.powerflow import DroopParams
 
 __all__ = [
     "DTYPE",

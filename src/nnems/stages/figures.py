@@ -16,7 +16,7 @@ from nnems.figures.opf import (
     plot_fn_surface,
     plot_opf_month,
 )
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
 
 
 def plot_opf_month_figure(*, dataset: str, steps: int, out: str, job: Job) -> None:

@@ -9,11 +9,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from nnems.data.profiles import PlausibilitySettings, build_profiles, write_profiles
+from nnems.data.pv import PanelLineFit, cec_crosscheck, fit_panel_line, read_panel_table
 from nnems.figures.pv_fit import plot_pv_fit
-from nnems.outputs import write_json_atomic
-from nnems.profiles import PlausibilitySettings, build_profiles, write_profiles
-from nnems.pv import PanelLineFit, cec_crosscheck, fit_panel_line, read_panel_table
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import write_json_atomic
 
 logger = logging.getLogger(__name__)
 

@@ -28,33 +28,32 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from nnems.closed_loop.loop import iterate_fixed_point, loop_map
+from nnems.grid.powerflow import PowerFlowDidNotConverge, solve_droop_power_flow
 from nnems.learning import (
     TrainedModel,
     TrainingConfig,
     evaluate_trained,
     export_torchscript,
     fit_baseline,
-    iterate_fixed_point,
     load_controller,
-    loop_map,
     module_predictor,
     regression_metrics,
     train_model,
     write_model_card,
 )
-from nnems.learning.training import dg_count, input_columns, output_columns, split_positions
-from nnems.opf_envelope import combine_training_data
-from nnems.outputs import atomic_path, write_json_atomic
-from nnems.physics_eval import (
+from nnems.learning.physics import (
     PhysicsLimits,
     compare_with_labels,
     evaluate_set_points,
     served_load_scale,
 )
-from nnems.powerflow import PowerFlowDidNotConverge, solve_droop_power_flow
-from nnems.stages.job import Job
+from nnems.learning.training import dg_count, input_columns, output_columns, split_positions
+from nnems.opf.envelope import combine_training_data
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import atomic_path, write_json_atomic
+from nnems.pipeline.tracking import flatten_metrics
 from nnems.stages.microgrid import microgrid_from_config
-from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -234,7 +233,7 @@ def train_variants(
         ``results/{run}/opf/K{K}/dataset.parquet``.
     envelope : str, optional
         ``results/{run}/opf/K{K}/envelope.parquet`` (``learning.envelope``): its rows join
-        the month's before the exclusions and the split (:mod:`nnems.opf_envelope`).
+        the month's before the exclusions and the split (:mod:`nnems.opf.envelope`).
     network : str
         ``network.json`` of the scenario.
     formulation : str

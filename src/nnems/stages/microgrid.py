@@ -7,10 +7,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from nnems.network import Network, cigre_lv_microgrid, network_from_dict, network_to_dict
-from nnems.outputs import write_json_atomic
-from nnems.powerflow import DroopParams, LoadModel
-from nnems.stages.job import Job
+from nnems.grid.network import Network, cigre_lv_microgrid, network_from_dict, network_to_dict
+from nnems.grid.powerflow import DroopParams, LoadModel
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import write_json_atomic
 
 
 def build_network(config: Mapping[str, Any]) -> Network:
@@ -61,7 +61,7 @@ def step_solver_from_config(
     capacity_ah: float | None = None,
     step_hours: float | None = None,
 ):
-    """The step OPF (:class:`nnems.opf.StepSolver`) of the sections ``bases``, ``network``,
+    """The step OPF (:class:`nnems.opf.step.StepSolver`) of the sections ``bases``, ``network``,
     ``droop``, ``power_flow``, ``battery``, ``period`` and ``opf``.
 
     ``capacity_ah`` [Ah] and ``step_hours`` [h] replace the battery's capacity and the
@@ -69,7 +69,7 @@ def step_solver_from_config(
     """
     from dataclasses import replace
 
-    from nnems.opf import OpfSettings, StepSolver  # cvxpy: only for the jobs that solve
+    from nnems.opf.step import OpfSettings, StepSolver  # cvxpy: only for the jobs that solve
 
     net, droop, load_model = microgrid_from_config(config, network_file)
     settings = OpfSettings.from_config(config, threads=threads)

@@ -11,8 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.opf import OpfSettings
-from nnems.opf_days import (
+from nnems.opf.days import (
     OpfDayFailed,
     day_problems,
     label_errors,
@@ -20,11 +19,12 @@ from nnems.opf_days import (
     reconcile_days,
     solve_day,
 )
-from nnems.opf_envelope import EnvelopeSpec, envelope_summary, sample_envelope, solve_envelope
-from nnems.outputs import write_json_atomic, write_parquet_atomic
-from nnems.stages.job import Job
+from nnems.opf.envelope import EnvelopeSpec, envelope_summary, sample_envelope, solve_envelope
+from nnems.opf.step import OpfSettings
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import write_json_atomic, write_parquet_atomic
+from nnems.pipeline.tracking import flatten_metrics
 from nnems.stages.microgrid import microgrid_from_config, step_solver_from_config
-from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ def solve_opf_envelope_job(
     out_summary: str,
     job: Job,
 ) -> dict[str, Any]:
-    """OPF labels over the operating envelope for one K (:mod:`nnems.opf_envelope`).
+    """OPF labels over the operating envelope for one K (:mod:`nnems.opf.envelope`).
 
     ``envelope`` holds ``opf.envelope`` plus ``gains`` (``profiles.gains``) and
     ``n_panels`` (``pv.n_panels``).

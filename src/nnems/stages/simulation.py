@@ -1,14 +1,14 @@
 """Stage 6: closed-loop simulation, the paper's 40 s cases and the month in closed loop.
 
 - :func:`simulate_case_job`: one case x controller in the reduced-order dynamic model
-  (``nnems.dynamics``), ``results/{run}/sim/{case}/{controller}.parquet`` and
+  (``nnems.closed_loop.dynamics``), ``results/{run}/sim/{case}/{controller}.parquet`` and
   ``{controller}.metrics.json`` (one metrics file per case and controller, so that every
   simulation is its own job);
 - :func:`summarise_cases_job`: every case's metrics against fixed droop and the targets,
   ``results/{run}/sim/cases_summary.json``;
 - :func:`plot_case_job`: the paper's figure of a case (NN-EMS dotted, fixed droop solid);
 - :func:`simulate_month_job`: one controller over the month, quasi-static
-  (``nnems.quasi_static``), ``results/{run}/sim/month/{controller}.parquet``;
+  (``nnems.closed_loop.quasi_static``), ``results/{run}/sim/month/{controller}.parquet``;
 - :func:`summarise_month_job`: the month's table, regret against the OPF, loop stability
   and SoC drift, ``results/{run}/sim/month/summary.json`` and ``summary.md``;
 - :func:`plot_month_job`: SoC spread over the month per controller.
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.controllers import (
+from nnems.closed_loop.controllers import (
     Controller,
     FixedDroop,
     LocalFromJoint,
@@ -42,12 +42,12 @@ from nnems.controllers import (
     SampledController,
     SocAdaptiveDroop,
 )
-from nnems.dynamics import Case, Event, SimulationParameters, simulate
-from nnems.outputs import write_json_atomic, write_parquet_atomic
-from nnems.sim_metrics import balancing_metrics, p_bat_spread, window_mean
-from nnems.stages.job import Job
+from nnems.closed_loop.dynamics import Case, Event, SimulationParameters, simulate
+from nnems.closed_loop.metrics import balancing_metrics, p_bat_spread, window_mean
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import write_json_atomic, write_parquet_atomic
+from nnems.pipeline.tracking import flatten_metrics
 from nnems.stages.microgrid import microgrid_from_config, step_solver_from_config
-from nnems.tracking import flatten_metrics
 
 logger = logging.getLogger(__name__)
 
@@ -222,12 +222,10 @@ def build_case_controller(
 # -- the 40 s cases ----------------------------------------------------------------------------
 
 
-def case_metrics(
-    frame: pd.DataFrame, *, metrics_cfg: Mapping[str, Any]
-) -> dict[str, Any]:
+def case_metrics(frame: pd.DataFrame, *, metrics_cfg: Mapping[str, Any]) -> dict[str, Any]:
     """``balancing_metrics`` plus the hold through the load step and the loop flag.
 
-    Added to ``nnems.sim_metrics.balancing_metrics``: ``spread_max_after_kw`` (largest
+    Added to ``nnems.closed_loop.metrics.balancing_metrics``: ``spread_max_after_kw`` (largest
     spread from ``enable + settle_s`` to the load step or the end), ``spread_after_load_step
     _mean_kw`` and ``_max_kw`` (from ``t_ls + load_step_settle_s`` to the end),
     ``loop_converged``: the set-points moved by at most ``loop_tol_pu`` over the last
@@ -437,9 +435,7 @@ def summarise_cases_job(
     return summary
 
 
-def plot_case_job(
-    *, case: str, fixed: str, ems: str, ems_label: str, out: str, job: Job
-) -> None:
+def plot_case_job(*, case: str, fixed: str, ems: str, ems_label: str, out: str, job: Job) -> None:
     """The paper's figure of one case: the NN-EMS dotted against fixed droop solid."""
     from nnems.figures.simulation import plot_case
 
@@ -458,7 +454,7 @@ def plot_case_job(
 
 
 def _battery(model: Mapping[str, Any]):
-    from nnems.quasi_static import BatteryLimits
+    from nnems.closed_loop.quasi_static import BatteryLimits
 
     battery = model["battery"]
     return BatteryLimits(
@@ -482,14 +478,14 @@ def run_month(
     progress_every: int = 0,
 ) -> pd.DataFrame:
     """One controller over the month (``simulation.month``), from ``battery.soc_initial``."""
-    from nnems.opf_days import step_bands
-    from nnems.quasi_static import (
+    from nnems.closed_loop.quasi_static import (
         LoopSettings,
         MonthPlant,
         closed_loop_month,
         opf_month,
         resample_profiles,
     )
+    from nnems.opf.days import step_bands
 
     month = simulation["month"]
     profiles = resample_profiles(profiles, month["step_minutes"])
@@ -586,7 +582,7 @@ def month_summary(
     model: Mapping[str, Any],
 ) -> dict[str, Any]:
     """The month's metrics per controller, the regret against the OPF, stability, drift."""
-    from nnems.quasi_static import month_metrics, soc_spread
+    from nnems.closed_loop.quasi_static import month_metrics, soc_spread
 
     opf_cfg = model["opf"]
     reference = frames.get("opf")
@@ -690,7 +686,7 @@ def summarise_month_job(
     job: Job,
 ) -> dict[str, Any]:
     """Summarise every controller's month; JSON summary and a Markdown table."""
-    from nnems.outputs import atomic_path
+    from nnems.pipeline.outputs import atomic_path
 
     with job.tracked() as run:
         loaded = {Path(path).stem: pd.read_parquet(path) for path in frames}

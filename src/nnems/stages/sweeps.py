@@ -10,8 +10,8 @@ from typing import Any
 import pandas as pd
 from matplotlib.figure import Figure
 
-from nnems.outputs import atomic_path, savefig_atomic
-from nnems.stages.job import Job
+from nnems.pipeline.job import Job
+from nnems.pipeline.outputs import atomic_path, savefig_atomic
 
 # (column, summary path, label): the month's figures that a sweep moves.
 COLUMNS = (
@@ -46,7 +46,7 @@ def sweep_table(rows: Sequence[Mapping[str, Any]], summaries: Sequence[str]) -> 
     ----------
     rows : sequence of mapping
         ``{"scenario": name, "K": band count [-], "point": {dotted key: value}}``, as
-        :func:`nnems.sweeps.comparison_rows` builds them.
+        :func:`nnems.pipeline.sweeps.comparison_rows` builds them.
     summaries : sequence of str
         The OPF summary (``results/{scenario}/opf/K{K}/summary.json``) of each row, in order.
     """

@@ -28,7 +28,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from nnems.opf import OpfInfeasible, OpfSettings, OpfSolverFailure, StepInputs, StepSolver, fn_band
+from nnems.opf.step import (
+    OpfInfeasible,
+    OpfSettings,
+    OpfSolverFailure,
+    StepInputs,
+    StepSolver,
+    fn_band,
+)
 
 logger = logging.getLogger(__name__)
 

@@ -25,7 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from nnems.network import Network, incidence
+from nnems.grid.network import Network, incidence
 
 __all__ = [
     "DroopParams",

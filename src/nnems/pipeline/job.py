@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from nnems.tracking import TrackedRun, TrackingUnavailable, tracked_run
+from nnems.pipeline.tracking import TrackedRun, TrackingUnavailable, tracked_run
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -57,7 +57,7 @@ class Job:
         does not change the job's output, so it must not be a ``params:`` entry (a changed
         param reruns the job).
         """
-        from nnems.config import config_hash, scenario_config
+        from nnems.pipeline.config import config_hash, scenario_config
 
         wildcards = {k: str(v) for k, v in snakemake.wildcards.items()}
         scenario = wildcards.get("run")
@@ -77,7 +77,7 @@ class Job:
     def tracked(self) -> Iterator[TrackedRun]:
         """Configure logging and open the job's child run (a no-op run when untracked).
 
-        A tracking store that fails (:class:`~nnems.tracking.TrackingUnavailable`, under
+        A tracking store that fails (:class:`~nnems.pipeline.tracking.TrackingUnavailable`, under
         ``tracking.on_unreachable: error``) is logged as one line naming the store and the
         problem, and raised without the store's chained traceback.
         """

@@ -7,7 +7,7 @@ re-solved by HiGHS for every step; a step's SoC is the next step's start.
 
 The network model is linear: LinDistFlow-style line flows and voltage drops on the radial
 feeder, with the line losses as a first-order Taylor expansion. The expansion point is an
-exact droop power flow (:mod:`nnems.powerflow`); after each solve (the LP relaxation where
+exact droop power flow (:mod:`nnems.grid.powerflow`); after each solve (the LP relaxation where
 its optimum is feasible for the MILP, which makes it the MILP's optimum; the MILP otherwise)
 the label's ``f_n`` is re-solved exactly and, while the linear model and the exact solution
 disagree by more than the configured tolerances, the linearisation is moved to the exact
@@ -30,9 +30,9 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from nnems import battery as battery_law
-from nnems.network import Network, downstream_buses, path_lines
-from nnems.powerflow import (
+from nnems.grid import battery as battery_law
+from nnems.grid.network import Network, downstream_buses, path_lines
+from nnems.grid.powerflow import (
     DroopParams,
     DroopSolution,
     LoadModel,
@@ -153,7 +153,7 @@ class OpfSettings:
     def soc_change_pct(self, p_bat_kw: np.ndarray | float) -> np.ndarray:
         """SoC change over one step for a battery power (> 0 discharging) [kW] -> [%].
 
-        :func:`nnems.battery.soc_change_pct`, the law of the OPF's battery constraints.
+        :func:`nnems.grid.battery.soc_change_pct`, the law of the OPF's battery constraints.
         """
         return battery_law.soc_change_pct(
             p_bat_kw, self.step_hours, self.energy_kwh, self.eta_charge, self.eta_discharge

@@ -3,7 +3,7 @@
 Every reader returns ``(series, unit)``: a float :class:`pandas.Series` on a tz-aware UTC
 :class:`pandas.DatetimeIndex` named ``time``, and the unit string found in the file.
 Readers only parse; they keep gaps, NaN values and odd spacing as found, so that
-:func:`nnems.profiles.validate_hourly` can report them. Every problem in a file raises
+:func:`nnems.data.profiles.validate_hourly` can report them. Every problem in a file raises
 :class:`InputDataError`, whose message names the file, the line (1-based, as an editor
 shows it) and the problem.
 

@@ -3,14 +3,14 @@
 Every controller drives the same microgrid through the same profile from the same start.
 At each profile step ``k`` (5 minutes, 1 minute as an option) the PV power available from
 the MPPT and the load are those of the profile; the controller chooses the set-points
-``f_n``; the plant is the exact droop power flow (``nnems.powerflow``) at those set-points;
+``f_n``; the plant is the exact droop power flow (``nnems.grid.powerflow``) at those set-points;
 the batteries take ``P_bat_i = P_inv_i - P_pv_i`` and their SoC is integrated over the step
 with the real capacity and the charge and discharge efficiencies.
 
 The EMS keeps its own sample period ``T_s`` (0.1 s, say) between profile steps. Within a
 step the inputs are constant and the plant is algebraic, so sample ``j`` reads the
 frequency its own previous set-points produced: ``f_{j+1} = g(f_j)``, with
-``g(f) = PF(controller(P_pv, f))`` (``nnems.learning.loop_map``). Running the
+``g(f) = PF(controller(P_pv, f))`` (``nnems.closed_loop.loop.loop_map``). Running the
 ``step / T_s`` samples of a step is therefore the fixed-point iteration of ``g`` started at
 the previous step's frequency; once ``|f_{j+1} - f_j| <= tol`` every further sample
 reproduces the same operating point, so the iteration is stopped there and the step's
@@ -55,11 +55,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems import battery as battery_law
-from nnems.controllers import Controller, Measurement
-from nnems.learning.fixed_point import loop_map
-from nnems.network import Network
-from nnems.powerflow import (
+from nnems.closed_loop.controllers import Controller, Measurement
+from nnems.closed_loop.loop import loop_map
+from nnems.grid import battery as battery_law
+from nnems.grid.network import Network
+from nnems.grid.powerflow import (
     DroopParams,
     DroopSolution,
     LoadModel,
@@ -112,7 +112,7 @@ class BatteryLimits:
 
     def soc_change(self, p_bat_kw: np.ndarray, dt_h: float) -> np.ndarray:
         """SoC change over ``dt_h`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]:
-        :func:`nnems.battery.soc_change_pct`, the OPF's law."""
+        :func:`nnems.grid.battery.soc_change_pct`, the OPF's law."""
         return battery_law.soc_change_pct(
             p_bat_kw, dt_h, self.energy_kwh, self.eta_charge, self.eta_discharge
         )
@@ -600,10 +600,10 @@ def opf_month(
     ----------
     profiles : pandas.DataFrame
         As for :func:`closed_loop_month`.
-    solver : nnems.opf.StepSolver
+    solver : nnems.opf.step.StepSolver
         Its ``settings.step_hours`` must equal the profile step.
     fn_lower, fn_upper : numpy.ndarray
-        f_n band of every step [p.u.] (``nnems.opf_days.step_bands``).
+        f_n band of every step [p.u.] (``nnems.opf.days.step_bands``).
     battery, soc_initial, f_n_initial, progress_every, label
         As for :func:`closed_loop_month`.
 
@@ -614,7 +614,7 @@ def opf_month(
         ``opf_solve_time_s``; where a step fails the last set-points are held
         (``opf_status`` names the failure).
     """
-    from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs
+    from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs
 
     net = solver.net
     plant = MonthPlant(net, solver.droop, solver.load_model, solver.pf_tol, solver.pf_max_iter)
@@ -792,9 +792,7 @@ def month_metrics(
             "iterations_max": int(frame["loop_iterations"].max()),
             "gain_max": float(finite_gain.max()) if finite_gain.size else None,
             "gain_median": float(np.median(finite_gain)) if finite_gain.size else None,
-            "share_gain_below_1": float((finite_gain < 1.0).mean())
-            if finite_gain.size
-            else None,
+            "share_gain_below_1": float((finite_gain < 1.0).mean()) if finite_gain.size else None,
             "steps_gain_not_finite": int((~np.isfinite(gain)).sum()),
         },
         "objective_mean": float(objective.mean()),
@@ -815,8 +813,7 @@ def month_metrics(
             "soc_spread_mean_pp": float(spread.mean() - ref_spread.mean()),
             "soc_spread_max_excess_pp": float(excess.max()),
             "share_within_1pp": float((excess <= 1.0).mean()),
-            "first_step_beyond_1pp": int(np.argmax(excess > 1.0)) if (excess > 1.0).any()
-            else None,
+            "first_step_beyond_1pp": int(np.argmax(excess > 1.0)) if (excess > 1.0).any() else None,
             "objective_mean": float(objective.mean() - ref_objective.mean()),
             "shed_kWh": float((frame["shed_kW"].sum() - reference["shed_kW"].sum()) * dt_h),
             "curtailed_kWh": float(

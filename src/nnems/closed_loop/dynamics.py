@@ -53,17 +53,17 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import pandas as pd
 
-from nnems.battery import energy_kwh
-from nnems.network import Network, cigre_lv_microgrid, incidence
-from nnems.powerflow import DroopParams, LoadModel, per_dg, solve_droop_power_flow
-from nnems.pv import array_power_kw
+from nnems.data.pv import array_power_kw
+from nnems.grid.battery import energy_kwh
+from nnems.grid.network import Network, cigre_lv_microgrid, incidence
+from nnems.grid.powerflow import DroopParams, LoadModel, per_dg, solve_droop_power_flow
 
 logger = logging.getLogger(__name__)
 
 PROGRESS_EVERY_S = 5.0  # simulated seconds between progress lines in the log
 
 if TYPE_CHECKING:
-    from nnems.controllers import Controller
+    from nnems.closed_loop.controllers import Controller
 
 __all__ = [
     "DEMO_CAPACITY_AH",
@@ -503,7 +503,7 @@ class _Plant:
         self.eta_charge = params.eta_charge
         self.eta_discharge = params.eta_discharge
         # dSoC/dt [%/s] per kW of cell power: 100 % / (E [kWh] * 3600 s/h), the rate form of
-        # nnems.battery.soc_change_pct (kept inline: rhs is the integration's hot path).
+        # nnems.grid.battery.soc_change_pct (kept inline: rhs is the integration's hot path).
         self.soc_per_kw_s = 100.0 / (energy_kwh(params.v_bat_v, capacity_ah) * 3600.0)
         self.network: _AlgebraicNetwork | None = None
 
@@ -575,17 +575,17 @@ def simulate(
     before its ``"enable"`` event, ``controller.setpoints(t, measurement)`` from then on,
     held over the step.
 
-    The measurement (``nnems.controllers.Measurement``) is what a controller can see at the
-    step: the common frequency ``mean_i omega_i`` and each ``omega_i`` (with the set-points
-    of the previous step), the filtered inverter powers ``P_f`` (the inverters' own
-    measurement), the PV powers, the SoCs and the applied set-points.
+    The measurement (``nnems.closed_loop.controllers.Measurement``) is what a controller
+    can see at the step: the common frequency ``mean_i omega_i`` and each ``omega_i`` (with
+    the set-points of the previous step), the filtered inverter powers ``P_f`` (the
+    inverters' own measurement), the PV powers, the SoCs and the applied set-points.
 
     Parameters
     ----------
     case : Case
         Initial conditions and events.
     controller : Controller
-        Set-point controller (``nnems.controllers``); ``reset(n_dg)`` is called first.
+        Set-point controller (``nnems.closed_loop.controllers``); ``reset(n_dg)`` is called first.
     params : SimulationParameters, optional
         Model and integration parameters; default ``SimulationParameters()``.
     net : Network, optional
@@ -609,7 +609,7 @@ def simulate(
     NetworkDidNotConverge
         If the load-bus voltage iteration fails (a voltage collapse).
     """
-    from nnems.controllers import Measurement
+    from nnems.closed_loop.controllers import Measurement
 
     params = SimulationParameters() if params is None else params
     net = cigre_lv_microgrid() if net is None else net

@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver
-from nnems.opf_days import label_errors, step_bands, step_row
-from nnems.pv import array_power_kw
+from nnems.data.pv import array_power_kw
+from nnems.opf.days import label_errors, step_bands, step_row
+from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver
 
 logger = logging.getLogger(__name__)
 

@@ -31,7 +31,7 @@ Two points are the same configuration when their overrides (base merged with the
 the same canonical JSON: mappings are compared by key -> value, so ``{low: 1, high: 2}`` and
 ``{high: 2, low: 1}`` are one configuration, ``{low: 1, high: 2}`` and ``{low: 2, high: 1}`` are
 two. A sweep that holds the same configuration twice, or that yields one name twice, is refused
-with a :class:`~nnems.config.ConfigError` naming both points.
+with a :class:`~nnems.pipeline.config.ConfigError` naming both points.
 
 A name depends on the other values of its grid key only where two of them print alike: adding
 such a value renames the older one (its results are then rebuilt under the new name).
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nnems.config import ConfigError, deep_merge, load_yaml
+from nnems.pipeline.config import ConfigError, deep_merge, load_yaml
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 # The `run` wildcard's constraint (workflow/rules/common.smk) and run.names' schema pattern.

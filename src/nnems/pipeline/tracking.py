@@ -399,11 +399,11 @@ def start_parent_run(
     the parent run, the configured artefact root and the ``on_unreachable`` policy, which
     every job applies again when its own check of the store fails (:func:`tracked_run`).
 
-    ``sweep`` (``nnems.sweeps.sweep_points``: ``{"name": sweep, "point": {dotted key:
+    ``sweep`` (``nnems.pipeline.sweeps.sweep_points``: ``{"name": sweep, "point": {dotted key:
     value}}``) tags a sweep's scenario with its sweep and its whole point: a name capped for
     length no longer spells every value.
     """
-    from nnems.outputs import write_json_atomic
+    from nnems.pipeline.outputs import write_json_atomic
 
     uri = settings.resolved_uri
     identity: dict[str, Any] = {
@@ -443,7 +443,7 @@ def _create_parent_run(
     scenario_config: Mapping[str, Any],
     sweep: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    from nnems.config import config_hash
+    from nnems.pipeline.config import config_hash
 
     check_reachable(uri)
     artifact_location = configured_artifact_location(settings.artifact_root, uri)

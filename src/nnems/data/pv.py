@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pvlib
 
-from nnems.readers import InputDataError, read_text_lines
+from nnems.data.readers import InputDataError, read_text_lines
 
 __all__ = [
     "CEC_MODULE",

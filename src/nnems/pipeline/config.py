@@ -21,7 +21,7 @@ from typing import Any
 import jsonschema
 import yaml
 
-SCHEMA_PATH = Path(__file__).resolve().parents[2] / "workflow" / "schemas" / "config.schema.yaml"
+SCHEMA_PATH = Path(__file__).resolve().parents[3] / "workflow" / "schemas" / "config.schema.yaml"
 
 
 class ConfigError(ValueError):
@@ -330,7 +330,7 @@ def scenario_config(
         Scenario overrides; read from ``config["run"]["scenarios_file"]`` when omitted.
     """
     if scenarios is None:
-        from nnems.sweeps import load_sweeps
+        from nnems.pipeline.sweeps import load_sweeps
 
         scenarios = {
             **load_scenarios(config["run"]["scenarios_file"]),
@@ -360,7 +360,7 @@ def load_scenarios(path: str | Path) -> dict[str, Any]:
 
 def validate_all_scenarios(config: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
     """Validate the base configuration and every selected scenario; return the scenarios."""
-    from nnems.sweeps import load_sweeps
+    from nnems.pipeline.sweeps import load_sweeps
 
     validate_config(config)
     scenarios = load_scenarios(config["run"]["scenarios_file"])

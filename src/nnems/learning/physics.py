@@ -4,7 +4,7 @@ A learned controller is judged by what its ``f_n`` does to the microgrid, not on
 close it comes to the OPF's labels: 1e-4 p.u. of f_n moves about 6 kW between two DGs
 (MODEL.md, "Bases and units"), so an error that looks tiny against the labels can undo
 the SoC balancing. For every evaluated row the set-points are sent, with the row's load,
-to the exact droop power flow (:func:`nnems.powerflow.droop_power_flow_batch`); the PV
+to the exact droop power flow (:func:`nnems.grid.powerflow.droop_power_flow_batch`); the PV
 power used is the row's, so the battery power follows from the lossless dc link
 (MODEL.md, "Battery"):
 
@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.network import Network
-from nnems.powerflow import DroopParams, LoadModel, droop_power_flow_batch
+from nnems.grid.network import Network
+from nnems.grid.powerflow import DroopParams, LoadModel, droop_power_flow_batch
 
 __all__ = [
     "EPS_MULTIPLES",
@@ -138,7 +138,7 @@ def evaluate_set_points(
         The n operating points: ``P_pv_1..N`` [kW] (PV power used), ``load_pu`` [-] and,
         optionally, ``shed_kW`` and ``P_load`` [kW] (see :func:`served_load_scale`).
     droop, load_model, tol, max_iter
-        As :func:`nnems.powerflow.droop_power_flow_batch`.
+        As :func:`nnems.grid.powerflow.droop_power_flow_batch`.
 
     Returns
     -------

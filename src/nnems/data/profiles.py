@@ -2,7 +2,7 @@
 
 The steps, as :func:`build_profiles` chains them:
 
-1. read each file (:mod:`nnems.readers`);
+1. read each file (:mod:`nnems.data.readers`);
 2. validate it over the period and repair short gaps (:func:`validate_hourly`);
 3. check that each raw series is plausible for its quantity and unit
    (:func:`check_plausibility`), before any rescaling can hide a wrong value;
@@ -10,7 +10,7 @@ The steps, as :func:`build_profiles` chains them:
 5. draw one irradiance gain per DG and hourly sample (:func:`draw_irradiance_gains`),
    before the interpolation, as MODEL.md's default says;
 6. interpolate linearly to the OPF's resolution (:func:`to_resolution`);
-7. PV power per DG from the paper's linear panel model (:func:`nnems.pv.panel_power`).
+7. PV power per DG from the paper's linear panel model (:func:`nnems.data.pv.panel_power`).
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.pv import array_power_kw
-from nnems.readers import InputDataError, read_profile
+from nnems.data.pv import array_power_kw
+from nnems.data.readers import InputDataError, read_profile
 
 logger = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ def validate_hourly(
     5-minute steps, the last hour is the end of the hour enclosing the last step, which the
     interpolation needs. Data outside that window is dropped after the structural checks.
 
-    Checks, each raising :class:`nnems.readers.InputDataError` with file, name and time:
+    Checks, each raising :class:`nnems.data.readers.InputDataError` with file, name and time:
     a unit that does not fit the quantity (irradiance: W/m2; load: pu, W, kW or MW);
     duplicated timestamps; timestamps not increasing; timestamps off the hour or spaced
     by other than whole hours (e.g. 30-minute data); irradiance outside [0, 1400] W/m2;
@@ -299,7 +299,7 @@ class ProfileReport:
     ----------
     repairs : list of str
         One message per repair: a file read as cp1252 or UTF-16, a row a reader dropped
-        (see :mod:`nnems.readers`), a short gap filled (:func:`validate_hourly`).
+        (see :mod:`nnems.data.readers`), a short gap filled (:func:`validate_hourly`).
     accepted : list of str
         One message per plausibility finding accepted by ``profiles.plausibility.accept``
         (:func:`check_plausibility`).
@@ -693,7 +693,7 @@ def build_profiles(
 
     Raises
     ------
-    nnems.readers.InputDataError
+    nnems.data.readers.InputDataError
         A file that cannot be read or validated, a load ``rescale_pu`` cannot map (e.g. a
         constant load), or (:class:`ImplausibleInputError`) an implausible series.
     """

@@ -1,4 +1,4 @@
-"""Figures of merit of a closed-loop simulation (the frames of ``nnems.dynamics.simulate``).
+"""Figures of merit of a closed-loop simulation (frames of ``nnems.closed_loop.dynamics.simulate``).
 
 How well a controller balances the batteries, read from one trace:
 

@@ -29,7 +29,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from nnems.powerflow import per_dg
+from nnems.grid.powerflow import per_dg
 
 __all__ = [
     "Controller",
@@ -357,7 +357,7 @@ class LocalFromJoint:
 class OpfInTheLoop:
     """The step OPF as a policy: solve the MILP at the measured state, apply its f_n.
 
-    At each call the OPF step (``nnems.opf.StepSolver``) is solved with the measured PV
+    At each call the OPF step (``nnems.opf.step.StepSolver``) is solved with the measured PV
     power as the available PV, the measured SoC as the previous SoC, the measured load
     (``Measurement.load_pu``) and the f_n band of that load; its ``f_n`` is returned. Its
     other decisions (PV curtailment, load shedding) are recorded in ``log`` but not applied
@@ -367,7 +367,7 @@ class OpfInTheLoop:
 
     Parameters
     ----------
-    solver : nnems.opf.StepSolver
+    solver : nnems.opf.step.StepSolver
         The step OPF; its ``settings.step_hours`` is the horizon over which the SoC moves
         (the EMS sample period in the 40 s cases).
     steps : int
@@ -407,15 +407,13 @@ class OpfInTheLoop:
 
     def __call__(self, measurement: Measurement) -> np.ndarray:
         """The OPF's set-points [p.u.] at the measured state."""
-        from nnems.opf import OpfInfeasible, OpfSolverFailure, StepInputs, fn_band
+        from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs, fn_band
 
         if measurement.load_pu is None:
             raise ValueError("the OPF in the loop needs Measurement.load_pu")
         load = float(measurement.load_pu)
         low, high, direction = self.band
-        lower, upper = fn_band(
-            min(load / self.load_norm_pu, 1.0), self.steps, low, high, direction
-        )
+        lower, upper = fn_band(min(load / self.load_norm_pu, 1.0), self.steps, low, high, direction)
         s_base = self.solver.net.s_base_kva
         inputs = StepInputs(
             p_pv_avail=np.asarray(measurement.p_pv_kw, dtype=float) / s_base,
