@@ -95,6 +95,12 @@ pv:
 
 # --- Network: modified CIGRE LV residential feeder, islanded (MODEL.md "Network") --------
 network:
+  # cigre_lv_residential: the paper's feeder, buses by the paper's numbers 1..18 (R1..R18 of
+  # pandapower's CIGRE LV benchmark). pandapower_json: any radial network written by
+  # pandapower.to_json (pandapower_json: its path), islanded at dg_buses, buses by
+  # pandapower's index (int) or name (str); loads null takes the network's own loads.
+  source: cigre_lv_residential
+  pandapower_json: null
   # Rated loads at profile value 1.0; one profile scales all of them together.
   loads:
     - {bus: 11, p_kw: 1.62, q_kvar: 1.00}
@@ -102,7 +108,10 @@ network:
     - {bus: 16, p_kw: 6.52, q_kvar: 4.04}
     - {bus: 17, p_kw: 1.62, q_kvar: 1.00}
     - {bus: 18, p_kw: 7.08, q_kvar: 4.39}
-  dg_buses: [1, 14, 18] # equal ratings
+  dg_buses: [1, 14, 18]
+  # Rating of each DG's inverter [kVA], one value or one per DG: the droop slopes scale as
+  # m_p,i = m_p S_ref / S_i (droop.rating_ref_kva) and power is shared in proportion.
+  dg_rating_kva: 100.0 # equal ratings (the paper)
   # Exponential load model P = P0 V^a_p (1 + k_pf (f - 1)); zeros give constant power.
   load_model:
     a_p: 0.0
@@ -115,6 +124,7 @@ droop:
   m_p_rad_s_per_kw: 0.005 # = 1.5915e-3 p.u.
   n_q_v_per_kvar: 0.1 # = 0.025 p.u.
   v_n_pu: 1.0
+  rating_ref_kva: 100.0 # the DG rating the slopes above are for
 
 # --- Exact droop power flow (Newton) ---------------------------------------------------------
 power_flow:
@@ -124,7 +134,9 @@ power_flow:
 # --- Battery (MODEL.md "Battery") ---------------------------------------------------------
 battery:
   v_bat_v: 550.0
-  capacity_ah: 4500.0 # per DG (the paper's commented-out value)
+  # Per-DG keys (v_bat_v, capacity_ah, soc_initial_pct, p_max_kw): one value for every DG or
+  # a list of one value per DG.
+  capacity_ah: 4500.0 # the paper's commented-out value
   soc_initial_pct: [80.0, 80.0, 80.0] # the paper does not state it; see README "Data"
   soc_min_pct: 10.0
   soc_max_pct: 90.0
@@ -264,9 +276,9 @@ simulation:
   cases:
     charging:
       duration_s: 40.0
-      irr_w_m2: [600.0, 600.0, 600.0]
+      irr_w_m2: 600.0 # one value for every DG, or one per DG
       load_scale: 1.0
-      soc_pct: [14.0, 14.0, 14.0]
+      soc_pct: 14.0
       f_n_pu: 1.005 # 50.25 Hz
       capacity_ah: 5.0
       events:
@@ -278,9 +290,9 @@ simulation:
       ems: nn_central
     discharging:
       duration_s: 40.0
-      irr_w_m2: [150.0, 150.0, 150.0]
+      irr_w_m2: 150.0
       load_scale: 1.66 # outside the training range (the paper)
-      soc_pct: [31.0, 31.0, 31.0]
+      soc_pct: 31.0
       f_n_pu: 0.9876 # 49.38 Hz
       capacity_ah: 5.0
       events:
@@ -293,9 +305,9 @@ simulation:
       ems: nn_central
     charging_decentralised: # the charging plant, run with the decentralised controllers
       duration_s: 40.0
-      irr_w_m2: [600.0, 600.0, 600.0]
+      irr_w_m2: 600.0 # one value for every DG, or one per DG
       load_scale: 1.0
-      soc_pct: [14.0, 14.0, 14.0]
+      soc_pct: 14.0
       f_n_pu: 1.005
       capacity_ah: 5.0
       events:

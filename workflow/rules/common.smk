@@ -93,8 +93,17 @@ def tracking_parent(wildcards):
 
 
 def microgrid_params(wildcards):
+    """What build_network reads: the bases and the network section."""
     cfg = scenario(owner_run(wildcards))
-    return {key: cfg[key] for key in ("bases", "network", "droop")}
+    return {key: cfg[key] for key in ("bases", "network")}
+
+
+def network_source_files(wildcards):
+    """The pandapower file of a network read from one (none for the CIGRE feeder)."""
+    network = scenario(owner_run(wildcards))["network"]
+    if network["source"] == "pandapower_json":
+        return {"pandapower_json": network["pandapower_json"]}
+    return {}
 
 
 def opf_model_params(wildcards):
@@ -222,7 +231,7 @@ def learning_model_params(wildcards):
     """The microgrid and the operating limits the physics evaluation reads."""
     cfg = scenario(wildcards.run)
     limits = ("v_min_pu", "v_max_pu", "f_min_pu", "f_max_pu", "sharing_error_max_pct")
-    sections = ("bases", "network", "droop", "power_flow")
+    sections = ("bases", "network", "droop", "power_flow", "battery")
     return {
         **{key: cfg[key] for key in sections},
         "opf": {key: cfg["opf"][key] for key in limits},
@@ -310,6 +319,16 @@ def stage_outputs_learning(run):
             f"results/{run}/models/best_decentral/selection.json",
         ]
     return outputs
+
+
+def simulation_section(*keys):
+    """A params function returning ``simulation.<keys>`` of the scenario: each rule reads
+    only its part, so that a month setting does not rerun the 40 s cases."""
+    return config_section("simulation", *keys)
+
+
+def sim_case_spec(wildcards):
+    return scenario(wildcards.run)["simulation"]["cases"][wildcards.case]
 
 
 def sim_case_controller_files(wildcards):

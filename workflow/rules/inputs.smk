@@ -66,6 +66,7 @@ rule build_profiles:
 
 rule build_network:
     input:
+        unpack(network_source_files),
         tracking=tracking_parent,
     output:
         network="results/shared/inputs-{digest}/network/network.json",
@@ -76,7 +77,7 @@ rule build_network:
     params:
         model=microgrid_params,
     message:
-        "Building the islanded CIGRE LV residential feeder in per unit (inputs {wildcards.digest})"
+        "Building the islanded network in per unit (inputs {wildcards.digest})"
     script:
         "../scripts/build_network.py"
 

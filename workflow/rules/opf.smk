@@ -94,6 +94,7 @@ rule summarise_opf:
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",
         reconciliation="results/{run}/opf/K{steps}/reconciliation.json",
+        network="results/{run}/network/network.json",
         tracking=tracking_parent,
     output:
         summary="results/{run}/opf/K{steps}/summary.json",

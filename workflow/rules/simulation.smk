@@ -16,7 +16,10 @@ rule simulate_case:
         "results/{run}/benchmarks/simulate_case/{case}_{controller}.tsv"
     threads: 1
     params:
-        simulation=config_section("simulation"),
+        case_spec=sim_case_spec,
+        dynamics=simulation_section("dynamics"),
+        controllers=simulation_section("controllers"),
+        metrics=simulation_section("metrics"),
         model=opf_model_params,
     message:
         "Simulating the {wildcards.case} case with {wildcards.controller} ({wildcards.run})"
@@ -35,7 +38,7 @@ rule summarise_sim_cases:
     benchmark:
         "results/{run}/benchmarks/summarise_sim_cases.tsv"
     params:
-        simulation=config_section("simulation"),
+        targets=simulation_section("metrics"),
     message:
         "Summarising the closed-loop cases against fixed droop ({wildcards.run})"
     script:
@@ -78,7 +81,8 @@ rule simulate_month:
         "results/{run}/benchmarks/simulate_month/{controller}.tsv"
     threads: 1
     params:
-        simulation=config_section("simulation"),
+        month=simulation_section("month"),
+        controllers=simulation_section("controllers"),
         model=opf_model_params,
     message:
         "Driving the month in closed loop with {wildcards.controller} ({wildcards.run})"
@@ -89,6 +93,7 @@ rule simulate_month:
 rule summarise_sim_month:
     input:
         frames=sim_month_files,
+        network="results/{run}/network/network.json",
         tracking=tracking_parent,
     output:
         summary="results/{run}/sim/month/summary.json",
@@ -98,7 +103,7 @@ rule summarise_sim_month:
     benchmark:
         "results/{run}/benchmarks/summarise_sim_month.tsv"
     params:
-        simulation=config_section("simulation"),
+        month=simulation_section("month"),
         model=opf_model_params,
     message:
         "Summarising the month in closed loop against the OPF ({wildcards.run})"

@@ -10,6 +10,26 @@ $defs:
   positive: {type: number, exclusiveMinimum: 0}
   nonnegative: {type: number, minimum: 0}
   fraction: {type: number, minimum: 0, maximum: 1}
+  # One value for every DG, or a list of one value per DG (the length is checked against
+  # network.dg_buses by the cross-field rules).
+  per_dg_positive:
+    oneOf:
+      - {type: number, exclusiveMinimum: 0}
+      - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+  per_dg_soc:
+    oneOf:
+      - {type: number, minimum: 0, maximum: 100}
+      - {type: array, minItems: 1, items: {type: number, minimum: 0, maximum: 100}}
+  per_dg_irradiance:
+    oneOf:
+      - {type: number, minimum: 0}
+      - {type: array, minItems: 1, items: {type: number, minimum: 0}}
+  # A bus: its number (the paper's 1..18 on the CIGRE feeder, pandapower's index in a
+  # pandapower network) or its name.
+  bus:
+    oneOf:
+      - {type: integer, minimum: 0}
+      - {type: string, minLength: 1}
   profile_source:
     type: object
     additionalProperties: false
@@ -126,24 +146,29 @@ properties:
   network:
     type: object
     additionalProperties: false
-    required: [loads, dg_buses, load_model]
+    required: [source, pandapower_json, loads, dg_buses, dg_rating_kva, load_model]
     properties:
+      source: {enum: [cigre_lv_residential, pandapower_json]}
+      pandapower_json: {type: [string, "null"], minLength: 1}
       loads:
-        type: array
-        minItems: 1
-        items:
-          type: object
-          additionalProperties: false
-          required: [bus, p_kw, q_kvar]
-          properties:
-            bus: {type: integer, minimum: 1, maximum: 18}
-            p_kw: {$ref: "#/$defs/nonnegative"}
-            q_kvar: {type: number}
+        oneOf:
+          - {type: "null"}
+          - type: array
+            minItems: 1
+            items:
+              type: object
+              additionalProperties: false
+              required: [bus, p_kw, q_kvar]
+              properties:
+                bus: {$ref: "#/$defs/bus"}
+                p_kw: {$ref: "#/$defs/nonnegative"}
+                q_kvar: {type: number}
       dg_buses:
         type: array
         minItems: 2
         uniqueItems: true
-        items: {type: integer, minimum: 1, maximum: 18}
+        items: {$ref: "#/$defs/bus"}
+      dg_rating_kva: {$ref: "#/$defs/per_dg_positive"}
       load_model:
         type: object
         additionalProperties: false
@@ -156,11 +181,12 @@ properties:
   droop:
     type: object
     additionalProperties: false
-    required: [m_p_rad_s_per_kw, n_q_v_per_kvar, v_n_pu]
+    required: [m_p_rad_s_per_kw, n_q_v_per_kvar, v_n_pu, rating_ref_kva]
     properties:
       m_p_rad_s_per_kw: {$ref: "#/$defs/positive"}
       n_q_v_per_kvar: {$ref: "#/$defs/positive"}
       v_n_pu: {type: number, minimum: 0.9, maximum: 1.1}
+      rating_ref_kva: {$ref: "#/$defs/positive"}
   power_flow:
     type: object
     additionalProperties: false
@@ -174,18 +200,15 @@ properties:
     required: [v_bat_v, capacity_ah, soc_initial_pct, soc_min_pct, soc_max_pct, dsoc_max_pct,
                eta_charge, eta_discharge, p_max_kw]
     properties:
-      v_bat_v: {$ref: "#/$defs/positive"}
-      capacity_ah: {$ref: "#/$defs/positive"}
-      soc_initial_pct:
-        type: array
-        minItems: 2
-        items: {type: number, minimum: 0, maximum: 100}
+      v_bat_v: {$ref: "#/$defs/per_dg_positive"}
+      capacity_ah: {$ref: "#/$defs/per_dg_positive"}
+      soc_initial_pct: {$ref: "#/$defs/per_dg_soc"}
       soc_min_pct: {type: number, minimum: 0, maximum: 100}
       soc_max_pct: {type: number, minimum: 0, maximum: 100}
       dsoc_max_pct: {type: number, minimum: 0, maximum: 100}
       eta_charge: {type: number, exclusiveMinimum: 0, maximum: 1}
       eta_discharge: {type: number, exclusiveMinimum: 0, maximum: 1}
-      p_max_kw: {$ref: "#/$defs/positive"}
+      p_max_kw: {$ref: "#/$defs/per_dg_positive"}
   opf:
     type: object
     additionalProperties: false
@@ -381,11 +404,11 @@ properties:
                      controllers, ems]
           properties:
             duration_s: {type: number, exclusiveMinimum: 0}
-            irr_w_m2: {type: array, minItems: 2, items: {type: number, minimum: 0}}
+            irr_w_m2: {$ref: "#/$defs/per_dg_irradiance"}
             load_scale: {type: number, minimum: 0}
-            soc_pct: {type: array, minItems: 2, items: {type: number, minimum: 0, maximum: 100}}
+            soc_pct: {$ref: "#/$defs/per_dg_soc"}
             f_n_pu: {type: number, minimum: 0.9, maximum: 1.1}
-            capacity_ah: {type: number, exclusiveMinimum: 0}
+            capacity_ah: {$ref: "#/$defs/per_dg_positive"}
             events:
               type: array
               items:
@@ -404,7 +427,7 @@ properties:
                     properties:
                       kind: {const: load}
                       t_s: {type: number, minimum: 0}
-                      bus: {type: integer, minimum: 1}
+                      bus: {$ref: "#/$defs/bus"}
                       p_kw: {type: number}
                       q_kvar: {type: number}
                   - type: object

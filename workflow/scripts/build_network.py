@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.microgrid import build_network_job
+from nnems.stages.inputs import build_network
 
 if __name__ == "__main__":
-    build_network_job(
+    build_network(
         model=snakemake.params.model,
         out=snakemake.output.network,
         job=Job.from_snakemake(snakemake),

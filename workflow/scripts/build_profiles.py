@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.inputs import build_profiles_job
+from nnems.stages.inputs import build_profiles
 
 if __name__ == "__main__":
-    build_profiles_job(
+    build_profiles(
         irradiance=snakemake.input.irradiance,
         load=snakemake.input.load,
         pv_fit=snakemake.input.pv_fit,

@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.figures import plot_droop_effect_figure
+from nnems.stages.figures import plot_droop_effect
 
 if __name__ == "__main__":
-    plot_droop_effect_figure(
+    plot_droop_effect(
         dataset=snakemake.input.dataset,
         steps=int(snakemake.wildcards.steps),
         out=snakemake.output.figure,

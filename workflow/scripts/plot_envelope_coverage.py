@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.figures import plot_envelope_coverage_figure
+from nnems.stages.figures import plot_envelope_coverage
 
 if __name__ == "__main__":
-    plot_envelope_coverage_figure(
+    plot_envelope_coverage(
         dataset=snakemake.input.dataset,
         envelope=snakemake.input.envelope,
         pv_fit=snakemake.input.pv_fit,

@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.figures import plot_opf_month_figure
+from nnems.stages.figures import plot_opf_month
 
 if __name__ == "__main__":
-    plot_opf_month_figure(
+    plot_opf_month(
         dataset=snakemake.input.dataset,
         steps=int(snakemake.wildcards.steps),
         out=snakemake.output.figure,

@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.simulation import plot_case_job
+from nnems.stages.simulation import plot_sim_case
 
 if __name__ == "__main__":
-    plot_case_job(
+    plot_sim_case(
         case=snakemake.wildcards.case,
         fixed=snakemake.input.fixed,
         ems=snakemake.input.ems,

@@ -1,11 +1,14 @@
 from nnems.pipeline.job import Job
-from nnems.stages.simulation import simulate_case_job
+from nnems.stages.simulation import simulate_case
 
 if __name__ == "__main__":
-    simulate_case_job(
+    simulate_case(
         case=snakemake.wildcards.case,
         controller=snakemake.wildcards.controller,
-        simulation=snakemake.params.simulation,
+        case_spec=snakemake.params.case_spec,
+        dynamics=snakemake.params.dynamics,
+        controllers=snakemake.params.controllers,
+        metrics=snakemake.params.metrics,
         model=snakemake.params.model,
         network=snakemake.input.network,
         pv_fit=snakemake.input.pv_fit,

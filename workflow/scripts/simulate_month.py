@@ -1,11 +1,12 @@
 from nnems.pipeline.job import Job
-from nnems.stages.simulation import simulate_month_job
+from nnems.stages.simulation import simulate_month
 
 if __name__ == "__main__":
-    simulate_month_job(
+    simulate_month(
         controller=snakemake.wildcards.controller,
         profiles=snakemake.input.profiles,
-        simulation=snakemake.params.simulation,
+        month=snakemake.params.month,
+        controllers=snakemake.params.controllers,
         model=snakemake.params.model,
         network=snakemake.input.network,
         model_file=snakemake.input.get("model"),

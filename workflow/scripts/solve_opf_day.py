@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.opf import solve_opf_day_job
+from nnems.stages.opf import solve_opf_day
 
 if __name__ == "__main__":
-    solve_opf_day_job(
+    solve_opf_day(
         profiles=snakemake.input.profiles,
         plan=snakemake.input.plan,
         day=snakemake.wildcards.day,

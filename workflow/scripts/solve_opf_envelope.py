@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.opf import solve_opf_envelope_job
+from nnems.stages.opf import solve_opf_envelope
 
 if __name__ == "__main__":
-    solve_opf_envelope_job(
+    solve_opf_envelope(
         profiles=snakemake.input.profiles,
         pv_fit=snakemake.input.pv_fit,
         network=snakemake.input.network,

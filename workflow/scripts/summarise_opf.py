@@ -7,6 +7,7 @@ if __name__ == "__main__":
         reconciliation=snakemake.input.reconciliation,
         steps=int(snakemake.wildcards.steps),
         model=snakemake.params.model,
+        network=snakemake.input.network,
         out=snakemake.output.summary,
         job=Job.from_snakemake(snakemake),
     )

@@ -1,10 +1,10 @@
 from nnems.pipeline.job import Job
-from nnems.stages.simulation import summarise_cases_job
+from nnems.stages.simulation import summarise_sim_cases
 
 if __name__ == "__main__":
-    summarise_cases_job(
+    summarise_sim_cases(
         metrics=list(snakemake.input.metrics),
-        simulation=snakemake.params.simulation,
+        targets=snakemake.params.targets,
         out=snakemake.output.summary,
         job=Job.from_snakemake(snakemake),
     )

@@ -1,11 +1,12 @@
 from nnems.pipeline.job import Job
-from nnems.stages.simulation import summarise_month_job
+from nnems.stages.simulation import summarise_sim_month
 
 if __name__ == "__main__":
-    summarise_month_job(
+    summarise_sim_month(
         frames=list(snakemake.input.frames),
-        simulation=snakemake.params.simulation,
+        month=snakemake.params.month,
         model=snakemake.params.model,
+        network=snakemake.input.network,
         out_summary=snakemake.output.summary,
         out_table=snakemake.output.table,
         job=Job.from_snakemake(snakemake),

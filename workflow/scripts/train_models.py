@@ -1,8 +1,8 @@
 from nnems.pipeline.job import Job
-from nnems.stages.learning import train_variants
+from nnems.stages.learning import train_models
 
 if __name__ == "__main__":
-    train_variants(
+    train_models(
         dataset=snakemake.input.dataset,
         envelope=snakemake.input.get("envelope"),
         network=snakemake.input.network,

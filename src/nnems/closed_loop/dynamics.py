@@ -47,16 +47,17 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Literal
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import pandas as pd
 
 from nnems.data.pv import array_power_kw
-from nnems.grid.battery import energy_kwh
-from nnems.grid.network import Network, cigre_lv_microgrid, incidence
-from nnems.grid.powerflow import DroopParams, LoadModel, per_dg, solve_droop_power_flow
+from nnems.grid.microgrid import Microgrid
+from nnems.grid.network import Network, incidence
+from nnems.grid.powerflow import LoadModel, per_dg
 
 logger = logging.getLogger(__name__)
 
@@ -95,6 +96,9 @@ EventKind = Literal["irradiation", "load", "enable"]
 class SimulationParameters:
     """Parameters of the reduced-order dynamic model and its integration.
 
+    The microgrid itself (network, droop, batteries, load model) is the stages' one
+    :class:`nnems.grid.microgrid.Microgrid`; these are the model's own parameters.
+
     Parameters
     ----------
     omega_c_rad_s : float
@@ -108,19 +112,6 @@ class SimulationParameters:
         Integration step [s].
     output_interval_s : float
         Interval of the returned samples [s]; a multiple of ``dt_s``.
-    v_bat_v : float
-        Battery voltage [V]; the paper: 550.
-    capacity_ah : float
-        Battery capacity per DG [Ah]; the paper's commented-out value 4500. A ``Case`` may
-        override it (the paper's closed-loop cases use ``DEMO_CAPACITY_AH``).
-    eta_charge, eta_discharge : float
-        Battery charge and discharge efficiencies [-]; config.yaml's 0.95 each (MODEL.md
-        "Battery"); 1.0 each recovers the paper's lossless SoC equation.
-    droop : DroopParams
-        Droop slopes and no-load voltages; default the paper's m_p = 0.005 rad/s/kW and
-        n_q = 0.1 V/kvar (1.5915e-3 and 0.025 p.u.).
-    load_model : LoadModel
-        Voltage and frequency dependence of the loads; default constant power.
     pv_c1, pv_c2 : float
         Panel line ``P_panel = c1 Irr + c2`` [W per W/m2], [W]; the fit of the paper's table.
     n_panels : int
@@ -137,12 +128,6 @@ class SimulationParameters:
     tau_pv_s: float = 0.1
     dt_s: float = 1e-3
     output_interval_s: float = 1e-2
-    v_bat_v: float = 550.0
-    capacity_ah: float = 4500.0
-    eta_charge: float = 0.95
-    eta_discharge: float = 0.95
-    droop: DroopParams = field(default_factory=DroopParams.from_physical)
-    load_model: LoadModel = field(default_factory=LoadModel)
     pv_c1: float = 0.30717
     pv_c2: float = -2.19443
     n_panels: int = 232
@@ -151,14 +136,9 @@ class SimulationParameters:
     network_max_iter: int = 60
 
     def __post_init__(self) -> None:
-        for name in ("omega_c_rad_s", "tau_pv_s", "dt_s", "output_interval_s", "v_bat_v"):
+        for name in ("omega_c_rad_s", "tau_pv_s", "dt_s", "output_interval_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if not self.capacity_ah > 0:
-            raise ValueError(f"capacity_ah must be positive, got {self.capacity_ah}")
-        for name in ("eta_charge", "eta_discharge"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
         if self.method not in ("rk4", "euler"):
             raise ValueError(f"method must be 'rk4' or 'euler', got {self.method!r}")
         ratio = self.output_interval_s / self.dt_s
@@ -167,6 +147,29 @@ class SimulationParameters:
                 f"output_interval_s ({self.output_interval_s}) must be a multiple of dt_s "
                 f"({self.dt_s})"
             )
+
+    @classmethod
+    def from_config(
+        cls, dynamics: Mapping[str, Any], pv_line: Mapping[str, float] | None = None
+    ) -> SimulationParameters:
+        """``simulation.dynamics`` and the fitted panel line (``pv_fit.json``; the paper's
+        fit when None)."""
+        pv = (
+            {}
+            if pv_line is None
+            else {"pv_c1": float(pv_line["c1"]), "pv_c2": float(pv_line["c2"])}
+        )
+        return cls(
+            omega_c_rad_s=dynamics["omega_c_rad_s"],
+            tau_pv_s=dynamics["tau_pv_s"],
+            dt_s=dynamics["dt_s"],
+            output_interval_s=dynamics["output_interval_s"],
+            method=dynamics["method"],
+            network_tol_pu=dynamics["network_tol_pu"],
+            network_max_iter=dynamics["network_max_iter"],
+            n_panels=int(dynamics["n_panels"]),
+            **pv,
+        )
 
 
 @dataclass(frozen=True)
@@ -240,18 +243,18 @@ class Case:
         Label of the case.
     duration_s : float
         Simulated time [s].
-    irr_w_m2 : tuple of float
-        Initial irradiation per DG [W/m2].
+    irr_w_m2 : float or tuple of float
+        Initial irradiation, one for every DG or one per DG [W/m2].
     load_scale : float
         Multiplier of the rated loads [-].
-    soc_pct : tuple of float
-        Initial SoC per DG [%].
+    soc_pct : float or tuple of float
+        Initial SoC, one for every DG or one per DG [%].
     f_n : float or tuple of float
         Fixed droop set-point(s) until the controller is enabled [p.u.].
     events : tuple of Event
         Applied in time order (events at the same time in list order).
-    capacity_ah : float, optional
-        Battery capacity per DG [Ah]; overrides ``SimulationParameters.capacity_ah``.
+    capacity_ah : float or tuple of float, optional
+        Battery capacity, one for every DG or one per DG [Ah]; replaces the microgrid's.
 
     Notes
     -----
@@ -260,23 +263,50 @@ class Case:
 
     name: str
     duration_s: float
-    irr_w_m2: tuple[float, ...]
+    irr_w_m2: float | tuple[float, ...]
     load_scale: float
-    soc_pct: tuple[float, ...]
+    soc_pct: float | tuple[float, ...]
     f_n: float | tuple[float, ...]
     events: tuple[Event, ...] = ()
-    capacity_ah: float | None = None
+    capacity_ah: float | tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "irr_w_m2", tuple(float(v) for v in self.irr_w_m2))
-        object.__setattr__(self, "soc_pct", tuple(float(v) for v in self.soc_pct))
+        for name in ("irr_w_m2", "soc_pct", "f_n", "capacity_ah"):
+            value = getattr(self, name)
+            if value is not None and not np.isscalar(value):
+                object.__setattr__(self, name, tuple(float(v) for v in np.ravel(value)))
+            elif value is not None:
+                object.__setattr__(self, name, float(value))
         object.__setattr__(self, "events", tuple(self.events))
-        if not np.isscalar(self.f_n):
-            object.__setattr__(self, "f_n", tuple(float(v) for v in np.ravel(self.f_n)))
         if not self.duration_s > 0:
             raise ValueError(f"duration_s must be positive, got {self.duration_s}")
-        if len(self.irr_w_m2) != len(self.soc_pct):
-            raise ValueError("irr_w_m2 and soc_pct need one value per DG each")
+
+    @classmethod
+    def from_config(cls, name: str, spec: Mapping[str, Any]) -> Case:
+        """A case from its configuration (``simulation.cases.<name>``)."""
+        events = []
+        for event in spec["events"]:
+            kind = event["kind"]
+            if kind == "irradiation":
+                events.append(Event.irradiation_step(event["t_s"], event["dg"], event["irr_w_m2"]))
+            elif kind == "load":
+                events.append(
+                    Event.load_step(event["t_s"], event["bus"], event["p_kw"], event["q_kvar"])
+                )
+            elif kind == "enable":
+                events.append(Event.controller_enable(event["t_s"]))
+            else:
+                raise ValueError(f"case {name}: unknown event kind {kind!r}")
+        return cls(
+            name=name,
+            duration_s=spec["duration_s"],
+            irr_w_m2=spec["irr_w_m2"],
+            load_scale=spec["load_scale"],
+            soc_pct=spec["soc_pct"],
+            f_n=spec["f_n_pu"],
+            events=tuple(events),
+            capacity_ah=spec["capacity_ah"],
+        )
 
     @property
     def enable_t_s(self) -> float | None:
@@ -392,7 +422,13 @@ class _AlgebraicNetwork:
     # correction term then contributes at most about 1e-3 to the contraction factor.
     _REFACTOR_DF = 1e-3
 
-    def __init__(self, net: Network, params: SimulationParameters, v_l0: np.ndarray) -> None:
+    def __init__(
+        self,
+        net: Network,
+        load_model: LoadModel,
+        params: SimulationParameters,
+        v_l0: np.ndarray,
+    ) -> None:
         a = incidence(net)
         dg = np.asarray(net.dg_bus)
         if np.unique(dg).size != dg.size:
@@ -404,8 +440,8 @@ class _AlgebraicNetwork:
         self.a_d = a[dg]
         self.r = np.asarray(net.r_pu, dtype=float)
         self.x = np.asarray(net.x_pu, dtype=float)
-        self.load_model = params.load_model
-        self.constant_power = params.load_model.a_p == 0.0 and params.load_model.a_q == 0.0
+        self.load_model = load_model
+        self.constant_power = load_model.a_p == 0.0 and load_model.a_q == 0.0
         self.tol = params.network_tol_pu
         self.max_iter = params.network_max_iter
         self.v_l = np.array(v_l0, dtype=complex)
@@ -491,20 +527,18 @@ class _Plant:
     Rows: 0 delta [rad], 1 P_f [p.u.], 2 Q_f [p.u.], 3 P_pv [kW], 4 SoC [%].
     """
 
-    def __init__(self, net: Network, params: SimulationParameters, capacity_ah: float) -> None:
+    def __init__(self, microgrid: Microgrid, params: SimulationParameters) -> None:
+        net, droop = microgrid.network, microgrid.droop
         self.n_dg = net.n_dg
         self.s_base_kva = net.s_base_kva
         self.omega_base = 2.0 * np.pi * net.f_base_hz
-        self.m_p = params.droop.m_p
-        self.n_q = params.droop.n_q
-        self.v_n = np.broadcast_to(np.asarray(params.droop.v_n, dtype=float), (net.n_dg,))
+        self.m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(net.n_dg)
+        self.n_q = droop.n_q if droop.equal_slopes else droop.n_q_per_dg(net.n_dg)
+        self.v_n = np.broadcast_to(np.asarray(droop.v_n, dtype=float), (net.n_dg,))
         self.omega_c = params.omega_c_rad_s
         self.tau_pv = params.tau_pv_s
-        self.eta_charge = params.eta_charge
-        self.eta_discharge = params.eta_discharge
-        # dSoC/dt [%/s] per kW of cell power: 100 % / (E [kWh] * 3600 s/h), the rate form of
-        # nnems.grid.battery.soc_change_pct (kept inline: rhs is the integration's hot path).
-        self.soc_per_kw_s = 100.0 / (energy_kwh(params.v_bat_v, capacity_ah) * 3600.0)
+        # The SoC law of every stage (nnems.grid.battery), in its rate form.
+        self.battery = microgrid.battery
         self.network: _AlgebraicNetwork | None = None
 
     def frequencies(self, x: np.ndarray, f_n: np.ndarray) -> tuple[np.ndarray, float]:
@@ -539,16 +573,12 @@ class _Plant:
         v_d = e * np.exp(1j * x[0])
         s_dg, v_l = self.network.solve(v_d, f, p0, q0)
         p_bat_kw = s_dg.real * self.s_base_kva - x[3]
-        # Discharging draws P_bat / eta from the cells, charging stores eta P_bat.
-        p_cells_kw = np.where(
-            p_bat_kw > 0.0, p_bat_kw / self.eta_discharge, p_bat_kw * self.eta_charge
-        )
         dx = np.empty_like(x)
         dx[0] = self.omega_base * (omega - f)
         dx[1] = self.omega_c * (s_dg.real - x[1])
         dx[2] = self.omega_c * (s_dg.imag - x[2])
         dx[3] = (p_mppt_kw - x[3]) / self.tau_pv
-        dx[4] = -self.soc_per_kw_s * p_cells_kw
+        dx[4] = self.battery.soc_rate_pct_per_s(p_bat_kw)
         return dx, s_dg, f, v_l
 
 
@@ -561,19 +591,104 @@ def _columns(n_dg: int) -> list[str]:
     return [*names, "V_min", "V_max"]
 
 
+@dataclass
+class _Inputs:
+    """What the events move during a run: irradiation, MPPT power and nominal loads."""
+
+    irr: np.ndarray  # per DG [W/m2]
+    p_mppt_kw: np.ndarray  # per DG [kW]
+    p0: np.ndarray  # per bus [p.u.]
+    q0: np.ndarray  # per bus [p.u.]
+    enabled: bool
+
+
+def _checked_events(case: Case, net: Network) -> list[tuple[Event, int | None]]:
+    """The case's events in time order, each with the 0-based bus of a load event."""
+    events = sorted(case.events, key=lambda event: event.t_s)  # stable: ties keep list order
+    checked = []
+    for event in events:
+        bus = None
+        if event.kind == "irradiation" and not 1 <= int(event.dg) <= net.n_dg:
+            raise ValueError(
+                f"case {case.name}: irradiation event for DG {event.dg}: the DGs are 1..{net.n_dg}"
+            )
+        if event.kind == "load":
+            bus = net.bus_position(event.bus, f"case {case.name}: load event bus")
+        checked.append((event, bus))
+    return checked
+
+
+def _initial_state(
+    microgrid: Microgrid, plant: _Plant, params: SimulationParameters, f_n: np.ndarray,
+    inputs: _Inputs, soc0: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """The exact steady state at the fixed set-points (nothing moves without an event)."""
+    net = microgrid.network
+    steady = microgrid.solve(f_n, p_load_pu=inputs.p0, q_load_pu=inputs.q0)
+    v_complex = steady.v * np.exp(1j * steady.theta)
+    others = np.setdiff1d(np.arange(net.n_bus), net.dg_bus)
+    plant.network = _AlgebraicNetwork(net, microgrid.load_model, params, v_complex[others])
+    x = np.empty((5, net.n_dg))
+    x[0] = steady.theta[net.dg_bus]
+    x[1] = steady.p_inv
+    x[2] = steady.q_inv
+    x[3] = inputs.p_mppt_kw
+    x[4] = soc0
+    return x
+
+
+def _apply_event(event: Event, bus: int | None, inputs: _Inputs, mppt, s_base: float) -> None:
+    if event.kind == "irradiation":
+        inputs.irr[int(event.dg) - 1] = float(event.irr_w_m2)
+        inputs.p_mppt_kw = mppt(inputs.irr)
+    elif event.kind == "load":
+        inputs.p0[bus] += event.p_kw / s_base
+        inputs.q0[bus] += event.q_kvar / s_base
+    else:
+        inputs.enabled = True
+
+
+def _output_row(
+    t: float, f: float, f_n: np.ndarray, x: np.ndarray, s_dg: np.ndarray, v_l: np.ndarray,
+    irr: np.ndarray, plant: _Plant,
+) -> np.ndarray:  # fmt: skip
+    """One row of :func:`_columns` at time ``t``."""
+    s_base = plant.s_base_kva
+    p_inv_kw = s_dg.real * s_base
+    soc = x[4]
+    soc_avg = soc.mean()
+    v_magnitudes = np.abs(v_l)
+    e = plant.v_n - plant.n_q * x[2]
+    return np.concatenate(
+        [
+            [t, f],
+            f_n,
+            p_inv_kw,
+            s_dg.imag * s_base,
+            x[3],
+            p_inv_kw - x[3],
+            soc,
+            soc - soc_avg,
+            [soc_avg],
+            irr,
+            [min(v_magnitudes.min(), e.min()), max(v_magnitudes.max(), e.max())],
+        ]
+    )
+
+
 def simulate(
     case: Case,
     controller: Controller,
+    microgrid: Microgrid,
     params: SimulationParameters | None = None,
-    net: Network | None = None,
 ) -> pd.DataFrame:
     """Simulate a closed-loop case with the reduced-order droop-inverter model.
 
-    The initial state is the exact steady state (``solve_droop_power_flow``) at the case's
-    fixed ``f_n``, load and irradiation, so that without events nothing moves. At every step
-    the events due are applied, then the set-points are chosen: the case's fixed ``f_n``
-    before its ``"enable"`` event, ``controller.setpoints(t, measurement)`` from then on,
-    held over the step.
+    The initial state is the exact steady state (the microgrid's droop power flow) at the
+    case's fixed ``f_n``, load and irradiation, so that without events nothing moves. At
+    every step the events due are applied, then the set-points are chosen: the case's fixed
+    ``f_n`` before its ``"enable"`` event, ``controller.setpoints(t, measurement)`` from
+    then on, held over the step.
 
     The measurement (``nnems.closed_loop.controllers.Measurement``) is what a controller
     can see at the step: the common frequency ``mean_i omega_i`` and each ``omega_i`` (with
@@ -583,13 +698,13 @@ def simulate(
     Parameters
     ----------
     case : Case
-        Initial conditions and events.
+        Initial conditions and events; its ``capacity_ah`` replaces the microgrid's.
     controller : Controller
-        Set-point controller (``nnems.closed_loop.controllers``); ``reset(n_dg)`` is called first.
+        Set-point controller (``nnems.closed_loop.controllers``); ``reset(n_dg)`` first.
+    microgrid : Microgrid
+        Network, droop, batteries and load model.
     params : SimulationParameters, optional
         Model and integration parameters; default ``SimulationParameters()``.
-    net : Network, optional
-        The network; default ``cigre_lv_microgrid()``.
 
     Returns
     -------
@@ -612,79 +727,48 @@ def simulate(
     from nnems.closed_loop.controllers import Measurement
 
     params = SimulationParameters() if params is None else params
-    net = cigre_lv_microgrid() if net is None else net
-    n_dg = net.n_dg
-    capacity_ah = params.capacity_ah if case.capacity_ah is None else case.capacity_ah
-    f_n_fixed = per_dg(case.f_n, n_dg, "case.f_n", copy=True)
-    irr = per_dg(case.irr_w_m2, n_dg, "case.irr_w_m2", copy=True)
-    soc0 = per_dg(case.soc_pct, n_dg, "case.soc_pct", copy=True)
-    p0 = np.asarray(net.p_load_rated_pu, dtype=float) * case.load_scale
-    # The EMS's load measurement: total nominal load over the total rated load [-].
-    rated_p_total = float(np.sum(net.p_load_rated_pu))
-    q0 = np.asarray(net.q_load_rated_pu, dtype=float) * case.load_scale
+    if case.capacity_ah is not None:
+        microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
+    net = microgrid.network
+    n_dg, s_base = net.n_dg, net.s_base_kva
+    f_n_fixed = per_dg(case.f_n, n_dg, f"case {case.name}: f_n", copy=True)
+    soc0 = per_dg(case.soc_pct, n_dg, f"case {case.name}: soc_pct", copy=True)
+    events = _checked_events(case, net)
 
-    events = sorted(case.events, key=lambda event: event.t_s)  # stable: ties keep list order
-    for event in events:
-        if event.kind == "irradiation" and not 1 <= int(event.dg) <= n_dg:
-            raise ValueError(f"irradiation event for DG {event.dg}: the DGs are 1..{n_dg}")
-        if event.kind == "load" and not 1 <= int(event.bus) <= net.n_bus:
-            raise ValueError(f"load event on bus {event.bus}: the buses are 1..{net.n_bus}")
-
-    def p_mppt_kw(irradiation: np.ndarray) -> np.ndarray:
+    def mppt(irradiation: np.ndarray) -> np.ndarray:
         return np.asarray(array_power_kw(irradiation, params.pv_c1, params.pv_c2, params.n_panels))
 
-    steady = solve_droop_power_flow(
-        net,
-        f_n_fixed,
-        droop=params.droop,
-        p_load_pu=p0,
-        q_load_pu=q0,
-        load_model=params.load_model,
+    irr = per_dg(case.irr_w_m2, n_dg, f"case {case.name}: irr_w_m2", copy=True)
+    inputs = _Inputs(
+        irr=irr,
+        p_mppt_kw=mppt(irr),
+        p0=np.asarray(net.p_load_rated_pu, dtype=float) * case.load_scale,
+        q0=np.asarray(net.q_load_rated_pu, dtype=float) * case.load_scale,
+        enabled=case.enable_t_s is None,
     )
-    plant = _Plant(net, params, capacity_ah)
-    v_complex = steady.v * np.exp(1j * steady.theta)
-    others = np.setdiff1d(np.arange(net.n_bus), net.dg_bus)
-    plant.network = _AlgebraicNetwork(net, params, v_complex[others])
-    x = np.empty((5, n_dg))
-    x[0] = steady.theta[net.dg_bus]
-    x[1] = steady.p_inv
-    x[2] = steady.q_inv
-    x[3] = p_mppt_kw(irr)
-    x[4] = soc0
+    # The EMS's load measurement: total nominal load over the total rated load [-].
+    rated_p_total = float(np.sum(net.p_load_rated_pu))
+    plant = _Plant(microgrid, params)
+    x = _initial_state(microgrid, plant, params, f_n_fixed, inputs, soc0)
 
     dt = params.dt_s
     n_steps = int(round(case.duration_s / dt))
     stride = int(round(params.output_interval_s / dt))
-    n_rows = n_steps // stride + 1
     columns = _columns(n_dg)
-    out = np.empty((n_rows, len(columns)))
+    out = np.empty((n_steps // stride + 1, len(columns)))
     row = 0
-
     controller.reset(n_dg)
-    enabled = case.enable_t_s is None
     f_n = f_n_fixed.copy()
-    p_target = p_mppt_kw(irr)
     next_event = 0
-    s_base = net.s_base_kva
     rk4 = params.method == "rk4"
-
     progress_stride = max(1, int(round(PROGRESS_EVERY_S / dt)))
     started = time.perf_counter()
     for k in range(n_steps + 1):
         t = k * dt
-        while next_event < len(events) and events[next_event].t_s <= t + _T_EPS:
-            event = events[next_event]
-            if event.kind == "irradiation":
-                irr[int(event.dg) - 1] = float(event.irr_w_m2)
-                p_target = p_mppt_kw(irr)
-            elif event.kind == "load":
-                p0[int(event.bus) - 1] += event.p_kw / s_base
-                q0[int(event.bus) - 1] += event.q_kvar / s_base
-            else:
-                enabled = True
+        while next_event < len(events) and events[next_event][0].t_s <= t + _T_EPS:
+            _apply_event(*events[next_event], inputs, mppt, s_base)
             next_event += 1
-
-        if enabled:
+        if inputs.enabled:
             omega, f_measured = plant.frequencies(x, f_n)
             measurement = Measurement(
                 f=f_measured,
@@ -693,7 +777,7 @@ def simulate(
                 p_inv_kw=x[1] * s_base,
                 soc_pct=x[4].copy(),
                 f_n=f_n.copy(),
-                load_pu=float(p0.sum() / rated_p_total),
+                load_pu=float(inputs.p0.sum() / rated_p_total),
             )
             new_f_n = np.asarray(controller.setpoints(t, measurement), dtype=float)
             if new_f_n.shape != (n_dg,):
@@ -701,29 +785,10 @@ def simulate(
                     f"controller returned set-points of shape {new_f_n.shape}, expected ({n_dg},)"
                 )
             f_n = new_f_n
-
-        k1, s_dg, f, v_l = plant.rhs(x, f_n, p_target, p0, q0)
+        p_mppt, p0, q0 = inputs.p_mppt_kw, inputs.p0, inputs.q0
+        k1, s_dg, f, v_l = plant.rhs(x, f_n, p_mppt, p0, q0)
         if k % stride == 0:
-            p_inv_kw = s_dg.real * s_base
-            soc = x[4]
-            soc_avg = soc.mean()
-            v_magnitudes = np.abs(v_l)
-            e = plant.v_n - plant.n_q * x[2]
-            out[row] = np.concatenate(
-                [
-                    [t, f],
-                    f_n,
-                    p_inv_kw,
-                    s_dg.imag * s_base,
-                    x[3],
-                    p_inv_kw - x[3],
-                    soc,
-                    soc - soc_avg,
-                    [soc_avg],
-                    irr,
-                    [min(v_magnitudes.min(), e.min()), max(v_magnitudes.max(), e.max())],
-                ]
-            )
+            out[row] = _output_row(t, f, f_n, x, s_dg, v_l, inputs.irr, plant)
             row += 1
         if k == n_steps:
             break
@@ -738,9 +803,9 @@ def simulate(
                 elapsed * (n_steps - k) / k,
             )
         if rk4:
-            k2 = plant.rhs(x + 0.5 * dt * k1, f_n, p_target, p0, q0)[0]
-            k3 = plant.rhs(x + 0.5 * dt * k2, f_n, p_target, p0, q0)[0]
-            k4 = plant.rhs(x + dt * k3, f_n, p_target, p0, q0)[0]
+            k2 = plant.rhs(x + 0.5 * dt * k1, f_n, p_mppt, p0, q0)[0]
+            k3 = plant.rhs(x + 0.5 * dt * k2, f_n, p_mppt, p0, q0)[0]
+            k4 = plant.rhs(x + dt * k3, f_n, p_mppt, p0, q0)[0]
             x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         else:
             x = x + dt * k1
@@ -749,4 +814,5 @@ def simulate(
     frame.attrs["case"] = case.name
     frame.attrs["enable_t_s"] = case.enable_t_s
     frame.attrs["load_step_t_s"] = case.load_step_t_s
+    frame.attrs["battery_energy_kwh"] = microgrid.battery.energy_kwh.tolist()
     return frame

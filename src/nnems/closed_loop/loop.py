@@ -15,7 +15,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["FixedPoint", "iterate_fixed_point", "loop_map"]
+__all__ = [
+    "FixedPoint",
+    "iterate_fixed_point",
+    "loop_gain",
+    "loop_map",
+    "samples_to_settle",
+    "steffensen",
+]
 
 ControllerFn = Callable[[np.ndarray], np.ndarray]
 PlantFn = Callable[[np.ndarray], float]
@@ -119,11 +126,62 @@ def iterate_fixed_point(
             converged = True
             break
     if np.isfinite(f):
-        # Relative to |f|: a diverged iterate can be far from 1 p.u., where a fixed 1e-6
-        # would be lost to rounding.
-        h = fd_step * max(1.0, abs(f))
-        gain = abs(g(f + h) - g(f - h)) / (2 * h)
+        gain = loop_gain(g, f, fd_step)
         f_n = np.asarray(controller(np.append(p_pv, f)), dtype=np.float64)
     else:
         gain, f_n = float("nan"), np.full(p_pv.size, np.nan)
     return FixedPoint(f, f_n, iterations, converged, float(gain))
+
+
+def loop_gain(g: Callable[[float], float], f: float, fd_step: float = 1e-6) -> float:
+    """``|g'(f)|``, the loop gain at ``f``, by a central difference [-].
+
+    The half-width is ``fd_step max(1, |f|)`` [p.u.]: relative to ``|f|``, since a diverged
+    iterate can be far from 1 p.u., where a fixed 1e-6 would be lost to rounding; it must
+    exceed the plant's own solver tolerance by orders of magnitude, or the gain is noise.
+    """
+    h = fd_step * max(1.0, abs(f))
+    return abs(g(f + h) - g(f - h)) / (2.0 * h)
+
+
+def steffensen(
+    g: Callable[[float], float], f0: float, tol: float, max_rounds: int = 8
+) -> tuple[float, bool]:
+    """The fixed point ``f* = g(f*)`` by Steffensen's method from ``f0``.
+
+    Each round takes two evaluations, ``f_b = g(f_a)`` and ``f_c = g(f_b)``, and Aitken's
+    extrapolation ``f_a - (f_b - f_a)^2 / (f_c - 2 f_b + f_a)`` (quadratic convergence where
+    ``g'(f*) != 1``). Converged when a step or the extrapolation moves by at most ``tol``.
+
+    Returns
+    -------
+    f_star : float
+        The fixed point, or ``f0`` when not converged [p.u.].
+    converged : bool
+        False after ``max_rounds`` rounds or when ``g`` left the finite numbers.
+    """
+    f_a = f0
+    for _ in range(max_rounds):
+        f_b = g(f_a)
+        f_c = g(f_b)
+        if not (np.isfinite(f_b) and np.isfinite(f_c)):
+            break
+        if abs(f_b - f_a) <= tol:
+            return f_a, True
+        denominator = f_c - 2.0 * f_b + f_a
+        f_next = f_c if denominator == 0.0 else f_a - (f_b - f_a) ** 2 / denominator
+        if abs(f_next - f_a) <= tol:
+            return f_next, True
+        f_a = f_next
+    return f0, False
+
+
+def samples_to_settle(gain: float, error0: float, tol: float) -> float:
+    """Iterations a contraction of gain ``gain`` needs from an error ``error0`` down to
+    ``tol``: ``ceil(log(tol / error0) / log(gain))``; 1 when already within ``tol``, NaN when
+    ``gain >= 1`` (no contraction)."""
+    if not gain < 1.0:
+        return float("nan")
+    if error0 <= tol:
+        return 1.0
+    return float(np.ceil(np.log(tol / error0) / np.log(gain)))

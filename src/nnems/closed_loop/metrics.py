@@ -16,10 +16,20 @@ also holds its final sample).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 import pandas as pd
 
-__all__ = ["balancing_metrics", "p_bat_spread", "settling_time", "window_mean"]
+__all__ = [
+    "balancing_metrics",
+    "case_metrics",
+    "p_bat_spread",
+    "settling_time",
+    "summarise_cases",
+    "window_mean",
+]
 
 # Window edges are compared with this slack, so that samples at k * dt computed in floating
 # point fall on the intended side [s].
@@ -37,6 +47,11 @@ def _dg_columns(frame: pd.DataFrame, prefix: str) -> list[str]:
 def p_bat_spread(frame: pd.DataFrame) -> pd.Series:
     """Spread of the battery powers across DGs, ``max_i P_bat_i - min_i P_bat_i``.
 
+    Batteries of unequal energy (``frame.attrs["battery_energy_kwh"]``, one per DG) keep
+    their SoCs together when their powers are in proportion to their energy, so each power
+    is first scaled to a battery of the mean energy, ``P_bat_i E_mean / E_i``; with equal
+    batteries the spread is that of the powers themselves.
+
     Parameters
     ----------
     frame : pandas.DataFrame
@@ -48,6 +63,9 @@ def p_bat_spread(frame: pd.DataFrame) -> pd.Series:
         Spread [kW], on the frame's index.
     """
     p_bat = frame[_dg_columns(frame, "P_bat")]
+    energy = np.asarray(frame.attrs.get("battery_energy_kwh") or [1.0], dtype=float)
+    if not np.all(energy == energy[0]):
+        p_bat = p_bat * (energy.mean() / energy)
     return p_bat.max(axis=1) - p_bat.min(axis=1)
 
 
@@ -239,3 +257,125 @@ def balancing_metrics(
     metrics["v_min"] = float(frame["V_min"].min())
     metrics["v_max"] = float(frame["V_max"].max())
     return metrics
+
+
+def case_metrics(frame: pd.DataFrame, *, metrics_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """``balancing_metrics`` plus the hold through the load step and the loop flag.
+
+    Added to ``nnems.closed_loop.metrics.balancing_metrics``: ``spread_max_after_kw`` (largest
+    spread from ``enable + settle_s`` to the load step or the end), ``spread_after_load_step
+    _mean_kw`` and ``_max_kw`` (from ``t_ls + load_step_settle_s`` to the end),
+    ``loop_converged``: the set-points moved by at most ``loop_tol_pu`` over the last
+    ``final_window_s`` before the load step (or the end) and before the end, with
+    ``f_n_drift_final_pu`` the largest such movement.
+    """
+    enable = frame.attrs.get("enable_t_s")
+    load_step = frame.attrs.get("load_step_t_s")
+    settle = metrics_cfg["settle_s"]
+    window = metrics_cfg["final_window_s"]
+    metrics: dict[str, Any] = balancing_metrics(
+        frame,
+        settle_s=settle,
+        before_window_s=metrics_cfg["before_window_s"],
+        load_step_settle_s=metrics_cfg["load_step_settle_s"],
+        final_window_s=window,
+    )
+    t = frame["t"].to_numpy()
+    spread = p_bat_spread(frame).to_numpy()
+    end = float(t[-1])
+    stop = end if load_step is None else float(load_step)
+    inside = (t >= enable + settle - 1e-9) & (t < stop - 1e-9)
+    metrics["spread_max_after_kw"] = float(spread[inside].max()) if inside.any() else None
+    if load_step is not None:
+        start = float(load_step) + metrics_cfg["load_step_settle_s"]
+        metrics["spread_after_load_step_mean_kw"] = window_mean(t, spread, start, end)
+        after = t >= start - 1e-9
+        metrics["spread_after_load_step_max_kw"] = float(spread[after].max())
+    f_n = frame[[c for c in frame.columns if c.startswith("f_n_")]].to_numpy()
+    drift = 0.0
+    for stop_t in {stop, end}:
+        last = (t >= stop_t - window - 1e-9) & (t < stop_t - 1e-9)
+        if stop_t == end:
+            last |= t >= end - 1e-9
+        if last.any():
+            drift = max(drift, float((f_n[last].max(axis=0) - f_n[last].min(axis=0)).max()))
+    metrics["f_n_drift_final_pu"] = drift
+    metrics["loop_converged"] = bool(drift <= metrics_cfg["loop_tol_pu"])
+    return metrics
+
+
+def summarise_cases(
+    metrics: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    *,
+    target_reduction_pct: float,
+    target_within_s: float,
+) -> dict[str, Any]:
+    """Every case x controller against fixed droop, and the paper's balancing target.
+
+    ``reduction_vs_fixed_pct``: ``100 (1 - spread_after / spread_after_fixed)`` over the
+    same window (``enable + settle_s`` to the load step or the end); with a load step,
+    ``reduction_vs_fixed_after_load_step_pct`` likewise after it. The target (issue 5):
+    the central NN-EMS cuts the spread by at least ``target_reduction_pct`` within
+    ``target_within_s`` of enable (the after window starts there) and holds it through
+    the load step.
+    """
+    summary: dict[str, Any] = {"cases": {}, "targets": {}}
+    for case, per_controller in metrics.items():
+        fixed = per_controller.get("fixed_droop")
+        rows = {}
+        for controller, m in per_controller.items():
+            row = {
+                key: m.get(key)
+                for key in (
+                    "spread_before_kw",
+                    "spread_after_kw",
+                    "spread_reduction_pct",
+                    "spread_max_after_kw",
+                    "soc_dif_slope_before_pct_per_s",
+                    "soc_dif_slope_after_pct_per_s",
+                    "settling_time_s",
+                    "spread_after_load_step_mean_kw",
+                    "spread_after_load_step_max_kw",
+                    "f_min",
+                    "f_max",
+                    "v_min",
+                    "v_max",
+                    "loop_converged",
+                    "wall_s",
+                )
+                if key in m
+            }
+            if fixed is not None:
+                row["reduction_vs_fixed_pct"] = 100.0 * (
+                    1.0 - m["spread_after_kw"] / fixed["spread_after_kw"]
+                )
+                if "spread_after_load_step_mean_kw" in m:
+                    row["reduction_vs_fixed_after_load_step_pct"] = 100.0 * (
+                        1.0
+                        - m["spread_after_load_step_mean_kw"]
+                        / fixed["spread_after_load_step_mean_kw"]
+                    )
+                    row["reduction_vs_fixed_worst_after_load_step_pct"] = 100.0 * (
+                        1.0
+                        - m["spread_after_load_step_max_kw"]
+                        / fixed["spread_after_load_step_mean_kw"]
+                    )
+            rows[controller] = row
+        summary["cases"][case] = rows
+        central = rows.get("nn_central")
+        if central is not None and "reduction_vs_fixed_pct" in central:
+            met = central["reduction_vs_fixed_pct"] >= target_reduction_pct
+            if "reduction_vs_fixed_after_load_step_pct" in central:
+                met = met and central["reduction_vs_fixed_after_load_step_pct"] >= (
+                    target_reduction_pct
+                )
+            summary["targets"][case] = {
+                "target": f"nn_central cuts the P_bat spread by >= {target_reduction_pct} % "
+                f"vs fixed droop from {target_within_s} s after enable, through the load step",
+                "reduction_pct": central["reduction_vs_fixed_pct"],
+                "reduction_after_load_step_pct": central.get(
+                    "reduction_vs_fixed_after_load_step_pct"
+                ),
+                "met": bool(met),
+            }
+    return summary

@@ -56,76 +56,20 @@ import numpy as np
 import pandas as pd
 
 from nnems.closed_loop.controllers import Controller, Measurement
-from nnems.closed_loop.loop import loop_map
-from nnems.grid import battery as battery_law
-from nnems.grid.network import Network
-from nnems.grid.powerflow import (
-    DroopParams,
-    DroopSolution,
-    LoadModel,
-    PowerFlowDidNotConverge,
-    solve_droop_power_flow,
-)
+from nnems.closed_loop.loop import loop_gain, loop_map, samples_to_settle, steffensen
+from nnems.grid.battery import Battery
+from nnems.grid.microgrid import Microgrid
+from nnems.grid.powerflow import DroopSolution, PowerFlowDidNotConverge
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "BatteryLimits",
     "LoopSettings",
     "MonthPlant",
     "closed_loop_month",
-    "month_metrics",
     "opf_month",
     "resample_profiles",
-    "soc_spread",
 ]
-
-
-@dataclass(frozen=True)
-class BatteryLimits:
-    """Battery data of the month's SoC integration.
-
-    Parameters
-    ----------
-    v_bat_v : float
-        Battery voltage [V].
-    capacity_ah : float
-        Capacity per DG [Ah] (4500: 2475 kWh at 550 V).
-    soc_min_pct, soc_max_pct : float
-        SoC limits [%].
-    eta_charge, eta_discharge : float
-        Efficiencies [-]; discharging draws ``P_bat / eta_discharge`` from the cells,
-        charging stores ``eta_charge P_bat``.
-    """
-
-    v_bat_v: float = 550.0
-    capacity_ah: float = 4500.0
-    soc_min_pct: float = 10.0
-    soc_max_pct: float = 90.0
-    eta_charge: float = 0.95
-    eta_discharge: float = 0.95
-
-    @property
-    def energy_kwh(self) -> float:
-        """Energy capacity ``V_bat C`` [kWh]."""
-        return battery_law.energy_kwh(self.v_bat_v, self.capacity_ah)
-
-    def soc_change(self, p_bat_kw: np.ndarray, dt_h: float) -> np.ndarray:
-        """SoC change over ``dt_h`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]:
-        :func:`nnems.grid.battery.soc_change_pct`, the OPF's law."""
-        return battery_law.soc_change_pct(
-            p_bat_kw, dt_h, self.energy_kwh, self.eta_charge, self.eta_discharge
-        )
-
-    def max_discharge_kw(self, soc: np.ndarray, dt_h: float) -> np.ndarray:
-        """Largest ac-side discharge power that keeps SoC >= soc_min over the step [kW]."""
-        room = np.clip(np.asarray(soc, dtype=float) - self.soc_min_pct, 0.0, None)
-        return room / 100.0 * self.energy_kwh / dt_h * self.eta_discharge
-
-    def max_charge_kw(self, soc: np.ndarray, dt_h: float) -> np.ndarray:
-        """Largest ac-side charge power that keeps SoC <= soc_max over the step [kW]."""
-        room = np.clip(self.soc_max_pct - np.asarray(soc, dtype=float), 0.0, None)
-        return room / 100.0 * self.energy_kwh / dt_h / self.eta_charge
 
 
 @dataclass(frozen=True)
@@ -156,58 +100,37 @@ class LoopSettings:
 
 
 class MonthPlant:
-    """The exact droop power flow, warm-started from its last solution.
+    """The microgrid's exact droop power flow, warm-started from its last solution.
 
     Parameters
     ----------
-    net : Network
-    droop : DroopParams
-    load_model : LoadModel
-    tol : float
-        Mismatch tolerance [p.u.].
-    max_iter : int
-        Newton steps at most.
+    microgrid : Microgrid
+        The network, droop, load model and power-flow settings.
     """
 
-    def __init__(
-        self,
-        net: Network,
-        droop: DroopParams,
-        load_model: LoadModel = LoadModel(),
-        tol: float = 1e-10,
-        max_iter: int = 20,
-    ) -> None:
-        self.net, self.droop, self.load_model = net, droop, load_model
-        self.tol, self.max_iter = tol, max_iter
+    def __init__(self, microgrid: Microgrid) -> None:
+        self.microgrid = microgrid
+        self.net = microgrid.network
         self.last: DroopSolution | None = None
         self.solves = 0
 
     def solve(
         self, f_n: np.ndarray, load_scale: float, x0: DroopSolution | None = None
     ) -> DroopSolution:
-        """Solve at ``f_n`` [p.u.] and uniform load scale [-]; retry from a flat start."""
+        """Solve at ``f_n`` [p.u.] and uniform load scale [-], warm-started from ``x0`` or the
+        last solution; retried from a flat start. ``x0`` given: the last solution is kept."""
         start = self.last if x0 is None else x0
-        for attempt in (start, None) if start is not None else (None,):
-            try:
-                self.solves += 1
-                solution = solve_droop_power_flow(
-                    self.net,
-                    f_n,
-                    droop=self.droop,
-                    load_scale=load_scale,
-                    load_model=self.load_model,
-                    x0=attempt,
-                    tol=self.tol,
-                    max_iter=self.max_iter,
-                )
-            except PowerFlowDidNotConverge:
-                if attempt is None:
-                    raise
-                continue
-            if x0 is None:
-                self.last = solution
-            return solution
-        raise AssertionError("unreachable")  # pragma: no cover
+        self.solves += 1
+        try:
+            solution = self.microgrid.solve(f_n, load_scale=load_scale, x0=start)
+        except PowerFlowDidNotConverge:
+            if start is None:
+                raise
+            self.solves += 1
+            solution = self.microgrid.solve(f_n, load_scale=load_scale, x0=None)
+        if x0 is None:
+            self.last = solution
+        return solution
 
 
 def resample_profiles(profiles: pd.DataFrame, step_minutes: int) -> pd.DataFrame:
@@ -260,7 +183,7 @@ def _apply_limits(
     p_pv_avail: np.ndarray,
     load_pu: float,
     soc: np.ndarray,
-    battery: BatteryLimits,
+    battery: Battery,
     dt_h: float,
     tol_kw: float = 1e-6,
     max_shed_iter: int = 20,
@@ -273,13 +196,17 @@ def _apply_limits(
     max_dis = battery.max_discharge_kw(soc, dt_h)
     max_ch = battery.max_charge_kw(soc, dt_h)
     p_load_nom_kw = float(plant.net.p_load_rated_pu.sum()) * load_pu * s_base
+    rating = plant.microgrid.rating_kva
     for _ in range(max_shed_iter):
         deficit = solution.p_inv * s_base - p_pv_plan - max_dis
-        worst = float(deficit.max())
+        worst_dg = int(np.argmax(deficit))
+        worst = float(deficit[worst_dg])
         if worst <= tol_kw or served <= 0.0:
             break
-        # Each DG takes about 1/n_dg of a change of the load (the droop split).
-        served = max(0.0, served - n_dg * worst / max(p_load_nom_kw, 1e-9) * 1.02)
+        # Each DG takes about its rated share S_i / sum(S) of a change of the load (the droop
+        # split; 1 / N_DG with equal ratings).
+        inverse_share = float(rating.sum() / rating[worst_dg])
+        served = max(0.0, served - inverse_share * worst / max(p_load_nom_kw, 1e-9) * 1.02)
         solution = plant.solve(decision.f_n, load_pu * served, x0=solution)
     p_inv = solution.p_inv * s_base
     p_bat = p_inv - p_pv_plan
@@ -343,7 +270,7 @@ def _row(
 def _run_month(
     profiles: pd.DataFrame,
     plant: MonthPlant,
-    battery: BatteryLimits,
+    battery: Battery,
     soc_initial: Sequence[float],
     decide: Callable[[int, float, np.ndarray, float, np.ndarray, DroopSolution], _Decision],
     f_n_initial: np.ndarray,
@@ -369,7 +296,7 @@ def _run_month(
         decision = decide(k, dt_h, p_pv_avail, load_pu, soc, previous)
         applied = _apply_limits(decision, plant, p_pv_avail, load_pu, soc, battery, dt_h)
         soc = np.clip(
-            soc + battery.soc_change(applied["p_bat"], dt_h),
+            soc + battery.soc_change_pct(applied["p_bat"], dt_h),
             battery.soc_min_pct,
             battery.soc_max_pct,
         )
@@ -394,7 +321,7 @@ def closed_loop_month(
     profiles: pd.DataFrame,
     controller: Controller,
     plant: MonthPlant,
-    battery: BatteryLimits,
+    battery: Battery,
     soc_initial: Sequence[float],
     *,
     loop: LoopSettings = LoopSettings(),
@@ -433,7 +360,7 @@ def closed_loop_month(
         the load); ``reset`` first.
     plant : MonthPlant
         The exact droop power flow.
-    battery : BatteryLimits
+    battery : Battery
     soc_initial : sequence of float
         Starting SoC per DG [%].
     loop : LoopSettings
@@ -520,35 +447,12 @@ def closed_loop_month(
             applied_f_n["value"] = f_n1
             return _Decision(f_n1, first, iterations=power_flows, converged=True,
                              extra={"pf_failed": False, "loop_samples": 1.0})  # fmt: skip
-        # Steffensen on g(f) = f from f0.
-        f_star, converged = f0, False
-        f_a = f0
-        for _ in range(8):
-            f_b = g(f_a)
-            f_c = g(f_b)
-            if not (np.isfinite(f_b) and np.isfinite(f_c)):
-                break
-            if abs(f_b - f_a) <= loop.tol_pu:
-                f_star, converged = f_a, True
-                break
-            denominator = f_c - 2.0 * f_b + f_a
-            f_next = f_c if denominator == 0.0 else f_a - (f_b - f_a) ** 2 / denominator
-            if abs(f_next - f_a) <= loop.tol_pu:
-                f_star, converged = f_next, True
-                break
-            f_a = f_next
+        f_star, converged = steffensen(g, f0, loop.tol_pu)
         gain = float("nan")
         samples = float("nan")
         if converged:
-            h = loop.fd_step_pu * max(1.0, abs(f_star))
-            gain = abs(g(f_star + h) - g(f_star - h)) / (2.0 * h)
-            error0 = abs(f0 - f_star)
-            if gain < 1.0:
-                samples = (
-                    1.0
-                    if error0 <= loop.tol_pu
-                    else float(np.ceil(np.log(loop.tol_pu / error0) / np.log(gain)))
-                )
+            gain = loop_gain(g, f_star, loop.fd_step_pu)
+            samples = samples_to_settle(gain, abs(f0 - f_star), loop.tol_pu)
             converged = bool(gain < 1.0 and samples <= n_samples)
         if converged:
             f_n = policy(np.append(p_pv, f_star))
@@ -566,9 +470,7 @@ def closed_loop_month(
                     break
                 f_n, solution = trial_f_n, trial
             if loop.loop_gain and not np.isfinite(gain) and not failed:
-                f_last = float(solution.f)
-                h = loop.fd_step_pu * max(1.0, abs(f_last))
-                gain = abs(g(f_last + h) - g(f_last - h)) / (2.0 * h)
+                gain = loop_gain(g, float(solution.f), loop.fd_step_pu)
             applied_f_n["value"] = f_n
             extra = {"pf_failed": failed, "loop_samples": samples}
             return _Decision(f_n, solution, iterations=power_flows, converged=False,
@@ -587,7 +489,7 @@ def opf_month(
     solver: Any,
     fn_lower: np.ndarray,
     fn_upper: np.ndarray,
-    battery: BatteryLimits,
+    battery: Battery,
     soc_initial: Sequence[float],
     *,
     f_n_initial: float | Sequence[float] = 1.0,
@@ -617,7 +519,7 @@ def opf_month(
     from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs
 
     net = solver.net
-    plant = MonthPlant(net, solver.droop, solver.load_model, solver.pf_tol, solver.pf_max_iter)
+    plant = MonthPlant(solver.microgrid)
     state: dict[str, Any] = {"previous": None, "f_n": np.broadcast_to(
         np.asarray(f_n_initial, dtype=float), (net.n_dg,)).copy()}  # fmt: skip
     time_index = pd.DatetimeIndex(profiles["time"])
@@ -669,155 +571,3 @@ def opf_month(
     return _run_month(
         profiles, plant, battery, soc_initial, decide, state["f_n"], progress_every, label
     )
-
-
-# -- metrics -------------------------------------------------------------------------------
-
-
-def soc_spread(frame: pd.DataFrame) -> np.ndarray:
-    """``max_i SoC_i - min_i SoC_i`` per step [percentage points]."""
-    soc = frame[[c for c in frame.columns if c.startswith("SoC_") and c[4:].isdigit()]]
-    values = soc.to_numpy(dtype=float)
-    return values.max(axis=1) - values.min(axis=1)
-
-
-def month_metrics(
-    frame: pd.DataFrame,
-    *,
-    battery: BatteryLimits,
-    f_band: tuple[float, float],
-    v_band: tuple[float, float],
-    penalties: tuple[float, float],
-    reference: pd.DataFrame | None = None,
-    sharing_min_p_avg_kw: float = 0.1,
-    limit_tol_pct: float = 1e-3,
-    violation_eps: float = 1e-6,
-) -> dict[str, Any]:
-    """Figures of merit of one month in closed loop, and its regret against a reference.
-
-    Parameters
-    ----------
-    frame : pandas.DataFrame
-        A :func:`closed_loop_month` or :func:`opf_month` frame.
-    battery : BatteryLimits
-        For the SoC limits.
-    f_band, v_band : tuple of float
-        Admissible frequency and voltage [p.u.].
-    penalties : tuple of float
-        The OPF's curtailment and shedding weights (objective units per kW).
-    reference : pandas.DataFrame, optional
-        The OPF's month on the same steps: the regret is measured against it.
-    sharing_min_p_avg_kw : float
-        Below this mean inverter power the sharing error is undefined (not counted) [kW].
-    limit_tol_pct : float
-        A SoC within this of a limit counts as at the limit [%].
-    violation_eps : float
-        Band violations are counted above this [p.u.].
-
-    Returns
-    -------
-    dict
-        ``soc_spread_pct`` (max, mean, final, p99), ``soc_final_pct``, ``soc_range_pct``,
-        ``time_at_soc_limits`` (share of steps with any SoC at its min or max),
-        ``curtailed_kWh``, ``shed_kWh``, ``unbalanced_kWh``, ``sharing_error_pct`` (mean,
-        max), ``violations`` (steps with f or V outside their bands), ``loop`` (converged
-        share, iterations, gain max / median / share below one), ``objective_mean`` (the
-        OPF objective without its tie-break, per step: ``sum_{i<j} |SoC_i - SoC_j| + w_c
-        curtail + w_s shed``) and, with a reference, ``regret``: ``soc_spread_mean_pp``
-        (difference of the mean spreads), ``soc_spread_max_excess_pp`` (largest
-        ``spread - spread_ref`` over the steps), ``share_within_1pp`` and
-        ``objective_mean`` (difference of the per-step objectives).
-    """
-    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_"))
-    dt_h = float(frame.attrs.get("step_hours", 5.0 / 60.0))
-    spread = soc_spread(frame)
-    soc = frame[_cols("SoC", n_dg)].to_numpy(dtype=float)
-    at_min = (soc <= battery.soc_min_pct + limit_tol_pct).any(axis=1)
-    at_max = (soc >= battery.soc_max_pct - limit_tol_pct).any(axis=1)
-    p_inv = frame[_cols("P_inv", n_dg)].to_numpy(dtype=float)
-    p_avg = p_inv.mean(axis=1, keepdims=True)
-    defined = np.abs(p_avg[:, 0]) >= sharing_min_p_avg_kw
-    sharing = 100.0 * np.abs(p_inv[defined] - p_avg[defined]) / np.abs(p_avg[defined])
-    f = frame["f"].to_numpy(dtype=float)
-    f_out = (f < f_band[0] - violation_eps) | (f > f_band[1] + violation_eps)
-    v_out = (frame["V_min"].to_numpy() < v_band[0] - violation_eps) | (
-        frame["V_max"].to_numpy() > v_band[1] + violation_eps
-    )
-    pairs = [(i, j) for i in range(n_dg) for j in range(i + 1, n_dg)]
-    pairwise = sum(np.abs(soc[:, i] - soc[:, j]) for i, j in pairs)
-    objective = (
-        pairwise
-        + penalties[0] * frame["curtail_kW"].to_numpy()
-        + penalties[1] * frame["shed_kW"].to_numpy()
-    )
-    gain = frame["loop_gain"].to_numpy(dtype=float)
-    finite_gain = gain[np.isfinite(gain)]
-    metrics: dict[str, Any] = {
-        "steps": len(frame),
-        "step_hours": dt_h,
-        "soc_spread_pct": {
-            "max": float(spread.max()),
-            "mean": float(spread.mean()),
-            "p99": float(np.quantile(spread, 0.99)),
-            "final": float(spread[-1]),
-        },
-        "soc_final_pct": soc[-1].tolist(),
-        "soc_range_pct": [float(soc.min()), float(soc.max())],
-        "time_at_soc_limits": {
-            "share_any_at_min": float(at_min.mean()),
-            "share_any_at_max": float(at_max.mean()),
-            "hours_any_at_limit": float((at_min | at_max).sum() * dt_h),
-        },
-        "curtailed_kWh": float(frame["curtail_kW"].sum() * dt_h),
-        "shed_kWh": float(frame["shed_kW"].sum() * dt_h),
-        "unbalanced_kWh": float(frame["unbalanced_kW"].sum() * dt_h),
-        "p_bat_kW": {
-            "min": float(frame[_cols("P_bat", n_dg)].to_numpy().min()),
-            "max": float(frame[_cols("P_bat", n_dg)].to_numpy().max()),
-        },
-        "sharing_error_pct": {
-            "mean": float(sharing.mean()) if sharing.size else float("nan"),
-            "max": float(sharing.max()) if sharing.size else float("nan"),
-            "steps_undefined": int((~defined).sum()),
-        },
-        "violations": {
-            "f_steps": int(f_out.sum()),
-            "v_steps": int(v_out.sum()),
-            "f_range_pu": [float(f.min()), float(f.max())],
-            "v_range_pu": [float(frame["V_min"].min()), float(frame["V_max"].max())],
-        },
-        "loop": {
-            "share_converged": float(frame["loop_converged"].mean()),
-            "iterations_mean": float(frame["loop_iterations"].mean()),
-            "iterations_max": int(frame["loop_iterations"].max()),
-            "gain_max": float(finite_gain.max()) if finite_gain.size else None,
-            "gain_median": float(np.median(finite_gain)) if finite_gain.size else None,
-            "share_gain_below_1": float((finite_gain < 1.0).mean()) if finite_gain.size else None,
-            "steps_gain_not_finite": int((~np.isfinite(gain)).sum()),
-        },
-        "objective_mean": float(objective.mean()),
-    }
-    if reference is not None:
-        if len(reference) != len(frame):
-            raise ValueError("the reference month has a different number of steps")
-        ref_spread = soc_spread(reference)
-        ref_soc = reference[_cols("SoC", n_dg)].to_numpy(dtype=float)
-        ref_pairwise = sum(np.abs(ref_soc[:, i] - ref_soc[:, j]) for i, j in pairs)
-        ref_objective = (
-            ref_pairwise
-            + penalties[0] * reference["curtail_kW"].to_numpy()
-            + penalties[1] * reference["shed_kW"].to_numpy()
-        )
-        excess = spread - ref_spread
-        metrics["regret"] = {
-            "soc_spread_mean_pp": float(spread.mean() - ref_spread.mean()),
-            "soc_spread_max_excess_pp": float(excess.max()),
-            "share_within_1pp": float((excess <= 1.0).mean()),
-            "first_step_beyond_1pp": int(np.argmax(excess > 1.0)) if (excess > 1.0).any() else None,
-            "objective_mean": float(objective.mean() - ref_objective.mean()),
-            "shed_kWh": float((frame["shed_kW"].sum() - reference["shed_kW"].sum()) * dt_h),
-            "curtailed_kWh": float(
-                (frame["curtail_kW"].sum() - reference["curtail_kW"].sum()) * dt_h
-            ),
-        }
-    return metrics

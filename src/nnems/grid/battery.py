@@ -22,26 +22,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Battery", "energy_kwh", "soc_change_pct"]
+__all__ = ["Battery", "energy_kwh", "initial_soc_pct"]
 
 
 def energy_kwh(v_bat_v: float | np.ndarray, capacity_ah: float | np.ndarray) -> np.ndarray:
     """Energy capacity ``V_bat C / 1000`` [kWh] of batteries of ``v_bat_v`` [V] and
     ``capacity_ah`` [Ah]."""
     return np.asarray(v_bat_v, dtype=float) * np.asarray(capacity_ah, dtype=float) / 1000.0
-
-
-def soc_change_pct(
-    p_bat_kw: np.ndarray | float,
-    hours: float,
-    energy_kwh: float,
-    eta_charge: float,
-    eta_discharge: float,
-) -> np.ndarray:
-    """SoC change over ``hours`` [h] at battery power ``p_bat_kw`` (> 0 discharges) [%]."""
-    p = np.asarray(p_bat_kw, dtype=float)
-    drawn = np.where(p > 0, p / eta_discharge, p * eta_charge)
-    return -100.0 * hours * drawn / energy_kwh
 
 
 def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, key: str) -> np.ndarray:
@@ -53,6 +40,11 @@ def _per_dg(value: float | Sequence[float] | np.ndarray, n_dg: int, key: str) ->
     array = array.copy()
     array.setflags(write=False)
     return array
+
+
+def initial_soc_pct(battery: Mapping[str, Any], n_dg: int) -> np.ndarray:
+    """``battery.soc_initial_pct``: one value for every DG or one per DG [%]."""
+    return _per_dg(battery["soc_initial_pct"], n_dg, "battery.soc_initial_pct").copy()
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,6 +99,11 @@ class Battery:
             )
         object.__setattr__(self, "soc_min_pct", float(self.soc_min_pct))
         object.__setattr__(self, "soc_max_pct", float(self.soc_max_pct))
+        # Derived once: the dynamic model evaluates the rate form at every integration stage.
+        energy = energy_kwh(self.v_bat_v, self.capacity_ah)
+        energy.setflags(write=False)
+        object.__setattr__(self, "_energy_kwh", energy)
+        object.__setattr__(self, "_rate_per_cell_kw", 100.0 / (energy * 3600.0))
 
     @classmethod
     def from_config(cls, battery: Mapping[str, Any], n_dg: int) -> Battery:
@@ -133,7 +130,7 @@ class Battery:
     @property
     def energy_kwh(self) -> np.ndarray:
         """Energy capacity ``V_bat C / 1000`` of each battery [kWh], shape (n_dg,)."""
-        return energy_kwh(self.v_bat_v, self.capacity_ah)
+        return self._energy_kwh
 
     @property
     def equal(self) -> bool:
@@ -152,7 +149,7 @@ class Battery:
 
     def soc_rate_pct_per_s(self, p_bat_kw: np.ndarray) -> np.ndarray:
         """The rate form of :meth:`soc_change_pct`, ``dSoC/dt`` [%/s], for the dynamic model."""
-        return -(100.0 / (self.energy_kwh * 3600.0)) * self.cell_power_kw(p_bat_kw)
+        return -self._rate_per_cell_kw * self.cell_power_kw(p_bat_kw)
 
     def soc_per_cell_power(self, hours: float, power_base_kw: float = 1.0) -> np.ndarray:
         """SoC change [%] per unit of cell power over ``hours`` [h], the coefficient of the

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -29,13 +30,16 @@ __all__ = [
     "DEFAULT_DG_BUSES",
     "DEFAULT_LOADS_KW_KVAR",
     "Network",
+    "NetworkFileError",
     "cigre_lv_microgrid",
     "downstream_buses",
     "incidence",
+    "islanded_from_pandapower",
     "network_from_dict",
     "network_to_dict",
     "parent_of",
     "path_lines",
+    "read_pandapower_json",
     "to_pandapower",
 ]
 
@@ -107,9 +111,16 @@ class Network:
     s_base_kva: float = 100.0
     v_base_kv: float = 0.4
     f_base_hz: float = 50.0
+    bus_numbers: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bus_names", tuple(str(name) for name in self.bus_names))
+        numbers = (
+            tuple(range(1, len(self.bus_names) + 1))
+            if self.bus_numbers is None
+            else tuple(int(n) for n in self.bus_numbers)
+        )
+        object.__setattr__(self, "bus_numbers", numbers)
         for name, dtype in (
             ("from_bus", np.int64),
             ("to_bus", np.int64),
@@ -124,6 +135,10 @@ class Network:
 
     def _validate(self) -> None:
         n_bus = self.n_bus
+        if len(self.bus_numbers) != n_bus or len(set(self.bus_numbers)) != n_bus:
+            raise ValueError(f"bus_numbers must be {n_bus} distinct integers, one per bus")
+        if len(set(self.bus_names)) != n_bus:
+            raise ValueError("bus names must be distinct")
         n_line = n_bus - 1
         for name in ("from_bus", "to_bus", "r_pu", "x_pu"):
             if getattr(self, name).shape != (n_line,):
@@ -160,6 +175,30 @@ class Network:
                 steps += 1
                 if steps > n_bus:
                     raise ValueError(f"bus {bus} is on a cycle, not connected to the root")
+
+    def bus_position(self, bus: int | str, what: str = "bus") -> int:
+        """0-based index of a bus given by its number (int) or its name (str).
+
+        Numbers are the network's own: the paper's 1..18 for the CIGRE feeder, pandapower's
+        bus index for a network read from a pandapower file (:func:`islanded_from_pandapower`).
+
+        Raises
+        ------
+        ValueError
+            Naming ``what`` when no bus has that number or name.
+        """
+        if isinstance(bus, str):
+            if bus not in self.bus_names:
+                raise ValueError(
+                    f"{what} {bus!r}: no bus of that name (buses: {', '.join(self.bus_names)})"
+                )
+            return self.bus_names.index(bus)
+        if isinstance(bus, bool) or int(bus) != bus or int(bus) not in self.bus_numbers:
+            raise ValueError(
+                f"{what} {bus!r}: no bus of that number (bus numbers: "
+                f"{', '.join(map(str, self.bus_numbers))})"
+            )
+        return self.bus_numbers.index(int(bus))
 
     @property
     def n_bus(self) -> int:
@@ -396,6 +435,217 @@ def cigre_lv_microgrid(
     )
 
 
+class NetworkFileError(ValueError):
+    """A network file that cannot be islanded into a radial microgrid; the message names the
+    file, the element (bus, line, switch) and the problem."""
+
+
+def read_pandapower_json(path: str | Path) -> pandapowerNet:
+    """A pandapower network from a file written by ``pandapower.to_json``.
+
+    Raises
+    ------
+    NetworkFileError
+        The file is missing or pandapower cannot read it; the message names the file.
+    """
+    import pandapower as pp
+
+    path = Path(path)
+    if not path.is_file():
+        raise NetworkFileError(f"{path}: network file not found")
+    try:
+        return pp.from_json(str(path))
+    except Exception as error:  # noqa: BLE001 - any failure to parse is a bad file
+        raise NetworkFileError(
+            f"{path}: not a network written by pandapower.to_json ({type(error).__name__}: {error})"
+        ) from None
+
+
+def _pandapower_bus(pp_net: pandapowerNet, bus: int | str, what: str, source: str) -> int:
+    """pandapower's index of a bus given by index (int) or name (str)."""
+    if isinstance(bus, str):
+        matches = pp_net.bus.index[pp_net.bus["name"].astype(str) == bus].tolist()
+        if len(matches) != 1:
+            raise NetworkFileError(
+                f"{source}: {what} {bus!r}: "
+                + ("no bus of that name" if not matches else f"{len(matches)} buses of that name")
+            )
+        return int(matches[0])
+    if isinstance(bus, bool) or int(bus) != bus or int(bus) not in pp_net.bus.index:
+        raise NetworkFileError(f"{source}: {what} {bus!r}: no bus of that index")
+    return int(bus)
+
+
+def islanded_from_pandapower(
+    pp_net: pandapowerNet,
+    *,
+    dg_buses: Sequence[int | str],
+    loads_kw_kvar: Mapping[int | str, tuple[float, float]] | None = None,
+    s_base_kva: float = 100.0,
+    v_base_kv: float = 0.4,
+    f_base_hz: float = 50.0,
+    source: str = "<pandapower network>",
+) -> tuple[Network, list[str]]:
+    """Island a radial pandapower network at its DG buses.
+
+    Islanding opens the network's connection to the upstream grid: external grids and
+    transformers are dropped, and the island is what the in-service lines (with closed line
+    switches) connect to the DG buses. Everything else is dropped and reported: the buses not
+    connected to a DG (the medium-voltage side, say), out-of-service lines and lines behind
+    open switches, static generators, storage, shunts and generators (the DGs replace them),
+    the line capacitances (neglected, as for the CIGRE feeder). Bus ``0`` of the result is the
+    first DG's bus; the others follow breadth-first, so every line runs from parent to child.
+
+    Parameters
+    ----------
+    pp_net : pandapowerNet
+        The network, e.g. from :func:`read_pandapower_json`.
+    dg_buses : sequence of int or str
+        The DGs' buses: pandapower bus indices (int) or bus names (str).
+    loads_kw_kvar : mapping, optional
+        Rated load per bus (index or name) -> (P [kW], Q [kvar]) at profile value 1.0; by
+        default the network's own in-service loads (``p_mw``, ``q_mvar`` times ``scaling``).
+    s_base_kva, v_base_kv, f_base_hz : float
+        Bases [kVA], [kV line-to-line], [Hz]; every island bus must have ``vn_kv ==
+        v_base_kv``; reactances are rescaled from the network's ``f_hz`` to ``f_base_hz``.
+    source : str
+        The file, for messages.
+
+    Returns
+    -------
+    network : Network
+        ``bus_numbers`` are pandapower's bus indices, ``bus_names`` its bus names.
+    dropped : list of str
+        One message per kind of element dropped, for the job's log.
+
+    Raises
+    ------
+    NetworkFileError
+        A DG or load bus that does not exist, two DGs on one bus, DGs not connected to each
+        other after islanding, a bus-bus switch, a line of zero impedance, a meshed island (the
+        OPF's LinDistFlow model needs a radial feeder), a bus voltage other than ``v_base_kv``.
+    """
+    dgs = [_pandapower_bus(pp_net, bus, "DG bus", source) for bus in dg_buses]
+    if not dgs:
+        raise NetworkFileError(f"{source}: at least one DG bus is needed (an island has no slack)")
+    if len(set(dgs)) != len(dgs):
+        raise NetworkFileError(f"{source}: two DGs on one bus in {list(dg_buses)}")
+    dropped: list[str] = []
+    for table in ("ext_grid", "trafo", "trafo3w", "sgen", "gen", "storage", "shunt", "ward"):
+        frame = getattr(pp_net, table, None)
+        if frame is not None and len(frame):
+            dropped.append(f"{len(frame)} {table} element(s) (islanded; the DGs replace them)")
+    switches = pp_net.switch
+    bus_bus = switches[switches["et"] == "b"] if len(switches) else switches
+    if len(bus_bus):
+        raise NetworkFileError(
+            f"{source}: bus-bus switches {bus_bus.index.tolist()} are not supported; merge the "
+            "buses they join (or remove open ones) before islanding"
+        )
+    lines = pp_net.line[pp_net.line["in_service"].astype(bool)]
+    if len(lines) < len(pp_net.line):
+        dropped.append(f"{len(pp_net.line) - len(lines)} out-of-service line(s)")
+    if len(switches):
+        open_lines = set(
+            switches[(switches["et"] == "l") & ~switches["closed"].astype(bool)]["element"]
+        )
+        if open_lines:
+            dropped.append(f"line(s) {sorted(open_lines)} behind open switches")
+            lines = lines[~lines.index.isin(open_lines)]
+    neighbours: dict[int, list[tuple[int, int]]] = {}
+    for index, a, b in zip(lines.index, lines.from_bus, lines.to_bus, strict=True):
+        neighbours.setdefault(int(a), []).append((int(b), int(index)))
+        neighbours.setdefault(int(b), []).append((int(a), int(index)))
+    # Breadth-first from the first DG: the island, its order, and each line's orientation.
+    order, parent_line = [dgs[0]], {dgs[0]: -1}
+    frontier, ends = [dgs[0]], []
+    while frontier:
+        bus = frontier.pop(0)
+        for other, line in sorted(neighbours.get(bus, [])):
+            if other not in parent_line:
+                parent_line[other] = line
+                order.append(other)
+                ends.append((bus, other, line))
+                frontier.append(other)
+    missing = [dg_buses[k] for k, bus in enumerate(dgs) if bus not in parent_line]
+    if missing:
+        raise NetworkFileError(
+            f"{source}: DG bus(es) {missing} are not connected to DG bus {dg_buses[0]!r} once "
+            "the upstream grid is dropped"
+        )
+    island_lines = lines[lines.from_bus.isin(order) & lines.to_bus.isin(order)]
+    if len(island_lines) != len(order) - 1:
+        raise NetworkFileError(
+            f"{source}: the island of {len(order)} buses has {len(island_lines)} lines: it is "
+            "meshed, and the OPF's linear network model (LinDistFlow) needs a radial feeder"
+        )
+    others = sorted(set(pp_net.bus.index) - set(order))
+    if others:
+        dropped.append(f"{len(others)} bus(es) not connected to a DG: {others}")
+    levels = pp_net.bus.loc[order, "vn_kv"].astype(float)
+    wrong = levels[levels != v_base_kv]
+    if len(wrong):
+        raise NetworkFileError(
+            f"{source}: bus {int(wrong.index[0])} has vn_kv = {wrong.iloc[0]} kV; every island "
+            f"bus must be at the voltage base {v_base_kv} kV (bases.v_base_v)"
+        )
+    position = {bus: k for k, bus in enumerate(order)}
+    z_base_ohm = v_base_kv**2 / (s_base_kva / 1000.0)
+    chosen = lines.loc[[line for _, _, line in ends]]
+    r_ohm = (chosen["r_ohm_per_km"] * chosen["length_km"] / chosen["parallel"]).to_numpy(float)
+    x_ohm = (chosen["x_ohm_per_km"] * chosen["length_km"] / chosen["parallel"]).to_numpy(float)
+    zero = [int(i) for i, r, x in zip(chosen.index, r_ohm, x_ohm, strict=True) if r <= 0 or x <= 0]
+    if zero:
+        raise NetworkFileError(
+            f"{source}: line(s) {zero} have zero resistance or reactance; the droop power flow "
+            "and the OPF need a positive impedance on every line (merge their buses instead)"
+        )
+    if "c_nf_per_km" in chosen and (chosen["c_nf_per_km"] > 0).any():
+        dropped.append("the line capacitances (c_nf_per_km; neglected, as for the CIGRE feeder)")
+    x_ohm = x_ohm * f_base_hz / float(pp_net.f_hz)
+
+    p_load = np.zeros(len(order))
+    q_load = np.zeros(len(order))
+    if loads_kw_kvar is None:
+        loads = pp_net.load[pp_net.load["in_service"].astype(bool)]
+        outside = sorted(set(loads.bus.astype(int)) - set(order))
+        if outside:
+            dropped.append(f"the loads on bus(es) {outside}, outside the island")
+        for bus, p_mw, q_mvar, scaling in zip(
+            loads.bus, loads.p_mw, loads.q_mvar, loads.scaling, strict=True
+        ):
+            if int(bus) in position:
+                p_load[position[int(bus)]] += 1000.0 * p_mw * scaling / s_base_kva
+                q_load[position[int(bus)]] += 1000.0 * q_mvar * scaling / s_base_kva
+    else:
+        for bus, (p_kw, q_kvar) in loads_kw_kvar.items():
+            index = _pandapower_bus(pp_net, bus, "load bus", source)
+            if index not in position:
+                raise NetworkFileError(f"{source}: load bus {bus!r} is not in the island")
+            p_load[position[index]] += p_kw / s_base_kva
+            q_load[position[index]] += q_kvar / s_base_kva
+    if np.any(p_load < 0) or np.any(q_load < 0):
+        raise NetworkFileError(f"{source}: a negative load (generation as load is not supported)")
+    names = [str(pp_net.bus.at[bus, "name"]) for bus in order]
+    if len(set(names)) != len(names) or any(not n or n == "None" for n in names):
+        names = [f"bus {bus}" for bus in order]  # pandapower does not require unique names
+    network = Network(
+        bus_names=tuple(names),
+        from_bus=np.array([position[a] for a, _, _ in ends], dtype=np.int64),
+        to_bus=np.array([position[b] for _, b, _ in ends], dtype=np.int64),
+        r_pu=r_ohm / z_base_ohm,
+        x_pu=x_ohm / z_base_ohm,
+        p_load_rated_pu=p_load,
+        q_load_rated_pu=q_load,
+        dg_bus=np.array([position[bus] for bus in dgs], dtype=np.int64),
+        s_base_kva=s_base_kva,
+        v_base_kv=v_base_kv,
+        f_base_hz=f_base_hz,
+        bus_numbers=tuple(order),
+    )
+    return network, dropped
+
+
 def _orient_from_root(ends: list[tuple[int, int]], n_bus: int) -> tuple[np.ndarray, np.ndarray]:
     """Orient every line from the parent (bus-0 side) to the child, by breadth-first search.
 
@@ -508,6 +758,7 @@ def network_to_dict(net: Network) -> dict[str, object]:
         "s_base_kva": net.s_base_kva,
         "v_base_kv": net.v_base_kv,
         "f_base_hz": net.f_base_hz,
+        "bus_numbers": list(net.bus_numbers),
     }
 
 

@@ -38,29 +38,50 @@ __all__ = [
 ]
 
 
+def _scalar_or_tuple(value: float | Sequence[float] | np.ndarray) -> float | tuple[float, ...]:
+    return float(value) if np.isscalar(value) else tuple(float(v) for v in np.ravel(value))
+
+
 @dataclass(frozen=True)
 class DroopParams:
-    """Droop slopes and no-load voltage of the grid-forming inverters, in per unit.
+    """Droop slopes and no-load voltages of the grid-forming inverters, in per unit.
+
+    Each value is one for all DGs (a float) or one per DG (a tuple). Per-DG slopes follow
+    the DGs' ratings (:meth:`from_physical`): ``m_p,i = m_p S_ref / S_i``, so that the
+    inverters share a load change in proportion to their ratings.
 
     Parameters
     ----------
-    m_p : float
+    m_p : float or tuple of float
         Frequency droop, p.u. frequency per p.u. active power [p.u./p.u.].
-    n_q : float
+    n_q : float or tuple of float
         Voltage droop, p.u. voltage per p.u. reactive power [p.u./p.u.].
     v_n : float or tuple of float
-        No-load voltage set-point, one value for all DGs or one per DG [p.u.].
+        No-load voltage set-point [p.u.].
     """
 
-    m_p: float
-    n_q: float
+    m_p: float | tuple[float, ...]
+    n_q: float | tuple[float, ...]
     v_n: float | tuple[float, ...] = 1.0
 
     def __post_init__(self) -> None:
-        if not self.m_p > 0 or not self.n_q > 0:
+        for name in ("m_p", "n_q", "v_n"):
+            object.__setattr__(self, name, _scalar_or_tuple(getattr(self, name)))
+        if not (np.all(np.asarray(self.m_p) > 0) and np.all(np.asarray(self.n_q) > 0)):
             raise ValueError(f"droop slopes must be positive: m_p={self.m_p}, n_q={self.n_q}")
-        if not np.isscalar(self.v_n):
-            object.__setattr__(self, "v_n", tuple(float(v) for v in np.ravel(self.v_n)))
+
+    @property
+    def equal_slopes(self) -> bool:
+        """True when every DG has the same slopes (one float each)."""
+        return np.isscalar(self.m_p) and np.isscalar(self.n_q)
+
+    def m_p_per_dg(self, n_dg: int) -> np.ndarray:
+        """The frequency droop of each DG [p.u./p.u.], shape (n_dg,)."""
+        return per_dg(self.m_p, n_dg, "m_p", copy=True)
+
+    def n_q_per_dg(self, n_dg: int) -> np.ndarray:
+        """The voltage droop of each DG [p.u./p.u.], shape (n_dg,)."""
+        return per_dg(self.n_q, n_dg, "n_q", copy=True)
 
     @classmethod
     def from_physical(
@@ -72,15 +93,17 @@ class DroopParams:
         s_base_kva: float = 100.0,
         v_base_v: float = 400.0,
         f_base_hz: float = 50.0,
+        rating_kva: float | Sequence[float] | None = None,
+        rating_ref_kva: float | None = None,
     ) -> DroopParams:
-        """Convert the paper's droop slopes to per unit.
+        """Convert the paper's droop slopes to per unit, scaled by the DGs' ratings.
 
         Parameters
         ----------
         m_p_rad_s_per_kw : float
-            Frequency droop [rad/s per kW]; the paper: 0.005.
+            Frequency droop of a DG of ``rating_ref_kva`` [rad/s per kW]; the paper: 0.005.
         n_q_v_per_kvar : float
-            Voltage droop, line-to-line RMS [V per kvar]; the paper: 0.1.
+            Voltage droop, line-to-line RMS, of the same DG [V per kvar]; the paper: 0.1.
         v_n_pu : float or sequence of float
             No-load voltage set-point(s) [p.u.].
         s_base_kva : float
@@ -89,6 +112,12 @@ class DroopParams:
             Line-to-line voltage base [V].
         f_base_hz : float
             Frequency base [Hz].
+        rating_kva : float or sequence of float, optional
+            Rating of each DG [kVA]; DG ``i`` gets ``m_p S_ref / S_i`` and ``n_q S_ref / S_i``
+            (proportional sharing). None, or every rating equal to ``rating_ref_kva``: the
+            slopes as given, one for all DGs.
+        rating_ref_kva : float, optional
+            The rating the given slopes are for [kVA]; required with ``rating_kva``.
 
         Returns
         -------
@@ -97,12 +126,22 @@ class DroopParams:
             ``n_q = 0.1 * 100 / 400 = 0.025``.
         """
         omega_base_rad_s = 2.0 * np.pi * f_base_hz
+        m_p = m_p_rad_s_per_kw * s_base_kva / omega_base_rad_s
+        n_q = n_q_v_per_kvar * s_base_kva / v_base_v
+        if rating_kva is not None:
+            if rating_ref_kva is None or not rating_ref_kva > 0:
+                raise ValueError("rating_ref_kva (> 0) is needed to scale the slopes by rating")
+            ratings = np.atleast_1d(np.asarray(rating_kva, dtype=float))
+            if not np.all(ratings > 0):
+                raise ValueError(f"DG ratings must be positive, got {ratings.tolist()}")
+            if not np.all(ratings == rating_ref_kva):
+                ratio = float(rating_ref_kva) / ratings
+                if np.all(ratio == ratio[0]):
+                    m_p, n_q = m_p * float(ratio[0]), n_q * float(ratio[0])
+                else:
+                    m_p, n_q = tuple(m_p * ratio), tuple(n_q * ratio)
         v_n = v_n_pu if np.isscalar(v_n_pu) else tuple(float(v) for v in v_n_pu)
-        return cls(
-            m_p=m_p_rad_s_per_kw * s_base_kva / omega_base_rad_s,
-            n_q=n_q_v_per_kvar * s_base_kva / v_base_v,
-            v_n=v_n,
-        )
+        return cls(m_p=m_p, n_q=n_q, v_n=v_n)
 
 
 @dataclass(frozen=True)
@@ -305,6 +344,13 @@ def per_dg(
     return array.copy() if copy else array
 
 
+def _slopes(droop: DroopParams, n_dg: int) -> tuple[float | np.ndarray, float | np.ndarray]:
+    """The droop slopes as the power flow uses them: floats when equal, else (n_dg,) arrays."""
+    if droop.equal_slopes:
+        return droop.m_p, droop.n_q  # type: ignore[return-value]
+    return droop.m_p_per_dg(n_dg), droop.n_q_per_dg(n_dg)
+
+
 def _per_bus(value: np.ndarray | Sequence[float], n_bus: int, what: str) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != (n_bus,):
@@ -319,8 +365,8 @@ def _evaluate(
     theta: np.ndarray,
     f_n: np.ndarray,
     v_n: np.ndarray,
-    m_p: float,
-    n_q: float,
+    m_p: float | np.ndarray,
+    n_q: float | np.ndarray,
     p0: np.ndarray,
     q0: np.ndarray,
     load_model: LoadModel,
@@ -387,11 +433,15 @@ def _evaluate(
     # Load voltage terms; v > 0 in any physical iterate, so V**(a-1) is finite.
     dp_dv[diagonal] += load_model.a_p * p0 * v ** (load_model.a_p - 1.0) * frequency_factor_p
     # Q_inv = (V_n - V_k) / n_q and P_inv = (f_n - f) / m_p enter with a minus sign.
+    # Droop terms summed per bus; equal slopes: the count of DGs on the bus over the slope.
+    if np.ndim(m_p) == 0:
+        droop_p_bus, droop_q_bus = static.dgs_per_bus / m_p, static.dgs_per_bus / n_q
+    else:
+        droop_p_bus, droop_q_bus = static.dg_to_bus @ (1.0 / m_p), static.dg_to_bus @ (1.0 / n_q)
     dq_dv[diagonal] += (
-        load_model.a_q * q0 * v ** (load_model.a_q - 1.0) * frequency_factor_q
-        + static.dgs_per_bus / n_q
+        load_model.a_q * q0 * v ** (load_model.a_q - 1.0) * frequency_factor_q + droop_q_bus
     )
-    jacobian[:n_bus, -1] = ds_df.real + p0 * v_power_p * load_model.k_pf + static.dgs_per_bus / m_p
+    jacobian[:n_bus, -1] = ds_df.real + p0 * v_power_p * load_model.k_pf + droop_p_bus
     jacobian[n_bus:, -1] = ds_df.imag + q0 * v_power_q * load_model.k_qf
     return mismatch, jacobian, s_network, p_load, q_load
 
@@ -467,8 +517,7 @@ def droop_mismatch_jacobian(
         np.asarray(theta, dtype=float),
         per_dg(f_n, net.n_dg, "f_n"),
         per_dg(droop.v_n, net.n_dg, "v_n"),
-        droop.m_p,
-        droop.n_q,
+        *_slopes(droop, net.n_dg),
         p0,
         q0,
         load_model,
@@ -547,7 +596,12 @@ def solve_droop_power_flow(
         p_demand = x0.p_loss + float(
             (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
         )
-    f = float(f_n_array.mean() - droop.m_p * p_demand / static.n_dg)
+    m_p, n_q = _slopes(droop, net.n_dg)
+    if np.ndim(m_p) == 0:
+        f = float(f_n_array.mean() - m_p * p_demand / static.n_dg)
+    else:
+        # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.
+        f = float(((f_n_array / m_p).sum() - p_demand) / (1.0 / m_p).sum())
 
     def fail(iterations: int, mismatch: float, reason: str = "") -> PowerFlowDidNotConverge:
         return PowerFlowDidNotConverge(
@@ -571,8 +625,8 @@ def solve_droop_power_flow(
             theta,
             f_n_array,
             v_n,
-            droop.m_p,
-            droop.n_q,
+            m_p,
+            n_q,
             p0,
             q0,
             load_model,
@@ -600,8 +654,8 @@ def solve_droop_power_flow(
         f=f,
         v=v,
         theta=theta,
-        p_inv=(f_n_array - f) / droop.m_p,
-        q_inv=(v_n - v[static.dg_bus]) / droop.n_q,
+        p_inv=(f_n_array - f) / m_p,
+        q_inv=(v_n - v[static.dg_bus]) / n_q,
         p_load=p_load,
         q_load=q_load,
         p_loss=float(s_network.real.sum()),

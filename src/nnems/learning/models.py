@@ -31,6 +31,7 @@ where torch's per-call overhead dominates.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -98,8 +99,9 @@ class ScaledMLP(nn.Module):
         Hidden tanh neurons (the paper: 10).
     target : {"f_n", "power_setpoint"}
         What the network learns; the module returns ``f_n`` [p.u.] in both cases.
-    m_p : float
-        P-f droop slope [p.u./p.u.], used only by ``power_setpoint``.
+    m_p : float or sequence of float
+        P-f droop slope, one for all outputs or one per output [p.u./p.u.], used only by
+        ``power_setpoint`` (DGs of unequal ratings have unequal slopes).
     s_base_kva : float
         Power base [kVA], used only by ``power_setpoint``.
 
@@ -117,7 +119,7 @@ class ScaledMLP(nn.Module):
         hidden: int = 10,
         *,
         target: Target = "f_n",
-        m_p: float = M_P_PU,
+        m_p: float | Sequence[float] = M_P_PU,
         s_base_kva: float = S_BASE_KVA,
     ) -> None:
         super().__init__()
@@ -128,7 +130,10 @@ class ScaledMLP(nn.Module):
         self.hidden_size = hidden
         self.target = target
         self.power_setpoint = target == "power_setpoint"
-        self.m_p = float(m_p)
+        m_p_out = torch.as_tensor(
+            np.broadcast_to(np.asarray(m_p, dtype=float), (n_outputs,)).copy()
+        )
+        self.register_buffer("m_p_out", m_p_out.to(DTYPE))
         self.s_base_kva = float(s_base_kva)
         self.hidden = nn.Linear(n_inputs, hidden, dtype=DTYPE)
         self.output = nn.Linear(hidden, n_outputs, dtype=DTYPE)
@@ -155,7 +160,7 @@ class ScaledMLP(nn.Module):
             ``f_n`` [p.u.] or ``P_set = (f_n - f) / m_p * S_base`` [kW], shape (n, n_outputs).
         """
         if self.power_setpoint:
-            return (f_n - x[:, -1:]) / self.m_p * self.s_base_kva
+            return (f_n - x[:, -1:]) / self.m_p_out * self.s_base_kva
         return f_n
 
     def fit_scaling(self, x: torch.Tensor, f_n: torch.Tensor) -> None:
@@ -204,7 +209,7 @@ class ScaledMLP(nn.Module):
         """
         y = self.unscale_outputs(self.forward_scaled(x))
         if self.power_setpoint:
-            return x[:, -1:] + self.m_p * y / self.s_base_kva
+            return x[:, -1:] + self.m_p_out * y / self.s_base_kva
         return y
 
 
@@ -293,9 +298,10 @@ class NumpyMLP:
         w2_raw = w2 / g_out[:, None]
         b2_raw = (b2 + 1.0) / g_out + m_out
         coeff = np.zeros(w2.shape[0])
-        if net.power_setpoint:  # f_n = f + m_p / S_base * y
-            scale = float(net.m_p) / float(net.s_base_kva)
-            w2_raw, b2_raw, coeff = scale * w2_raw, scale * b2_raw, np.ones(w2.shape[0])
+        if net.power_setpoint:  # f_n = f + m_p / S_base * y, one slope per output
+            scale = arr(net.m_p_out) / float(net.s_base_kva)
+            w2_raw, b2_raw = scale[:, None] * w2_raw, scale * b2_raw
+            coeff = np.ones(w2.shape[0])
         return w1_raw, b1_raw, w2_raw, b2_raw, coeff
 
     @classmethod

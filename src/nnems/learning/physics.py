@@ -17,8 +17,9 @@ Constraint excess, per row (zero inside the limits):
 
 - voltage band: ``max(v_min - V_min, V_max - v_max, 0)`` [p.u.];
 - frequency band: ``max(f_min - f, f - f_max, 0)`` [p.u.];
-- power sharing: ``max(e - e_max, 0)`` [%], with ``e = max_i |P_inv_i - P_avg| / |P_avg|``
-  (the OPF's constraint); undefined, and not counted, where ``|P_avg|`` is below
+- power sharing: ``max(e - e_max, 0)`` [%], with ``e = max_i |P_inv_i - P_share_i| /
+  |P_share_i|`` against each DG's rated share (the OPF's constraint; ``P_avg`` for equal
+  ratings); undefined, and not counted, where the mean inverter power is below
   ``sharing_min_p_avg_kw`` (every load shed).
 
 A violation is an excess above ``eps``; counts are reported above ``eps``, ``10 eps`` and
@@ -37,12 +38,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.grid.network import Network
-from nnems.grid.powerflow import DroopParams, LoadModel, droop_power_flow_batch
+from nnems.grid.battery import Battery
+from nnems.grid.microgrid import Microgrid
 
 __all__ = [
     "EPS_MULTIPLES",
     "PhysicsLimits",
+    "balancing_spread_kw",
     "compare_with_labels",
     "constraint_excess",
     "evaluate_set_points",
@@ -117,53 +119,35 @@ def served_load_scale(frame: pd.DataFrame) -> np.ndarray:
     return scale
 
 
-def evaluate_set_points(
-    net: Network,
-    f_n: np.ndarray,
-    frame: pd.DataFrame,
-    *,
-    droop: DroopParams,
-    load_model: LoadModel = LoadModel(),
-    tol: float = 1e-10,
-    max_iter: int = 20,
-) -> pd.DataFrame:
-    """Send set-points through the exact droop power flow, row by row.
+def evaluate_set_points(microgrid: Microgrid, f_n: np.ndarray, frame: pd.DataFrame) -> pd.DataFrame:
+    """Send set-points through the microgrid's exact droop power flow, row by row.
 
     Parameters
     ----------
-    net : Network
+    microgrid : Microgrid
+        The network, droop, load model and ratings.
     f_n : numpy.ndarray
         Set-points, shape (n, N) [p.u.].
     frame : pandas.DataFrame
         The n operating points: ``P_pv_1..N`` [kW] (PV power used), ``load_pu`` [-] and,
         optionally, ``shed_kW`` and ``P_load`` [kW] (see :func:`served_load_scale`).
-    droop, load_model, tol, max_iter
-        As :func:`nnems.grid.powerflow.droop_power_flow_batch`.
 
     Returns
     -------
     pandas.DataFrame
         Index of ``frame``; columns ``converged``, ``f`` [p.u.], ``V_min``, ``V_max``
-        [p.u.], ``P_inv_i`` and ``P_bat_i`` [kW], ``p_bat_spread_kW`` [kW] and
-        ``sharing_error_pct`` [%] (NaN where undefined); NaN where the power flow failed.
+        [p.u.], ``P_inv_i`` and ``P_bat_i`` [kW], ``p_bat_spread_kW`` [kW] (the spread of
+        the powers scaled to a battery of the mean energy, :func:`balancing_spread_kw`),
+        ``p_avg_kW`` [kW] and ``sharing_error_pct`` [%] (the largest over the DGs, against
+        each rated share; NaN where undefined); NaN where the power flow failed.
     """
-    n_dg = net.n_dg
+    n_dg = microgrid.n_dg
     f_n = np.asarray(f_n, dtype=float).reshape(len(frame), n_dg)
-    result = droop_power_flow_batch(
-        net,
-        f_n,
-        served_load_scale(frame),
-        droop,
-        load_model=load_model,
-        tol=tol,
-        max_iter=max_iter,
-    )
-    p_inv = result["p_inv"] * net.s_base_kva
+    result = microgrid.solve_batch(f_n, served_load_scale(frame))
+    p_inv = result["p_inv"] * microgrid.s_base_kva
     p_pv = frame[[f"P_pv_{i}" for i in range(1, n_dg + 1)]].to_numpy(dtype=float)
     p_bat = p_inv - p_pv
-    p_avg = p_inv.mean(axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sharing = 100.0 * np.abs(p_inv - p_avg).max(axis=1) / np.abs(p_avg[:, 0])
+    sharing = microgrid.sharing_error_pct(p_inv).max(axis=1)
     out = pd.DataFrame(
         {
             "converged": result["converged"],
@@ -177,10 +161,19 @@ def evaluate_set_points(
         out[f"P_inv_{i + 1}"] = p_inv[:, i]
     for i in range(n_dg):
         out[f"P_bat_{i + 1}"] = p_bat[:, i]
-    out["p_bat_spread_kW"] = p_bat.max(axis=1) - p_bat.min(axis=1)
-    out["p_avg_kW"] = p_avg[:, 0]
+    out["p_bat_spread_kW"] = balancing_spread_kw(p_bat, microgrid.battery)
+    out["p_avg_kW"] = p_inv.mean(axis=1)
     out["sharing_error_pct"] = sharing
     return out
+
+
+def balancing_spread_kw(p_bat_kw: np.ndarray, battery: Battery) -> np.ndarray:
+    """How unequally the batteries move: the spread over the DGs of ``P_bat_i E_mean / E_i``
+    [kW] (the powers of equal batteries as they are), zero when every SoC moves alike."""
+    p = np.asarray(p_bat_kw, dtype=float)
+    if not battery.equal:
+        p = p * (battery.energy_kwh.mean() / battery.energy_kwh)
+    return p.max(axis=1) - p.min(axis=1)
 
 
 def constraint_excess(physics: pd.DataFrame, limits: PhysicsLimits) -> pd.DataFrame:

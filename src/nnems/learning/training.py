@@ -453,7 +453,7 @@ def train_model(
     target: Target = "f_n",
     config: TrainingConfig | None = None,
     statuses: Sequence[str] = OPTIMAL_STATUSES,
-    m_p: float = M_P_PU,
+    m_p: float | Sequence[float] = M_P_PU,
     s_base_kva: float = S_BASE_KVA,
 ) -> TrainedModel:
     """Train a centralised or decentralised NN-EMS on an OPF dataset.
@@ -471,8 +471,9 @@ def train_model(
         Defaults to ``TrainingConfig()``.
     statuses : sequence of str
         ``status`` values treated as optimal; other rows are excluded and counted.
-    m_p : float
-        Frequency droop slope [p.u./p.u.] of the power-setpoint target (the microgrid's).
+    m_p : float or sequence of float
+        Frequency droop slope, one or one per DG [p.u./p.u.], of the power-setpoint target
+        (the microgrid's).
     s_base_kva : float
         Power base [kVA] of the power-setpoint target.
 
@@ -505,9 +506,12 @@ def train_model(
             )
             fits = [_fit_network(module, x, fn, fit_split, config, config.seed, "central")]
         else:
+            m_p_dg = np.broadcast_to(np.asarray(m_p, dtype=float), (n_dg,))
             nets = [
-                ScaledMLP(2, 1, config.hidden, target=target, m_p=m_p, s_base_kva=s_base_kva)
-                for _ in range(n_dg)
+                ScaledMLP(
+                    2, 1, config.hidden, target=target, m_p=float(m_p_dg[i]), s_base_kva=s_base_kva
+                )
+                for i in range(n_dg)
             ]
             module = DecentralisedEMS(nets)
             fits = [

@@ -24,18 +24,15 @@ import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from nnems.opf.step import (
-    OpfInfeasible,
-    OpfSettings,
-    OpfSolverFailure,
-    StepInputs,
-    StepSolver,
-    fn_band,
-)
+from nnems.grid.battery import Battery
+from nnems.grid.microgrid import Microgrid
+from nnems.opf.bands import step_bands
+from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver
 
 logger = logging.getLogger(__name__)
 
@@ -44,45 +41,29 @@ class OpfDayFailed(RuntimeError):
     """A step of a day could not be solved; the message names the day, step and reason."""
 
 
-def step_bands(
-    load_pu: np.ndarray,
-    steps: int,
-    band: Mapping[str, float | bool],
-    load_norm_pu: float | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """f_n band of every step: load normalised by ``load_norm_pu`` (default: its horizon
-    maximum), capped at 1 (a load above the norm gets the norm's band)."""
-    load = np.asarray(load_pu, dtype=float)
-    norm = load.max() if load_norm_pu is None else float(load_norm_pu)
-    return fn_band(
-        np.minimum(load / norm, 1.0),
-        steps,
-        low_pu=float(band["low_pu"]),
-        high_pu=float(band["high_pu"]),
-        higher_load_lower_band=bool(band["higher_load_lower_band"]),
-    )
-
-
 def plan_day_starts(
     profiles: pd.DataFrame,
     *,
     soc_initial: Sequence[float],
-    settings: OpfSettings,
+    battery: Battery,
+    step_hours: float,
     rated_load_kw: float,
     loss_frac: float,
 ) -> dict[str, list[float]]:
     """Assumed starting SoC of every day from the aggregate energy balance.
 
-    Perfect balancing gives every battery the same power,
-    ``P_bat = (P_load (1 + loss_frac) - sum_i P_pv_i) / N_DG``, so one common SoC is
-    integrated with the efficiencies and clipped at the limits (curtailment or shedding).
-    Only the day-to-day common level matters; the reconciliation corrects its error.
+    Perfect balancing moves every SoC alike: the batteries share the total
+    ``P_bat = P_load (1 + loss_frac) - sum_i P_pv_i`` in proportion to their energy
+    (:meth:`nnems.grid.battery.Battery.balanced_split_kw`; equal batteries take
+    ``P_bat / N_DG`` each), so one common SoC is integrated with the efficiencies and
+    clipped at the limits (curtailment or shedding). Only the day-to-day common level
+    matters; the reconciliation corrects its error.
     """
     soc0 = np.asarray(soc_initial, dtype=float)
     n_dg = len(soc0)
     p_pv = profiles[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy().sum(axis=1)
-    p_bat = (profiles["load_pu"].to_numpy() * rated_load_kw * (1 + loss_frac) - p_pv) / n_dg
-    change = settings.soc_change_pct(p_bat)
+    p_bat = profiles["load_pu"].to_numpy() * rated_load_kw * (1 + loss_frac) - p_pv
+    change = battery.soc_change_pct(battery.balanced_split_kw(p_bat), step_hours)[:, 0]
     offset = soc0 - soc0.mean()  # the configured initial deviations persist in the plan
     level = float(soc0.mean())
     starts: dict[str, list[float]] = {}
@@ -90,7 +71,7 @@ def plan_day_starts(
     for day, delta in zip(days, change, strict=True):
         if day not in starts:
             starts[day] = (level + offset).tolist()
-        level = min(max(level + delta, settings.soc_min_pct), settings.soc_max_pct)
+        level = min(max(level + delta, battery.soc_min_pct), battery.soc_max_pct)
     return starts
 
 
@@ -183,17 +164,6 @@ def solve_day(
     return pd.DataFrame(rows)
 
 
-def label_errors(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Each label against its exact re-solve: the largest ``|P_inv_i - P_inv_exact_i|`` over
-    the DGs [kW] and ``|f - f_exact|`` [p.u.], per row of a dataset (:func:`step_row`)."""
-    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_exact_"))
-    p_inv = frame[[f"P_inv_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-    p_exact = frame[[f"P_inv_exact_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-    dp_kw = np.abs(p_inv - p_exact).max(axis=1)
-    df_pu = np.abs(frame["f"].to_numpy(float) - frame["f_exact"].to_numpy(float))
-    return dp_kw, df_pu
-
-
 def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict:
     """One dataset row: the step's inputs, its label and the label's exact re-solve."""
     n_dg, s_base = net.n_dg, net.s_base_kva
@@ -245,7 +215,7 @@ def shift_if_valid(
     frame: pd.DataFrame,
     assumed_start: np.ndarray,
     true_start: np.ndarray,
-    settings: OpfSettings,
+    battery: Battery,
     *,
     deviation_tol_pct: float,
     limit_margin_pct: float,
@@ -257,7 +227,7 @@ def shift_if_valid(
         return None
     columns = soc_columns(frame)
     soc = frame[columns].to_numpy()
-    low, high = settings.soc_min_pct + limit_margin_pct, settings.soc_max_pct - limit_margin_pct
+    low, high = battery.soc_min_pct + limit_margin_pct, battery.soc_max_pct - limit_margin_pct
     for trajectory in (soc, soc + offset):
         if trajectory.min() < low or trajectory.max() > high:
             return None
@@ -288,7 +258,7 @@ def reconcile_days(
     assumed_starts: Mapping[str, Sequence[float]],
     soc_initial: Sequence[float],
     resolve: Callable[[str, np.ndarray], pd.DataFrame],
-    settings: OpfSettings,
+    battery: Battery,
     *,
     deviation_tol_pct: float,
     limit_margin_pct: float,
@@ -315,7 +285,7 @@ def reconcile_days(
                 frame,
                 assumed,
                 true_start,
-                settings,
+                battery,
                 deviation_tol_pct=deviation_tol_pct,
                 limit_margin_pct=limit_margin_pct,
             )
@@ -346,3 +316,75 @@ def solve_month_sequential(
         frames.append(frame)
         soc = frame[soc_columns(frame)].to_numpy()[-1]
     return pd.concat(frames, ignore_index=True)
+
+
+def assemble_month(
+    day_frames: Mapping[str, pd.DataFrame],
+    *,
+    profiles: pd.DataFrame,
+    assumed_starts: Mapping[str, Sequence[float]],
+    soc_initial: Sequence[float],
+    steps: int,
+    band: Mapping[str, float | bool],
+    days_settings: Mapping[str, float],
+    microgrid: Microgrid,
+    solver_config: Mapping[str, Any],
+) -> tuple[pd.DataFrame, Reconciliation]:
+    """The month's dataset from its days solved in parallel (:func:`reconcile_days`).
+
+    Parameters
+    ----------
+    day_frames : mapping of day to frame
+        Every day solved from ``assumed_starts[day]`` (any order; a missing day raises).
+    profiles : pandas.DataFrame
+        The period's profiles (the days' problems are rebuilt from them for a re-solve).
+    assumed_starts : mapping
+        The plan (:func:`plan_day_starts`).
+    soc_initial : sequence of float
+        The true start of the first day [%].
+    steps : int
+        K, the band count.
+    band : mapping
+        ``opf.fn_band``.
+    days_settings : mapping
+        ``opf.days``: ``start_deviation_tol_pct``, ``soc_limit_margin_pct`` [%].
+    microgrid : Microgrid
+        The microgrid of the re-solves (and its batteries' SoC limits).
+    solver_config : mapping
+        The configuration of :meth:`nnems.opf.step.StepSolver.from_config`, built only when
+        a day must be solved again.
+
+    Returns
+    -------
+    dataset : pandas.DataFrame
+        Every step in time order, with the band count in column ``K``.
+    report : Reconciliation
+        Which days were kept, shifted and solved again.
+
+    Raises
+    ------
+    OpfDayFailed
+        A day of the profiles without a solution, or a re-solve that fails.
+    """
+    problems = day_problems(profiles, steps, band)
+    missing = sorted(set(problems) - set(day_frames))
+    if missing:
+        raise OpfDayFailed(f"K={steps}: no solution for days {missing}")
+    solver: StepSolver | None = None
+
+    def resolve(day: str, soc_start: np.ndarray) -> pd.DataFrame:
+        nonlocal solver
+        solver = solver or StepSolver.from_config(solver_config, microgrid)
+        return solve_day(solver, problems[day], soc_start)
+
+    dataset, report = reconcile_days(
+        {day: day_frames[day] for day in problems},
+        assumed_starts,
+        soc_initial,
+        resolve,
+        microgrid.battery,
+        deviation_tol_pct=days_settings["start_deviation_tol_pct"],
+        limit_margin_pct=days_settings["soc_limit_margin_pct"],
+    )
+    dataset.insert(1, "K", steps)
+    return dataset, report

@@ -30,7 +30,8 @@ import pandas as pd
 from scipy.stats import qmc
 
 from nnems.data.pv import array_power_kw
-from nnems.opf.days import label_errors, step_bands, step_row
+from nnems.opf.bands import step_bands
+from nnems.opf.days import step_row
 from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs, StepSolver
 
 logger = logging.getLogger(__name__)
@@ -194,6 +195,69 @@ def solve_envelope(
     return frame
 
 
+def label_envelope(
+    spec: EnvelopeSpec,
+    solver: StepSolver,
+    *,
+    month: pd.DataFrame,
+    pv_line: Mapping[str, float],
+    gains: Mapping[str, float],
+    n_panels: int,
+    steps: int,
+    band: Mapping[str, float | bool],
+) -> pd.DataFrame:
+    """The envelope's labels for one K: sample the box the month spans, solve every point.
+
+    Parameters
+    ----------
+    spec : EnvelopeSpec
+        ``opf.envelope``; ``samples`` must be positive.
+    solver : StepSolver
+        The month's step OPF.
+    month : pandas.DataFrame
+        The month's profiles: their peak per-DG irradiance bounds the box (unless the spec
+        sets it) and their peak load normalises the bands.
+    pv_line : mapping
+        The fitted panel line, ``c1`` [W per W/m2] and ``c2`` [W].
+    gains : mapping
+        ``profiles.gains`` (``low``, ``high``).
+    n_panels : int
+        Panels per DG.
+    steps : int
+        K, the band count.
+    band : mapping
+        ``opf.fn_band``.
+
+    Raises
+    ------
+    ValueError
+        ``spec.samples`` is 0 (no envelope to label).
+    EnvelopeSampleFailed
+        A point that cannot be solved, named.
+    """
+    if spec.samples == 0:
+        raise ValueError("opf.envelope.samples is 0: there is no envelope to label")
+    n_dg = solver.net.n_dg
+    irr_max = float(month[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float).max())
+    points = sample_envelope(
+        spec,
+        n_dg=n_dg,
+        gains=gains,
+        c1=float(pv_line["c1"]),
+        c2=float(pv_line["c2"]),
+        n_panels=n_panels,
+        month_irradiance_max_w_m2=irr_max,
+    )
+    return solve_envelope(
+        solver,
+        points,
+        steps=steps,
+        band=band,
+        load_norm_pu=float(month["load_pu"].max()),
+        soc_pct=spec.soc_pct,
+    )
+
+
 def combine_training_data(month: pd.DataFrame, envelope: pd.DataFrame | None) -> pd.DataFrame:
     """The month's rows (``source = "month"``) followed by the envelope's, same columns."""
     month = month.assign(source="month")
@@ -203,24 +267,3 @@ def combine_training_data(month: pd.DataFrame, envelope: pd.DataFrame | None) ->
     if missing:
         raise ValueError(f"the envelope dataset lacks the month dataset's columns {missing}")
     return pd.concat([month, envelope[month.columns]], ignore_index=True)
-
-
-def envelope_summary(frame: pd.DataFrame, label_check: Mapping[str, float]) -> dict[str, float]:
-    """Counts and the label check of an envelope dataset (for its summary and MLflow)."""
-    n_dg = sum(1 for c in frame.columns if c.startswith("P_inv_exact_"))
-    p_err, f_err = label_errors(frame)
-    within = (p_err <= float(label_check["p_inv_tol_kw"])) & (
-        f_err <= float(label_check["f_tol_pu"])
-    )
-    p_bat = frame[[f"P_bat_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-    return {
-        "points": int(len(frame)),
-        "rows_shedding": int((frame["shed_kW"] > 1e-6).sum()),
-        "rows_curtailment": int((frame["curtail_kW"] > 1e-6).sum()),
-        "label_within_tolerance_pct": float(100.0 * within.mean()) if len(frame) else float("nan"),
-        "label_p_inv_err_max_kw": float(p_err.max()) if len(frame) else float("nan"),
-        "label_f_err_max_pu": float(f_err.max()) if len(frame) else float("nan"),
-        "p_bat_spread_mean_kw": float(np.ptp(p_bat, axis=1).mean()) if len(frame) else float("nan"),
-        "f_min_pu": float(frame["f"].min()) if len(frame) else float("nan"),
-        "f_max_pu": float(frame["f"].max()) if len(frame) else float("nan"),
-    }

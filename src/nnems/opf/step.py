@@ -23,21 +23,19 @@ from __future__ import annotations
 import logging
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
-from nnems.grid import battery as battery_law
+from nnems.grid.microgrid import Microgrid
 from nnems.grid.network import Network, downstream_buses, path_lines
 from nnems.grid.powerflow import (
-    DroopParams,
     DroopSolution,
     LoadModel,
     PowerFlowDidNotConverge,
-    solve_droop_power_flow,
 )
 
 logger = logging.getLogger(__name__)
@@ -80,14 +78,7 @@ class OpfSettings:
     v_max_pu: float = 1.0
     sharing_error_max_pct: float = 60.0
     loss_max_frac_rated_load: float = 0.10
-    soc_min_pct: float = 10.0
-    soc_max_pct: float = 90.0
     dsoc_max_pct: float = 10.0
-    eta_charge: float = 0.95
-    eta_discharge: float = 0.95
-    v_bat_v: float = 550.0
-    capacity_ah: float = 4500.0
-    p_bat_max_kw: float = 100.0
     step_hours: float = 5.0 / 60.0
     curtailment_penalty_per_kw: float = 1.0
     shedding_penalty_per_kw: float = 100.0
@@ -109,7 +100,9 @@ class OpfSettings:
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any], threads: int = 1) -> OpfSettings:
-        """Settings from a scenario's configuration (sections ``battery``, ``opf``)."""
+        """Settings from a scenario's configuration (sections ``opf``, ``period`` and the
+        pairwise SoC limit ``battery.dsoc_max_pct``; the batteries themselves are the
+        microgrid's, :class:`nnems.grid.battery.Battery`)."""
         battery, opf = config["battery"], config["opf"]
         solver = opf["solver"]
         return cls(
@@ -119,14 +112,7 @@ class OpfSettings:
             v_max_pu=opf["v_max_pu"],
             sharing_error_max_pct=opf["sharing_error_max_pct"],
             loss_max_frac_rated_load=opf["loss_max_frac_rated_load"],
-            soc_min_pct=battery["soc_min_pct"],
-            soc_max_pct=battery["soc_max_pct"],
             dsoc_max_pct=battery["dsoc_max_pct"],
-            eta_charge=battery["eta_charge"],
-            eta_discharge=battery["eta_discharge"],
-            v_bat_v=battery["v_bat_v"],
-            capacity_ah=battery["capacity_ah"],
-            p_bat_max_kw=battery["p_max_kw"],
             step_hours=config["period"]["step_minutes"] / 60.0,
             curtailment_penalty_per_kw=opf["penalties"]["curtailment_per_kw"],
             shedding_penalty_per_kw=opf["penalties"]["shedding_per_kw"],
@@ -145,64 +131,18 @@ class OpfSettings:
             mip_gap_tolerance=solver["mip_rel_gap"],
         )
 
-    @property
-    def energy_kwh(self) -> float:
-        """Battery energy capacity ``V_bat C`` [kWh]."""
-        return battery_law.energy_kwh(self.v_bat_v, self.capacity_ah)
 
-    def soc_change_pct(self, p_bat_kw: np.ndarray | float) -> np.ndarray:
-        """SoC change over one step for a battery power (> 0 discharging) [kW] -> [%].
-
-        :func:`nnems.grid.battery.soc_change_pct`, the law of the OPF's battery constraints.
-        """
-        return battery_law.soc_change_pct(
-            p_bat_kw, self.step_hours, self.energy_kwh, self.eta_charge, self.eta_discharge
-        )
+def _scalar_if_equal(values: np.ndarray) -> float | np.ndarray:
+    """One float when every DG's value is the same, else the per-DG array."""
+    values = np.asarray(values, dtype=float)
+    return float(values[0]) if np.all(values == values[0]) else values
 
 
-# --- f_n bands -----------------------------------------------------------------------------
-
-
-def fn_band(
-    load_norm: np.ndarray | float,
-    steps: int,
-    low_pu: float = 0.99,
-    high_pu: float = 1.01,
-    higher_load_lower_band: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The f_n band of each step, stepped by the forecast load (``MODEL.md`` "The OPF").
-
-    ``K = steps`` equal bands of width ``(high - low) / K``; the band index is
-    ``b = min(K - 1, floor(x K))`` for the load ``x`` normalised by its maximum over the
-    horizon. With ``higher_load_lower_band`` (the default, the paper's commented-out table)
-    band ``b`` is ``[high - (b + 1) w, high - b w]``, otherwise ``[low + b w, low + (b + 1) w]``.
-
-    Parameters
-    ----------
-    load_norm : array_like
-        Forecast load over its horizon maximum, in (0, 1] [-].
-    steps : int
-        Number of bands K (1 gives the fixed bounds ``[low, high]``).
-
-    Returns
-    -------
-    (lower, upper) : tuple of numpy.ndarray
-        Band limits per step [p.u.].
-    """
-    if steps < 1:
-        raise ValueError(f"the number of f_n bands must be at least 1, got {steps}")
-    x = np.asarray(load_norm, dtype=float)
-    if np.any(x < 0) or np.any(x > 1 + 1e-12) or np.any(~np.isfinite(x)):
-        raise ValueError("normalised load must lie in [0, 1]")
-    width = (high_pu - low_pu) / steps
-    band = np.minimum(steps - 1, np.floor(x * steps)).astype(int)
-    if higher_load_lower_band:
-        upper = high_pu - band * width
-        lower = upper - width
-    else:
-        lower = low_pu + band * width
-        upper = lower + width
-    return lower, upper
+def _scaled(coefficient: float | np.ndarray, expression: cp.Expression) -> cp.Expression:
+    """``coefficient * expression``, elementwise for a per-DG array of coefficients."""
+    if np.ndim(coefficient) == 0:
+        return coefficient * expression
+    return cp.multiply(coefficient, expression)
 
 
 # --- the linearisation point ------------------------------------------------------------
@@ -299,14 +239,11 @@ class StepOpf:
 
     Parameters
     ----------
-    net : Network
-        The radial network (DGs on ``net.dg_bus``).
-    droop : DroopParams
-        Droop slopes and no-load voltages [p.u.].
+    microgrid : Microgrid
+        The network (radial, DGs on ``network.dg_bus``), droop, batteries, ratings and load
+        model (the loads are linearised at each iterate).
     settings : OpfSettings
-        Limits, battery, penalties, solver options.
-    load_model : LoadModel
-        Voltage and frequency dependence of the loads (linearised at each iterate).
+        Limits, penalties, step length, solver options.
     families : sequence of str
         Constraint families to include (all by default; the infeasibility diagnosis drops
         one at a time).
@@ -316,17 +253,18 @@ class StepOpf:
 
     def __init__(
         self,
-        net: Network,
-        droop: DroopParams,
+        microgrid: Microgrid,
         settings: OpfSettings,
-        load_model: LoadModel = LoadModel(),
         families: Sequence[str] = CONSTRAINT_FAMILIES,
         integral: bool = True,
     ) -> None:
         unknown = set(families) - set(CONSTRAINT_FAMILIES)
         if unknown:
             raise ValueError(f"unknown constraint families: {sorted(unknown)}")
-        self.net, self.droop, self.settings, self.load_model = net, droop, settings, load_model
+        net = microgrid.network
+        self.microgrid, self.settings = microgrid, settings
+        self.net, self.droop, self.load_model = net, microgrid.droop, microgrid.load_model
+        self.battery = microgrid.battery
         self.families = tuple(families)
         self.integral = integral
         n_bus, n_line, n_dg = net.n_bus, net.n_line, net.n_dg
@@ -345,10 +283,18 @@ class StepOpf:
         self.G = np.zeros((n_bus, n_dg))
         self.G[net.dg_bus, np.arange(n_dg)] = 1.0
         self.below_dg = self.D @ self.G  # (n_line, n_dg): 1 if DG j feeds in below line l
-        self.v_n = np.broadcast_to(np.asarray(droop.v_n, dtype=float), (n_dg,)).copy()
-        self.soc_per_pu = (
-            100.0 * settings.step_hours * self.s_base / settings.energy_kwh
-        )  # SoC change [%] per p.u. of battery power over one step
+        self.v_n = np.broadcast_to(np.asarray(self.droop.v_n, dtype=float), (n_dg,)).copy()
+        # Per-DG coefficients, kept scalar where the DGs are alike: the paper's equations as
+        # the paper writes them (and the same floating-point problem as before N DGs).
+        soc_per_pu = self.battery.soc_per_cell_power(settings.step_hours, self.s_base)
+        self.soc_per_pu = _scalar_if_equal(soc_per_pu)  # SoC change [%] per p.u. over a step
+        self.p_bat_max_pu = _scalar_if_equal(self.battery.p_max_kw / self.s_base)
+        self.m_p = self.droop.m_p if self.droop.equal_slopes else self.droop.m_p_per_dg(n_dg)
+        self.n_q = self.droop.n_q if self.droop.equal_slopes else self.droop.n_q_per_dg(n_dg)
+        # Each DG's share of the total in proportion to its rating (1 / N_DG when equal).
+        self.rated_share = (
+            None if microgrid.equal_ratings else microgrid.rating_kva / microgrid.rating_kva.sum()
+        )
 
         self._build()
 
@@ -508,8 +454,12 @@ def define_droop_constraints(opf: StepOpf) -> list[cp.Constraint]:
     """
     v, e = opf.var, opf.expr
     return [
-        v["p_inv"] == (v["f_n"] - v["f"]) / opf.droop.m_p,
-        v["q_inv"] == (opf.v_n - e["v_bus"][opf.net.dg_bus]) / opf.droop.n_q,
+        v["p_inv"] == cp.multiply(1.0 / opf.m_p, v["f_n"] - v["f"])
+        if np.ndim(opf.m_p)
+        else v["p_inv"] == (v["f_n"] - v["f"]) / opf.m_p,
+        v["q_inv"] == cp.multiply(1.0 / opf.n_q, opf.v_n - e["v_bus"][opf.net.dg_bus])
+        if np.ndim(opf.n_q)
+        else v["q_inv"] == (opf.v_n - e["v_bus"][opf.net.dg_bus]) / opf.n_q,
     ]
 
 
@@ -537,16 +487,15 @@ def define_battery_constraints(opf: StepOpf) -> list[cp.Constraint]:
     Without the binary, with efficiencies below one, simultaneous charging and discharging
     would "balance" SoC by burning energy.
     """
-    v, s = opf.var, opf.settings
-    p_max = s.p_bat_max_kw / opf.s_base
+    v, b = opf.var, opf.battery
+    p_max, per_pu = opf.p_bat_max_pu, opf.soc_per_pu
+    cells = v["p_discharge"] / b.eta_discharge - b.eta_charge * v["p_charge"]
     return [
-        v["p_charge"] <= p_max * v["charging"],
-        v["p_discharge"] <= p_max * (1 - v["charging"]),
-        v["soc"]
-        == opf.par["soc_prev"]
-        - opf.soc_per_pu * (v["p_discharge"] / s.eta_discharge - s.eta_charge * v["p_charge"]),
-        v["soc"] >= s.soc_min_pct,
-        v["soc"] <= s.soc_max_pct,
+        v["p_charge"] <= _scaled(p_max, v["charging"]),
+        v["p_discharge"] <= _scaled(p_max, 1 - v["charging"]),
+        v["soc"] == opf.par["soc_prev"] - _scaled(per_pu, cells),
+        v["soc"] >= b.soc_min_pct,
+        v["soc"] <= b.soc_max_pct,
     ]
 
 
@@ -609,15 +558,25 @@ def define_fn_band_constraints(opf: StepOpf) -> list[cp.Constraint]:
 
 
 def define_power_sharing_constraints(opf: StepOpf) -> list[cp.Constraint]:
-    """Power-sharing error of equally rated DGs.
+    """Power-sharing error against each DG's rated share.
 
-    .. math:: |P_{inv,i} - P_{avg}| \\le \\epsilon P_{avg}, \\quad
-              P_{avg} = \\frac{1}{N_{DG}} \\sum_j P_{inv,j}
+    .. math:: |P_{inv,i} - P_{share,i}| \\le \\epsilon P_{share,i}, \\quad
+              P_{share,i} = \\frac{S_i}{\\sum_j S_j} \\sum_j P_{inv,j}
+
+    With equal ratings ``P_share,i`` is the paper's ``P_avg``.
     """
     v = opf.var
-    p_avg = cp.sum(v["p_inv"]) / opf.net.n_dg
+    p_share = _rated_share(opf)
     eps = opf.settings.sharing_error_max_pct / 100.0
-    return [v["p_inv"] - p_avg <= eps * p_avg, p_avg - v["p_inv"] <= eps * p_avg]
+    return [v["p_inv"] - p_share <= eps * p_share, p_share - v["p_inv"] <= eps * p_share]
+
+
+def _rated_share(opf: StepOpf) -> cp.Expression:
+    """Each DG's share of the total inverter power by rating (the paper's P_avg if equal)."""
+    total = cp.sum(opf.var["p_inv"])
+    if opf.rated_share is None:
+        return total / opf.net.n_dg
+    return total * opf.rated_share
 
 
 def define_loss_constraints(opf: StepOpf) -> list[cp.Constraint]:
@@ -639,7 +598,7 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
         + w_s (1 - \\sigma) \\sum_k P_{L,k} + w_t\\, T
 
     ``T`` is ``|mean(f_n) - centre of the band|`` (``band_centre``) or the power-sharing
-    error ``sum_i |P_inv,i - P_avg|`` (``power_sharing``). Once the SoCs are equal the f_n
+    error ``sum_i |P_inv,i - P_share,i|`` (``power_sharing``). Once the SoCs are equal the f_n
     level is free; without ``T`` the solver returns an arbitrary vertex.
     Penalties are per kW, so that their weights read as "% SoC per kW".
     """
@@ -658,9 +617,8 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
         constraints = [v["tie_break_abs"] >= deviation, v["tie_break_abs"] >= -deviation]
         tie_break = v["tie_break_abs"] * 1000.0  # per mille of f_base
     elif s.tie_break == "power_sharing":
-        p_avg = cp.sum(v["p_inv"]) / opf.net.n_dg
         constraints = []
-        tie_break = opf.s_base * cp.sum(cp.abs(v["p_inv"] - p_avg))  # [kW]
+        tie_break = opf.s_base * cp.sum(cp.abs(v["p_inv"] - _rated_share(opf)))  # [kW]
     else:
         raise ValueError(f"unknown tie-break {s.tie_break!r}")
     return objective + s.tie_break_weight * tie_break, constraints
@@ -676,30 +634,36 @@ class StepSolver:
 
     Parameters
     ----------
-    net, droop, settings, load_model
+    microgrid : Microgrid
+        As for :class:`StepOpf`; its exact droop power flow re-solves every label.
+    settings : OpfSettings
         As for :class:`StepOpf`.
-    power_flow_tol : float
-        Mismatch tolerance of the exact droop power flow [p.u.].
-    power_flow_max_iter : int
-        Newton steps of the exact droop power flow at most.
     """
 
-    def __init__(
-        self,
-        net: Network,
-        droop: DroopParams,
-        settings: OpfSettings,
-        load_model: LoadModel = LoadModel(),
-        power_flow_tol: float = 1e-10,
-        power_flow_max_iter: int = 20,
-    ) -> None:
-        self.net, self.droop, self.settings, self.load_model = net, droop, settings, load_model
-        self.opf = StepOpf(net, droop, settings, load_model)
+    def __init__(self, microgrid: Microgrid, settings: OpfSettings) -> None:
+        self.microgrid, self.settings = microgrid, settings
+        self.net = microgrid.network
+        self.opf = StepOpf(microgrid, settings)
         # The LP relaxation first: when its optimum already charges or discharges each
         # battery (never both), it is feasible for the MILP at the MILP's lower bound, hence
         # optimal, and HiGHS's branch-and-bound set-up (most of a MILP solve here) is saved.
-        self.relaxed = StepOpf(net, droop, settings, load_model, integral=False)
-        self.pf_tol, self.pf_max_iter = power_flow_tol, power_flow_max_iter
+        self.relaxed = StepOpf(microgrid, settings, integral=False)
+
+    @classmethod
+    def from_config(
+        cls,
+        config: Mapping[str, Any],
+        microgrid: Microgrid,
+        *,
+        threads: int = 1,
+        step_hours: float | None = None,
+    ) -> StepSolver:
+        """The step OPF of a scenario (section ``opf``) for ``microgrid``; ``step_hours`` [h]
+        replaces the period's step (the closed-loop cases' EMS sample period)."""
+        settings = OpfSettings.from_config(config, threads=threads)
+        if step_hours is not None:
+            settings = replace(settings, step_hours=step_hours)
+        return cls(microgrid, settings)
 
     def exact(
         self,
@@ -709,17 +673,7 @@ class StepSolver:
         x0: DroopSolution | None = None,
     ) -> DroopSolution:
         """The exact droop power flow at these set-points and nominal loads."""
-        return solve_droop_power_flow(
-            self.net,
-            f_n,
-            droop=self.droop,
-            p_load_pu=p_load_pu,
-            q_load_pu=q_load_pu,
-            load_model=self.load_model,
-            x0=x0,
-            tol=self.pf_tol,
-            max_iter=self.pf_max_iter,
-        )
+        return self.microgrid.solve(f_n, p_load_pu=p_load_pu, q_load_pu=q_load_pu, x0=x0)
 
     def initial_point(self, inputs: StepInputs) -> DroopSolution:
         """Exact solution with every f_n at the band's centre: the first expansion point."""
@@ -746,7 +700,7 @@ class StepSolver:
         q_nominal = net.q_load_rated_pu * inputs.load_pu
         total_time = 0.0
         converged = False
-        lin = LinearisationPoint.from_solution(net, point, self.load_model)
+        lin = LinearisationPoint.from_solution(net, point, self.microgrid.load_model)
         tried_no_load = False
         exact = None
         for iteration in range(1, s.linearisation_max_iterations + 1):  # noqa: B007 - read after
@@ -769,7 +723,7 @@ class StepSolver:
                 lin, tried_no_load = LinearisationPoint.no_load(net), True
                 continue
             if status in ("infeasible", "infeasible_or_unbounded"):
-                families = diagnose_infeasibility(net, self.droop, s, self.load_model, inputs, lin)
+                families = diagnose_infeasibility(self.microgrid, s, inputs, lin)
                 raise OpfInfeasible(
                     "infeasible even with curtailment and shedding; binding constraint "
                     f"families: {', '.join(families) or 'a combination (none alone)'}"
@@ -789,7 +743,7 @@ class StepSolver:
             if diff_f <= s.linearisation_tol_f_pu and diff_p_kw <= s.linearisation_tol_p_kw:
                 converged = True
                 break
-            lin = LinearisationPoint.from_solution(net, point, self.load_model)
+            lin = LinearisationPoint.from_solution(net, point, self.microgrid.load_model)
         if exact is None:
             raise OpfInfeasible("the linear model stayed infeasible at every expansion point")
         v_bus = np.asarray(opf.expr["v_bus"].value, dtype=float)
@@ -832,19 +786,15 @@ def _complementary(opf: StepOpf, tol_pu: float = 1e-9) -> bool:
 
 
 def diagnose_infeasibility(
-    net: Network,
-    droop: DroopParams,
+    microgrid: Microgrid,
     settings: OpfSettings,
-    load_model: LoadModel,
     inputs: StepInputs,
     lin: LinearisationPoint,
 ) -> list[str]:
     """Constraint families whose removal alone makes an infeasible step feasible."""
     binding = []
     for family in CONSTRAINT_FAMILIES:
-        reduced = StepOpf(
-            net, droop, settings, load_model, [f for f in CONSTRAINT_FAMILIES if f != family]
-        )
+        reduced = StepOpf(microgrid, settings, [f for f in CONSTRAINT_FAMILIES if f != family])
         reduced.set_parameters(inputs, lin)
         with warnings.catch_warnings():
             # cvxpy warns that HiGHS cannot tell infeasible from unbounded: expected here.

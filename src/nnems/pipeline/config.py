@@ -108,19 +108,15 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "battery.soc_initial_pct",
         lambda c: all(
             c["battery"]["soc_min_pct"] <= s <= c["battery"]["soc_max_pct"]
-            for s in c["battery"]["soc_initial_pct"]
+            for s in _values(c["battery"]["soc_initial_pct"])
         ),
         "every initial SoC must lie within [soc_min_pct, soc_max_pct]",
     ),
     (
         "battery.soc_initial_pct",
-        lambda c: len(c["battery"]["soc_initial_pct"]) == len(c["network"]["dg_buses"]),
-        "one initial SoC per DG (network.dg_buses)",
-    ),
-    (
-        "battery.soc_initial_pct",
         lambda c: (
-            max(c["battery"]["soc_initial_pct"]) - min(c["battery"]["soc_initial_pct"])
+            max(_values(c["battery"]["soc_initial_pct"]))
+            - min(_values(c["battery"]["soc_initial_pct"]))
             <= c["battery"]["dsoc_max_pct"]
         ),
         "the initial SoC spread must not exceed dsoc_max_pct",
@@ -291,9 +287,72 @@ def _known_zone(zone: str | None, key: str) -> bool:
     return True
 
 
+def _values(value: Any) -> list[Any]:
+    """A per-DG value as a list (one value stands for every DG)."""
+    return list(value) if isinstance(value, list | tuple) else [value]
+
+
+#: Keys that take one value for every DG or one value per DG (network.dg_buses).
+PER_DG_KEYS = (
+    ("network", "dg_rating_kva"),
+    ("battery", "capacity_ah"),
+    ("battery", "v_bat_v"),
+    ("battery", "p_max_kw"),
+    ("battery", "soc_initial_pct"),
+)
+#: The CIGRE feeder's bus numbers (the paper's 1..18).
+CIGRE_BUSES = range(1, 19)
+
+
+def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
+    """Per-DG lists of the wrong length, unknown DGs and buses, named by key.
+
+    Every per-DG value is checked against the DG count of ``network.dg_buses`` when the
+    configuration is read, so that a four-DG microgrid with three-DG cases stops here rather
+    than after its OPF and training.
+    """
+    n_dg = len(config["network"]["dg_buses"])
+    failures = []
+
+    def per_dg(key: str, value: Any) -> None:
+        if isinstance(value, list | tuple) and len(value) != n_dg:
+            failures.append(
+                f"{key}: {len(value)} values for {n_dg} DGs (network.dg_buses); give one value "
+                f"for every DG or one per DG"
+            )
+
+    for section, key in PER_DG_KEYS:
+        per_dg(f"{section}.{key}", config[section][key])
+    network = config["network"]
+    cigre = network["source"] == "cigre_lv_residential"
+    if network["source"] == "pandapower_json" and not network["pandapower_json"]:
+        failures.append("network.pandapower_json: the path of the network file is needed")
+    if cigre:
+        for bus in network["dg_buses"]:
+            if bus not in CIGRE_BUSES:
+                failures.append(f"network.dg_buses: {bus!r} is not a bus of the feeder (1..18)")
+        for k, load in enumerate(network["loads"] or []):
+            if load["bus"] not in CIGRE_BUSES:
+                failures.append(f"network.loads[{k}].bus: {load['bus']!r} is not a bus (1..18)")
+        if network["loads"] is None:
+            failures.append("network.loads: the CIGRE feeder needs its rated loads (the paper's)")
+    for name, case in config["simulation"]["cases"].items():
+        where = f"simulation.cases.{name}"
+        for key in ("irr_w_m2", "soc_pct", "capacity_ah"):
+            per_dg(f"{where}.{key}", case[key])
+        for k, event in enumerate(case["events"]):
+            if event["kind"] == "irradiation" and not 1 <= event["dg"] <= n_dg:
+                failures.append(
+                    f"{where}.events[{k}].dg: DG {event['dg']} does not exist (DGs 1..{n_dg})"
+                )
+            if event["kind"] == "load" and cigre and event["bus"] not in CIGRE_BUSES:
+                failures.append(f"{where}.events[{k}].bus: {event['bus']!r} is not a bus (1..18)")
+    return failures
+
+
 def validate_cross_fields(config: Mapping[str, Any]) -> None:
     """Apply the physical cross-field rules; raise naming the first key that breaks one."""
-    failures = []
+    failures = _microgrid_failures(config)
     for key, predicate, explanation in _CROSS_CHECKS:
         try:
             ok = predicate(config)

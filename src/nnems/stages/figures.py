@@ -9,35 +9,31 @@ from typing import Any
 
 import pandas as pd
 
-from nnems.figures.opf import (
-    case_operating_points,
-    plot_droop_effect,
-    plot_envelope_coverage,
-    plot_fn_surface,
-    plot_opf_month,
-)
+from nnems.figures import opf as opf_figures
 from nnems.pipeline.job import Job
 
 
-def plot_opf_month_figure(*, dataset: str, steps: int, out: str, job: Job) -> None:
+def plot_opf_month(*, dataset: str, steps: int, out: str, job: Job) -> None:
     with job.tracked() as run:
-        plot_opf_month(pd.read_parquet(dataset), out=out, title=f"OPF month, K = {steps}")
+        opf_figures.plot_opf_month(
+            pd.read_parquet(dataset), out=out, title=f"OPF month, K = {steps}"
+        )
         run.log_artifact(out)
 
 
-def plot_droop_effect_figure(*, dataset: str, steps: int, out: str, job: Job) -> None:
+def plot_droop_effect(*, dataset: str, steps: int, out: str, job: Job) -> None:
     with job.tracked() as run:
-        plot_droop_effect(pd.read_parquet(dataset), steps=steps, out=out)
+        opf_figures.plot_droop_effect(pd.read_parquet(dataset), steps=steps, out=out)
         run.log_artifact(out)
 
 
-def plot_fn_surface_figure(*, dataset: str, steps: int, out: str, job: Job) -> None:
+def plot_fn_surface(*, dataset: str, steps: int, out: str, job: Job) -> None:
     with job.tracked() as run:
-        plot_fn_surface(pd.read_parquet(dataset), steps=steps, out=out)
+        opf_figures.plot_fn_surface(pd.read_parquet(dataset), steps=steps, out=out)
         run.log_artifact(out)
 
 
-def plot_envelope_coverage_figure(
+def plot_envelope_coverage(
     *,
     dataset: str,
     envelope: str,
@@ -53,14 +49,14 @@ def plot_envelope_coverage_figure(
         month = pd.read_parquet(dataset)
         fit = json.loads(Path(pv_fit).read_text())
         rated_load_kw = float((month["P_load"] / month["load_pu"]).median())
-        points = case_operating_points(
+        points = opf_figures.case_operating_points(
             dict(cases),
             c1=float(fit["c1"]),
             c2=float(fit["c2"]),
             n_panels=n_panels,
             rated_load_kw=rated_load_kw,
         )
-        plot_envelope_coverage(
+        opf_figures.plot_envelope_coverage(
             month, pd.read_parquet(envelope), steps=steps, case_points=points, out=out
         )
         run.log_artifact(out)

@@ -9,9 +9,10 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from nnems.data.profiles import PlausibilitySettings, build_profiles, write_profiles
+from nnems.data import profiles as profile_data
+from nnems.data.profiles import PlausibilitySettings
 from nnems.data.pv import PanelLineFit, cec_crosscheck, fit_panel_line, read_panel_table
-from nnems.figures.pv_fit import plot_pv_fit
+from nnems.figures import pv_fit as pv_fit_figure
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import write_json_atomic
 
@@ -54,16 +55,18 @@ def fit_pv_panel(*, table: str, pv: Mapping[str, Any], out: str, job: Job) -> di
     return summary
 
 
-def plot_pv_fit_figure(*, table: str, fit: str, out: str, job: Job) -> None:
+def plot_pv_fit(*, table: str, fit: str, out: str, job: Job) -> None:
     """The paper's "Actual vs fitted values for P_panel" figure, with the CEC curve."""
     with job.tracked() as run:
         summary = json.loads(Path(fit).read_text())
         line = PanelLineFit(**{k: summary[k] for k in ("c1", "c2", "r2", "max_abs_err_W")})
-        plot_pv_fit(read_panel_table(table), line, summary.get("cec_crosscheck"), out=out)
+        pv_fit_figure.plot_pv_fit(
+            read_panel_table(table), line, summary.get("cec_crosscheck"), out=out
+        )
         run.log_artifact(out)
 
 
-def build_profiles_job(
+def build_profiles(
     *,
     irradiance: str,
     load: str,
@@ -86,7 +89,7 @@ def build_profiles_job(
     """
     with job.tracked() as run:
         fit = json.loads(Path(pv_fit).read_text())
-        frame, report = build_profiles(
+        frame, report = profile_data.build_profiles(
             irradiance_path=irradiance,
             irradiance_format=profiles["irradiance"]["format"],
             load_path=load,
@@ -108,7 +111,7 @@ def build_profiles_job(
             plausibility=PlausibilitySettings.from_config(profiles["plausibility"]),
         )
         repairs, accepted = report.repairs, report.accepted
-        write_profiles(frame, out)
+        profile_data.write_profiles(frame, out)
         p_pv = frame[[f"P_pv_{i + 1}" for i in range(n_dg)]]
         logger.info(
             "%d steps from %s to %s; P_pv peak %.1f kW, load %.3f..%.3f p.u.; %d repairs; "
@@ -137,4 +140,33 @@ def build_profiles_job(
             run.set_tags({"repairs": "; ".join(repairs)})
         if accepted:
             run.set_tags({"implausible_accepted": "; ".join(accepted)})
+        run.log_artifact(out)
+
+
+def build_network(*, model: Mapping[str, Any], out: str, job: Job) -> None:
+    """Write the per-unit network (buses, lines, loads, DGs) as JSON.
+
+    ``model`` holds the sections ``bases`` and ``network``. A pandapower network is islanded
+    at its DG buses (:func:`nnems.grid.network.islanded_from_pandapower`); what islanding
+    drops is logged and tagged on the job's run.
+    """
+    from nnems.grid.microgrid import build_network as build_the_network
+    from nnems.grid.network import network_to_dict
+
+    with job.tracked() as run:
+        net, dropped = build_the_network(model)
+        for message in dropped:
+            logger.info("islanding dropped %s", message)
+        write_json_atomic(network_to_dict(net), out)
+        run.log_metrics(
+            {
+                "n_bus": net.n_bus,
+                "n_line": net.n_line,
+                "n_dg": net.n_dg,
+                "total_rated_load_kW": net.total_rated_load_kw,
+                "total_rated_load_kvar": net.total_rated_load_kvar,
+            }
+        )
+        if dropped:
+            run.set_tags({"islanding_dropped": "; ".join(dropped)})
         run.log_artifact(out)

@@ -11,20 +11,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from nnems.opf.days import (
-    OpfDayFailed,
-    day_problems,
-    label_errors,
-    plan_day_starts,
-    reconcile_days,
-    solve_day,
-)
-from nnems.opf.envelope import EnvelopeSpec, envelope_summary, sample_envelope, solve_envelope
-from nnems.opf.step import OpfSettings
+from nnems.grid.battery import initial_soc_pct
+from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import write_json_atomic, write_parquet_atomic
 from nnems.pipeline.tracking import flatten_metrics
-from nnems.stages.microgrid import microgrid_from_config, step_solver_from_config
 
 logger = logging.getLogger(__name__)
 
@@ -33,21 +24,23 @@ def plan_opf_days(
     *, profiles: str, model: Mapping[str, Any], network: str, out: str, job: Job
 ) -> None:
     """Assume each day's starting SoC from the aggregate energy balance (the pre-pass)."""
+    from nnems.opf.days import plan_day_starts
+
     with job.tracked():
-        frame = pd.read_parquet(profiles)
-        net, _, _ = microgrid_from_config(model, network)
+        microgrid = Microgrid.from_config(model, network)
         starts = plan_day_starts(
-            frame,
-            soc_initial=model["battery"]["soc_initial_pct"],
-            settings=OpfSettings.from_config(model),
-            rated_load_kw=net.total_rated_load_kw,
+            pd.read_parquet(profiles),
+            soc_initial=initial_soc_pct(model["battery"], microgrid.n_dg),
+            battery=microgrid.battery,
+            step_hours=model["period"]["step_minutes"] / 60.0,
+            rated_load_kw=microgrid.network.total_rated_load_kw,
             loss_frac=model["opf"]["days"]["prepass_loss_frac"],
         )
         logger.info("assumed day starts from %s to %s", starts[min(starts)], starts[max(starts)])
         write_json_atomic(starts, out)
 
 
-def solve_opf_day_job(
+def solve_opf_day(
     *,
     profiles: str,
     plan: str,
@@ -60,6 +53,9 @@ def solve_opf_day_job(
     job: Job,
 ) -> None:
     """Solve one day of steps from its assumed starting SoC (a parallel job)."""
+    from nnems.opf.days import OpfDayFailed, day_problems, solve_day
+    from nnems.opf.step import StepSolver
+
     with job.tracked():
         problems = day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"])
         if day not in problems:
@@ -67,10 +63,11 @@ def solve_opf_day_job(
                 f"day {day} is not in the profiles ({min(problems)}..{max(problems)})"
             )
         starts = json.loads(Path(plan).read_text())
-        solver = step_solver_from_config(model, network, threads=threads)
+        solver = StepSolver.from_config(
+            model, Microgrid.from_config(model, network), threads=threads
+        )
         logger.info("K=%d, day %s from SoC %s", steps, day, np.round(starts[day], 6))
-        frame = solve_day(solver, problems[day], starts[day])
-        write_parquet_atomic(frame, out)
+        write_parquet_atomic(solve_day(solver, problems[day], starts[day]), out)
 
 
 def assemble_opf_dataset(
@@ -86,32 +83,21 @@ def assemble_opf_dataset(
     job: Job,
 ) -> None:
     """Chain the days against their true starts (re-solving where needed) into the dataset."""
+    from nnems.opf.days import assemble_month
+
     with job.tracked():
-        problems = day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"])
-        starts = json.loads(Path(plan).read_text())
-        frames = {Path(path).stem: pd.read_parquet(path) for path in days}
-        missing = sorted(set(problems) - set(frames))
-        if missing:
-            raise OpfDayFailed(f"K={steps}: no solution for days {missing}")
-        frames = {day: frames[day] for day in problems}
-        solver = None
-
-        def resolve(day: str, soc_start: np.ndarray) -> pd.DataFrame:
-            nonlocal solver
-            solver = solver or step_solver_from_config(model, network)
-            return solve_day(solver, problems[day], soc_start)
-
-        days_cfg = model["opf"]["days"]
-        dataset, report = reconcile_days(
-            frames,
-            starts,
-            model["battery"]["soc_initial_pct"],
-            resolve,
-            OpfSettings.from_config(model),
-            deviation_tol_pct=days_cfg["start_deviation_tol_pct"],
-            limit_margin_pct=days_cfg["soc_limit_margin_pct"],
+        microgrid = Microgrid.from_config(model, network)
+        dataset, report = assemble_month(
+            {Path(path).stem: pd.read_parquet(path) for path in days},
+            profiles=pd.read_parquet(profiles),
+            assumed_starts=json.loads(Path(plan).read_text()),
+            soc_initial=initial_soc_pct(model["battery"], microgrid.n_dg),
+            steps=steps,
+            band=model["opf"]["fn_band"],
+            days_settings=model["opf"]["days"],
+            microgrid=microgrid,
+            solver_config=model,
         )
-        dataset.insert(1, "K", steps)
         logger.info(
             "K=%d: %d days kept, %d shifted, %d solved again %s",
             steps,
@@ -124,7 +110,7 @@ def assemble_opf_dataset(
         write_json_atomic(report.as_dict(), out_reconciliation)
 
 
-def solve_opf_envelope_job(
+def solve_opf_envelope(
     *,
     profiles: str,
     pv_fit: str,
@@ -141,31 +127,22 @@ def solve_opf_envelope_job(
     ``envelope`` holds ``opf.envelope`` plus ``gains`` (``profiles.gains``) and
     ``n_panels`` (``pv.n_panels``).
     """
+    from nnems.opf.envelope import EnvelopeSpec, label_envelope
+    from nnems.opf.step import StepSolver
+    from nnems.opf.summary import envelope_summary
+
     with job.tracked() as run:
         spec = EnvelopeSpec.from_config(envelope)
-        if spec.samples == 0:
-            raise ValueError("opf.envelope.samples is 0: there is no envelope to label")
-        month = pd.read_parquet(profiles)
-        n_dg = len(model["network"]["dg_buses"])
-        fit = json.loads(Path(pv_fit).read_text())
-        irr_max = float(month[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float).max())
-        points = sample_envelope(
+        solver = StepSolver.from_config(model, Microgrid.from_config(model, network))
+        frame = label_envelope(
             spec,
-            n_dg=n_dg,
-            gains=envelope["gains"],
-            c1=float(fit["c1"]),
-            c2=float(fit["c2"]),
-            n_panels=int(envelope["n_panels"]),
-            month_irradiance_max_w_m2=irr_max,
-        )
-        solver = step_solver_from_config(model, network)
-        frame = solve_envelope(
             solver,
-            points,
+            month=pd.read_parquet(profiles),
+            pv_line=json.loads(Path(pv_fit).read_text()),
+            gains=envelope["gains"],
+            n_panels=int(envelope["n_panels"]),
             steps=steps,
             band=model["opf"]["fn_band"],
-            load_norm_pu=float(month["load_pu"].max()),
-            soc_pct=spec.soc_pct,
         )
         summary = envelope_summary(frame, model["opf"]["label_check"])
         summary["K"] = steps
@@ -192,13 +169,21 @@ def summarise_opf(
     reconciliation: str,
     steps: int,
     model: Mapping[str, Any],
+    network: str,
     out: str,
     job: Job,
 ) -> dict[str, Any]:
     """The month against the paper, per K: a JSON summary and one MLflow child run."""
+    from nnems.opf.summary import opf_summary
+
     with job.tracked() as run:
-        frame = pd.read_parquet(dataset)
-        summary = opf_summary(frame, model)
+        microgrid = Microgrid.from_config(model, network)
+        summary = opf_summary(
+            pd.read_parquet(dataset),
+            rating_kva=microgrid.rating_kva,
+            step_hours=model["period"]["step_minutes"] / 60.0,
+            label_check=model["opf"]["label_check"],
+        )
         summary["K"] = steps
         summary["reconciliation"] = json.loads(Path(reconciliation).read_text())
         write_json_atomic(summary, out)
@@ -217,88 +202,3 @@ def summarise_opf(
             100 * summary["label_check"]["share_within_both"],
         )
     return summary
-
-
-def _quantiles(values: np.ndarray) -> dict[str, float]:
-    values = np.asarray(values, dtype=float)
-    return {
-        "p50": float(np.quantile(values, 0.5)),
-        "p99": float(np.quantile(values, 0.99)),
-        "max": float(values.max()),
-        "mean": float(values.mean()),
-    }
-
-
-def opf_summary(frame: pd.DataFrame, model: Mapping[str, Any]) -> dict[str, Any]:
-    """The month's figures: battery powers, sharing, SoC spread, slacks, labels, solver.
-
-    The power-sharing error of DG i is ``|P_inv_i - P_avg| / P_avg`` (the paper's
-    P_i-err); its mean is over all DGs and steps, as the paper's P_err-avg.
-    """
-    n_dg = len(model["network"]["dg_buses"])
-    dt_h = model["period"]["step_minutes"] / 60.0
-    cols = lambda name: [f"{name}_{i + 1}" for i in range(n_dg)]  # noqa: E731
-    p_bat = frame[cols("P_bat")].to_numpy()
-    p_inv = frame[cols("P_inv")].to_numpy()
-    p_avg = p_inv.mean(axis=1, keepdims=True)
-    # The sharing error is undefined where the inverters carry (almost) nothing: every load
-    # shed at the SoC floor. Those steps are counted, not averaged.
-    defined = np.abs(p_avg[:, 0]) >= 0.1
-    sharing = 100 * np.abs(p_inv[defined] - p_avg[defined]) / np.abs(p_avg[defined])
-    soc = frame[cols("SoC")].to_numpy()
-    spread = soc.max(axis=1) - soc.min(axis=1)
-    dp_exact, df_exact = label_errors(frame)
-    dv_exact = np.abs(frame["V_min"].to_numpy() - frame["V_min_exact"].to_numpy())
-    check = model["opf"]["label_check"]
-    within_p = dp_exact <= check["p_inv_tol_kw"]
-    within_f = df_exact <= check["f_tol_pu"]
-    curtail = frame["curtail_kW"].to_numpy()
-    shed = frame["shed_kW"].to_numpy()
-    slack_eps_kw = 1e-6
-    statuses = frame["status"].value_counts().to_dict()
-    return {
-        "steps": len(frame),
-        "p_pv_kW": {"max": float(frame[cols("P_pv")].to_numpy().max())},
-        "p_bat_kW": {"max": float(p_bat.max()), "min": float(p_bat.min())},
-        "charging_share": float((p_bat.sum(axis=1) < 0).mean()),
-        "sharing_error_pct": {
-            "mean": float(sharing.mean()),
-            "max": float(sharing.max()),
-            "mean_of_step_max": float(sharing.max(axis=1).mean()),
-            "steps_undefined": int((~defined).sum()),
-        },
-        "soc_spread_pct": {"max": float(spread.max()), "mean": float(spread.mean())},
-        "soc_final_pct": soc[-1].tolist(),
-        "soc_range_pct": [float(soc.min()), float(soc.max())],
-        "f_pu": {"min": float(frame["f"].min()), "max": float(frame["f"].max())},
-        "v_min_pu": float(frame["V_min_exact"].min()),
-        "curtailment": {
-            "energy_kWh": float(curtail.sum() * dt_h),
-            "steps_flagged": int((curtail > slack_eps_kw).sum()),
-        },
-        "shedding": {
-            "energy_kWh": float(shed.sum() * dt_h),
-            "steps_flagged": int((shed > slack_eps_kw).sum()),
-        },
-        "status_counts": {str(k): int(v) for k, v in statuses.items()},
-        "steps_not_optimal": int((frame["status"] != "optimal").sum()),
-        "steps_lp_relaxation": int((frame["solved_as"] == "lp_relaxation").sum()),
-        "linearisation": {
-            "iterations_mean": float(frame["lin_iterations"].mean()),
-            "not_converged": int((~frame["lin_converged"]).sum()),
-        },
-        "label_check": {
-            "p_inv_abs_err_kW": _quantiles(dp_exact),
-            "f_abs_err_pu": _quantiles(df_exact),
-            "v_min_abs_err_pu": _quantiles(dv_exact),
-            "share_within_p": float(within_p.mean()),
-            "share_within_f": float(within_f.mean()),
-            "share_within_both": float((within_p & within_f).mean()),
-            "p_inv_tol_kW": check["p_inv_tol_kw"],
-            "f_tol_pu": check["f_tol_pu"],
-        },
-        "solve_time_s": {
-            **_quantiles(frame["solve_time_s"].to_numpy()),
-            "total": float(frame["solve_time_s"].sum()),
-        },
-    }

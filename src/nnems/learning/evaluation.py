@@ -1,0 +1,324 @@
+"""How a trained variant is judged: its fit, the baselines, and what its set-points do
+through the exact power flow; its metrics file, model card and ablation row; the choice of
+the best decentralised variant (docs/stages/learning.md).
+
+The physics evaluation sends the test rows' predicted ``f_n`` through the microgrid's droop
+power flow (:mod:`nnems.learning.physics`) and compares with what the labels do through the
+same physics. The baselines (:mod:`nnems.learning.baselines`) and the labels' own physics
+depend on the split only, so they are computed once per seed (:class:`SeedReference`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from nnems.grid.microgrid import Microgrid
+from nnems.learning.baselines import fit_baseline
+from nnems.learning.export import write_model_card
+from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
+from nnems.learning.physics import PhysicsLimits, compare_with_labels, evaluate_set_points
+from nnems.learning.training import TrainedModel
+
+__all__ = [
+    "SeedReference",
+    "VariantEvaluation",
+    "ablation_row",
+    "best_decentral_card",
+    "evaluate_variant",
+    "fit_summary",
+    "physics_columns",
+    "rank_decentral",
+    "seed_reference",
+    "variant_metrics",
+    "write_variant_card",
+]
+
+#: Columns of the best-decentral selection's comparison of the formulations.
+SELECTION_COLUMNS = (
+    "test_mse_pu2",
+    "test_rmse_mHz",
+    "test_r",
+    "phys_p_bat_spread_pred_mean_kW",
+    "phys_p_bat_spread_label_mean_kW",
+    "phys_p_bat_abs_err_mean_kW",
+    "viol_pred_v_gt_1eps",
+    "viol_pred_f_gt_1eps",
+    "viol_pred_sharing_gt_1eps",
+)
+
+
+def fit_summary(table: pd.DataFrame) -> dict[str, float]:
+    """Means over outputs (and the worst output) of one split's metrics table."""
+    return {
+        "mse_pu2": float(table["mse_pu2"].mean()),
+        "rmse_mHz": float(table["rmse_mHz"].mean()),
+        "r": float(table["r"].mean()),
+        "r_min": float(table["r"].min()),
+        "max_abs_err_pu": float(table["max_abs_err_pu"].max()),
+    }
+
+
+@dataclass
+class SeedReference:
+    """What every variant of one seed is compared with: the labels' physics on the test
+    rows and the baselines fitted on the training rows."""
+
+    label_physics: pd.DataFrame
+    baselines: dict[str, dict[str, Any]]
+
+
+def seed_reference(
+    kept: pd.DataFrame,
+    split: Mapping[str, np.ndarray],
+    *,
+    kind: str,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    baselines: Sequence[str],
+    microgrid: Microgrid,
+    limits: PhysicsLimits,
+) -> SeedReference:
+    """The labels through the physics and every baseline's fit and physics, for one split."""
+    x_all = kept[list(inputs)].to_numpy(float)
+    y_all = kept[list(outputs)].to_numpy(float)
+    test_rows = kept.iloc[split["test"]]
+    label_physics = evaluate_set_points(microgrid, y_all[split["test"]], test_rows)
+    results = {}
+    for base in baselines:
+        predictor = fit_baseline(base, kept, split["train"], kind)
+        y_hat = predictor(x_all[split["test"]])
+        results[base] = {
+            "test": fit_summary(regression_metrics(y_all[split["test"]], y_hat, list(outputs))),
+            "physics": compare_with_labels(
+                evaluate_set_points(microgrid, y_hat, test_rows), label_physics, limits
+            ),
+        }
+    return SeedReference(label_physics, results)
+
+
+@dataclass
+class VariantEvaluation:
+    """A trained variant's fits, per-output table, test predictions and physics."""
+
+    fits: dict[str, dict[str, float]]
+    table: pd.DataFrame
+    y_test_hat: np.ndarray
+    physics: dict[str, Any]
+
+
+def evaluate_variant(
+    trained: TrainedModel,
+    kept: pd.DataFrame,
+    reference: SeedReference,
+    *,
+    microgrid: Microgrid,
+    limits: PhysicsLimits,
+) -> VariantEvaluation:
+    """Fits per split (and per source of the test rows), and the test rows' physics.
+
+    The test fit is also reported for the month's and the envelope's rows apart
+    (``test_month``, ``test_envelope``), which keeps the month's numbers comparable with a
+    network trained on the month alone.
+    """
+    split = trained.split
+    inputs, outputs = trained.inputs, trained.outputs
+    x_test = kept[inputs].to_numpy(float)[split["test"]]
+    y_test = kept[outputs].to_numpy(float)[split["test"]]
+    table = evaluate_trained(trained, kept)
+    fits = {s: fit_summary(table[table["split"] == s]) for s in ("train", "val", "test")}
+    y_hat = module_predictor(trained.module)(x_test)
+    source = kept["source"].to_numpy()[split["test"]]
+    for part in ("month", "envelope"):
+        mask = source == part
+        if mask.any():
+            fits[f"test_{part}"] = fit_summary(
+                regression_metrics(y_test[mask], y_hat[mask], outputs)
+            )
+            fits[f"test_{part}"]["rows"] = int(mask.sum())
+    physics = compare_with_labels(
+        evaluate_set_points(microgrid, y_hat, kept.iloc[split["test"]]),
+        reference.label_physics,
+        limits,
+    )
+    return VariantEvaluation(fits, table, y_hat, physics)
+
+
+def variant_metrics(
+    facts: Mapping[str, Any],
+    evaluation: VariantEvaluation,
+    reference: SeedReference,
+    export_max_abs_diff_pu: float,
+) -> dict[str, Any]:
+    """The variant's ``metrics.json``: facts of its training, fits, baselines, physics."""
+    return {
+        **facts,
+        "fit": evaluation.fits,
+        "per_output": evaluation.table.to_dict(orient="records"),
+        "baselines": reference.baselines,
+        "physics_test": evaluation.physics,
+        "export_max_abs_diff_pu": export_max_abs_diff_pu,
+    }
+
+
+def write_variant_card(
+    path: str | Path,
+    *,
+    name: str,
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    facts: Mapping[str, Any],
+    counts: Mapping[str, int],
+    evaluation: VariantEvaluation,
+) -> Path:
+    """The variant's model card: interface, training facts, test metrics, physics."""
+    phys = evaluation.physics
+    test_table = evaluation.table[evaluation.table["split"] == "test"].drop(
+        columns=["model", "split"]
+    )
+    return write_model_card(
+        path,
+        inputs=[(c, "kW" if c.startswith("P_pv") else "p.u.") for c in inputs],
+        outputs=[(c, "p.u.") for c in outputs],
+        metrics=test_table,
+        title=f"NN-EMS controller {name}",
+        **{k: v for k, v in facts.items() if k != "rows"},
+        rows_total=counts["rows_total"],
+        rows_excluded=(
+            f"{counts['excluded_total']} (load shedding in {counts['rows_shedding']}"
+            f" rows, PV curtailment in {counts['rows_curtailment']} rows; "
+            "left out of training and evaluation: their droop relation involves "
+            "the unserved load or unused PV, which the network does not see)"
+        ),
+        physics_test=(
+            f"P_bat spread {phys['p_bat_spread_kW']['pred_mean']:.3g} kW mean "
+            f"(labels {phys['p_bat_spread_kW']['label_mean']:.3g} kW), |P_bat - "
+            f"label| {phys['p_bat_abs_err_kW']['mean']:.3g} kW mean, violations "
+            f"{phys['violations']['pred']} (labels {phys['violations']['label']})"
+        ),
+        metrics_split="test (per output)",
+    )
+
+
+def physics_columns(phys: Mapping[str, Any]) -> dict[str, Any]:
+    """The ablation table's physics columns from :func:`compare_with_labels`."""
+    columns = {
+        "phys_p_bat_spread_pred_mean_kW": phys["p_bat_spread_kW"]["pred_mean"],
+        "phys_p_bat_spread_label_mean_kW": phys["p_bat_spread_kW"]["label_mean"],
+        "phys_p_bat_spread_pred_max_kW": phys["p_bat_spread_kW"]["pred_max"],
+        "phys_p_bat_spread_abs_diff_mean_kW": phys["p_bat_spread_kW"]["abs_diff_mean"],
+        "phys_p_bat_abs_err_mean_kW": phys["p_bat_abs_err_kW"]["mean"],
+        "phys_p_bat_abs_err_max_kW": phys["p_bat_abs_err_kW"]["max"],
+        "phys_f_abs_err_mean_pu": phys["f_abs_err_pu"]["mean"],
+        "phys_pf_failed": phys["pf_failed"]["pred"],
+    }
+    for who in ("pred", "label"):
+        for key, count in phys["violations"][who].items():
+            columns[f"viol_{who}_{key}"] = count
+    return columns
+
+
+def ablation_row(
+    *,
+    name: str,
+    trained: TrainedModel,
+    facts: Mapping[str, Any],
+    counts: Mapping[str, int],
+    evaluation: VariantEvaluation,
+    reference: SeedReference,
+) -> dict[str, Any]:
+    """The variant's row of ``ablation.csv``."""
+    split, fits, outputs = trained.split, evaluation.fits, trained.outputs
+    test_table = evaluation.table[evaluation.table["split"] == "test"]
+    row = {
+        "variant": name,
+        "K": facts["K"],
+        "formulation": facts["formulation"],
+        "kind": facts["kind"],
+        "target": facts["target"],
+        "hidden": facts["hidden"],
+        "seed": facts["seed"],
+        "n_train": split["train"].size,
+        "n_val": split["val"].size,
+        "n_test": split["test"].size,
+        "rows_excluded": counts["excluded_total"],
+        "best_epoch_max": max(trained.best_epoch),
+        "train_seconds": trained.train_seconds,
+        **{f"test_{k}": v for k, v in fits["test"].items()},
+        **{
+            f"test_{part}_{k}": v
+            for part in ("month", "envelope")
+            if f"test_{part}" in fits
+            for k, v in fits[f"test_{part}"].items()
+        },
+        "val_mse_pu2": fits["val"]["mse_pu2"],
+    }
+    row.update({f"test_mse_{c}": v for c, v in zip(outputs, test_table["mse_pu2"], strict=True)})
+    row.update({f"test_r_{c}": v for c, v in zip(outputs, test_table["r"], strict=True)})
+    for base, result in reference.baselines.items():
+        row[f"{base}_test_mse_pu2"] = result["test"]["mse_pu2"]
+        row[f"{base}_test_rmse_mHz"] = result["test"]["rmse_mHz"]
+        row[f"{base}_test_r"] = result["test"]["r"]
+        row[f"{base}_phys_p_bat_abs_err_mean_kW"] = result["physics"]["p_bat_abs_err_kW"]["mean"]
+    row.update(physics_columns(evaluation.physics))
+    return row
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if hasattr(value, "item") else value
+
+
+def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The decentralised variants at K = ``steps`` ranked by their balancing through the
+    physics, and the selection's record.
+
+    The criterion is the mean ``|P_bat - P_bat_label|`` [kW] on the test split through the
+    exact power flow (``phys_p_bat_abs_err_mean_kW``), ties broken by test MSE. The record
+    also compares the formulations (median over hidden sizes and seeds) with the centralised
+    model, the paper's decentralised hypothesis.
+
+    Raises
+    ------
+    ValueError
+        No decentralised variant at that K.
+    """
+    at_k = table[table["K"] == steps]
+    candidates = at_k[at_k["kind"] == "decentral"].sort_values(
+        ["phys_p_bat_abs_err_mean_kW", "test_mse_pu2"]
+    )
+    if candidates.empty:
+        raise ValueError(f"no decentralised variant at K={steps} in the ablation")
+    best = candidates.iloc[0]
+    columns = list(SELECTION_COLUMNS)
+    formulations = at_k.groupby("formulation")[columns].median()
+    selection = {
+        "K": steps,
+        "chosen": best["variant"],
+        "criterion": "phys_p_bat_abs_err_mean_kW (test split, exact power flow), then test MSE",
+        "chosen_metrics": {c: _plain(best[c]) for c in columns},
+        "formulations_median": {
+            f: {c: _plain(v) for c, v in row.items()} for f, row in formulations.iterrows()
+        },
+        "ranking": candidates[["variant", "phys_p_bat_abs_err_mean_kW", "test_mse_pu2"]]
+        .head(10)
+        .to_dict(orient="records"),
+    }
+    return candidates, selection
+
+
+def best_decentral_card(
+    best: pd.Series, n_candidates: int, source: str, source_card: str, steps: int
+) -> str:
+    """The best decentralised model's card: why it was chosen, then the variant's own card."""
+    return (
+        f"# Best decentralised NN-EMS (K = {steps}): `{best['variant']}`\n\n"
+        f"Chosen among {n_candidates} decentralised variants by the mean "
+        "|P_bat - P_bat_label| through the exact droop power flow on the test split "
+        f"({best['phys_p_bat_abs_err_mean_kW']:.4g} kW), ties by test MSE. "
+        f"`model.pt` is a byte copy of `{source}`.\n\n" + source_card.split("\n", 1)[1]
+    )
