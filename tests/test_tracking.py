@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 from mlflow.tracking import MlflowClient
@@ -214,8 +215,11 @@ def test_a_logged_model_lands_in_the_runs_experiment_under_the_artifact_root(
     assert (files / "MLmodel").is_file()
     assert any(files.rglob("*.pth")) or any(files.rglob("data/*"))
     assert not (tmp_path / "mlruns").exists()
+    # Logging a model leaves no store behind for the rest of the process (nor subprocesses).
+    assert "MLFLOW_TRACKING_URI" not in os.environ
     mlflow.set_tracking_uri(identity["tracking_uri"])
     assert not client.search_logged_models(experiment_ids=["0"])  # nothing in "Default"
+    mlflow.set_tracking_uri(None)
 
 
 # --- killed jobs ----------------------------------------------------------------------------

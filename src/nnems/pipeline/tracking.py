@@ -483,6 +483,26 @@ def _create_parent_run(
     }
 
 
+@contextlib.contextmanager
+def _fluent_tracking_uri(uri: str) -> Iterator[None]:
+    """MLflow's fluent API pointed at ``uri`` for the body only.
+
+    ``mlflow.set_tracking_uri`` also exports ``MLFLOW_TRACKING_URI`` to the environment, which
+    this module reads as an override of the configured store (and subprocesses inherit): left
+    set, one logged model would silently redirect every later run of the process.
+    """
+    import mlflow
+
+    env_before = os.environ.get("MLFLOW_TRACKING_URI")
+    mlflow.set_tracking_uri(uri)
+    try:
+        yield
+    finally:
+        mlflow.set_tracking_uri(env_before)
+        if env_before is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+
+
 def _params(flat: Mapping[str, str]) -> list:
     from mlflow.entities import Param
 
@@ -616,16 +636,16 @@ class TrackedRun:
                     source_run_id=self.run_id,
                     params={**flat, **run.data.params},
                 )
-                mlflow.set_tracking_uri(self.uri)
-                info = mlflow.pytorch.log_model(
-                    scripted,
-                    name=name,
-                    signature=signature,
-                    pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"],
-                    serialization_format="pickle",
-                    model_id=model.model_id,
-                    run_id=self.run_id,
-                )
+                with _fluent_tracking_uri(self.uri):
+                    info = mlflow.pytorch.log_model(
+                        scripted,
+                        name=name,
+                        signature=signature,
+                        pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"],
+                        serialization_format="pickle",
+                        model_id=model.model_id,
+                        run_id=self.run_id,
+                    )
                 return info.model_uri
         finally:
             quiet.setLevel(level)
