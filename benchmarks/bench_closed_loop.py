@@ -33,12 +33,12 @@ import yaml
 from nnems.pipeline.config import scenario_config
 from nnems.pipeline.job import untracked
 from nnems.stages.simulation import (
-    plot_case_job,
-    plot_month_job,
-    simulate_case_job,
-    simulate_month_job,
-    summarise_cases_job,
-    summarise_month_job,
+    plot_sim_case,
+    plot_sim_month,
+    simulate_case,
+    simulate_month,
+    summarise_sim_cases,
+    summarise_sim_month,
 )
 
 MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
@@ -93,8 +93,9 @@ def main() -> None:
         for controller in spec["controllers"]:
             out = base / f"sim/{case}/{controller}"
             started = time.perf_counter()
-            metrics = simulate_case_job(
-                case=case, controller=controller, simulation=sim, model=model,
+            metrics = simulate_case(
+                case=case, controller=controller, case_spec=spec, dynamics=sim["dynamics"],
+                controllers=sim["controllers"], metrics=sim["metrics"], model=model,
                 network=network, pv_fit=pv_fit, model_file=model_file(controller),
                 out_frame=f"{out}.parquet", out_metrics=f"{out}.metrics.json",
                 job=untracked("simulate_case"),
@@ -108,14 +109,14 @@ def main() -> None:
                 "spread_reduction_pct": metrics["spread_reduction_pct"],
             }
             metric_files.append(f"{out}.metrics.json")
-        plot_case_job(
+        plot_sim_case(
             case=case, fixed=str(base / f"sim/{case}/fixed_droop.parquet"),
             ems=str(base / f"sim/{case}/{spec['ems']}.parquet"), ems_label=spec["ems"],
             out=str(base / f"figures/fig_sim_{case}.png"), job=untracked("plot_sim_case"),
         )  # fmt: skip
     if metric_files:
-        summary = summarise_cases_job(
-            metrics=metric_files, simulation=sim, out=str(base / "sim/cases_summary.json"),
+        summary = summarise_sim_cases(
+            metrics=metric_files, targets=sim["metrics"], out=str(base / "sim/cases_summary.json"),
             job=untracked("summarise_sim_cases"),
         )  # fmt: skip
         report["case_targets"] = summary["targets"]
@@ -127,9 +128,9 @@ def main() -> None:
         )
         for controller in names:
             started = time.perf_counter()
-            simulate_month_job(
+            simulate_month(
                 controller=controller, profiles=str(base / "profiles/profiles_5min.parquet"),
-                simulation=sim, model=model, network=network,
+                month=sim["month"], controllers=sim["controllers"], model=model, network=network,
                 model_file=model_file(controller),
                 out=str(base / f"sim/month/{controller}.parquet"),
                 job=untracked("simulate_month"),
@@ -137,12 +138,12 @@ def main() -> None:
             report["month"][controller] = {"wall_s": time.perf_counter() - started}
         frames = [str(base / f"sim/month/{c}.parquet") for c in sim["month"]["controllers"]]
         frames = [f for f in frames if Path(f).exists()]
-        summarise_month_job(
-            frames=frames, simulation=sim, model=model,
+        summarise_sim_month(
+            frames=frames, month=sim["month"], model=model, network=network,
             out_summary=str(base / "sim/month/summary.json"),
             out_table=str(base / "sim/month/summary.md"), job=untracked("summarise_month"),
         )  # fmt: skip
-        plot_month_job(
+        plot_sim_month(
             frames=frames, out=str(base / "figures/fig_sim_month_soc_spread.png"),
             job=untracked("plot_month"),
         )  # fmt: skip

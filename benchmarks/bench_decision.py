@@ -33,24 +33,18 @@ import torch
 import yaml
 from timing import decision_timings  # benchmarks/timing.py
 
+from nnems.grid.microgrid import Microgrid
 from nnems.learning import load_controller
-from nnems.opf.step import OpfSettings, StepInputs, StepSolver
+from nnems.opf.step import StepInputs, StepSolver
 from nnems.pipeline.config import scenario_config
-from nnems.stages.microgrid import microgrid_from_config
 
 
 def time_opf_steps(config: dict, run: str, frame: pd.DataFrame, steps: int) -> dict:
     """Median wall time of warm-started OPF steps on consecutive dataset rows [ms]."""
     network = f"results/{run}/network/network.json"
-    net, droop, load_model = microgrid_from_config(config, network)
-    solver = StepSolver(
-        net,
-        droop,
-        OpfSettings.from_config(config, threads=1),
-        load_model,
-        power_flow_tol=config["power_flow"]["tolerance_pu"],
-        power_flow_max_iter=config["power_flow"]["max_iterations"],
-    )
+    microgrid = Microgrid.from_config(config, network)
+    solver = StepSolver.from_config(config, microgrid, threads=1)
+    net = microgrid.network
     n_dg = net.n_dg
     start = 288 + 96  # day 2, 08:00 UTC: PV and load both present
     rows = frame.iloc[start - 1 : start + steps]

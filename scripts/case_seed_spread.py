@@ -22,15 +22,11 @@ from pathlib import Path
 
 import yaml
 
-from nnems.closed_loop.dynamics import simulate
+from nnems.closed_loop.dynamics import Case, SimulationParameters, simulate
+from nnems.closed_loop.metrics import case_metrics
+from nnems.closed_loop.registry import CaseContext, build_case_controller
+from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.config import scenario_config
-from nnems.stages.microgrid import microgrid_from_config
-from nnems.stages.simulation import (
-    build_case,
-    build_case_controller,
-    case_metrics,
-    simulation_parameters,
-)
 
 CASES = ("charging", "discharging")
 MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
@@ -41,16 +37,16 @@ def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, dict]:
     model = {k: cfg[k] for k in MODEL_SECTIONS}
     sim = cfg["simulation"]
     network = f"results/{run}/network/network.json"
-    case = build_case(case_name, sim["cases"][case_name])
-    params = simulation_parameters(sim["dynamics"], model, network, f"results/{run}/pv/pv_fit.json")
-    net, _, _ = microgrid_from_config(model, network)
+    case = Case.from_config(case_name, sim["cases"][case_name])
+    pv_line = json.loads(Path(f"results/{run}/pv/pv_fit.json").read_text())
+    params = SimulationParameters.from_config(sim["dynamics"], pv_line)
+    microgrid = Microgrid.from_config(model, network)
+    microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
+    model_file = f"results/{run}/models/{variant}/model.pt"
     controller = build_case_controller(
-        "nn_central",
-        case,
-        sim["controllers"],
-        model_file=f"results/{run}/models/{variant}/model.pt",
+        "nn_central", CaseContext(case, microgrid, sim["controllers"], model_file, model)
     )
-    frame = simulate(case, controller, params, net)
+    frame = simulate(case, controller, microgrid, params)
     return case_name, variant, case_metrics(frame, metrics_cfg=sim["metrics"])
 
 

@@ -62,7 +62,54 @@ def test_soc_limits_must_be_ordered(default_config):
 
 def test_one_initial_soc_per_dg(default_config):
     default_config["battery"]["soc_initial_pct"] = [50.0, 50.0]
-    with pytest.raises(ConfigError, match="one initial SoC per DG"):
+    with pytest.raises(ConfigError, match=r"battery\.soc_initial_pct: 2 values for 3 DGs"):
+        validate_config(default_config)
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "key"),
+    [
+        (("battery", "capacity_ah"), [4000.0, 4500.0], "battery.capacity_ah"),
+        (("network", "dg_rating_kva"), [100.0] * 4, "network.dg_rating_kva"),
+        (
+            ("simulation", "cases", "charging", "irr_w_m2"),
+            [600.0] * 2,
+            "simulation.cases.charging.irr_w_m2",
+        ),
+        (
+            ("simulation", "cases", "discharging", "soc_pct"),
+            [31.0] * 4,
+            "simulation.cases.discharging.soc_pct",
+        ),
+    ],
+)
+def test_a_per_dg_list_of_the_wrong_length_is_named_when_read(default_config, path, value, key):
+    section = default_config
+    for part in path[:-1]:
+        section = section[part]
+    section[path[-1]] = value
+    with pytest.raises(ConfigError, match=rf"{key}: {len(value)} values for 3 DGs"):
+        validate_config(default_config)
+
+
+def test_a_four_dg_network_with_three_dg_cases_stops_when_read(default_config):
+    """The failure the issue found mid-run: four DGs, the cases written for three."""
+    default_config["network"]["dg_buses"] = [1, 14, 18, 11]
+    default_config["battery"]["soc_initial_pct"] = 50.0
+    default_config["simulation"]["cases"]["charging"]["irr_w_m2"] = [600.0, 600.0, 600.0]
+    with pytest.raises(ConfigError, match=r"simulation\.cases\.charging\.irr_w_m2: 3 values for 4"):
+        validate_config(default_config)
+
+
+def test_an_event_for_a_dg_that_does_not_exist_is_named(default_config):
+    default_config["simulation"]["cases"]["charging"]["events"][0]["dg"] = 4
+    with pytest.raises(ConfigError, match=r"charging\.events\[0\]\.dg: DG 4 does not exist"):
+        validate_config(default_config)
+
+
+def test_a_bus_the_cigre_feeder_does_not_have_is_named(default_config):
+    default_config["network"]["dg_buses"] = [1, 14, 19]
+    with pytest.raises(ConfigError, match=r"network\.dg_buses: 19 is not a bus of the feeder"):
         validate_config(default_config)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from paper_microgrid import paper_microgrid
 
 from nnems.closed_loop.controllers import (
     Controller,
@@ -15,7 +16,6 @@ from nnems.closed_loop.controllers import (
 )
 from nnems.closed_loop.dynamics import Case, Event, simulate
 from nnems.closed_loop.metrics import p_bat_spread
-from nnems.grid.network import cigre_lv_microgrid
 
 
 def _measurement(
@@ -162,7 +162,7 @@ def test_soc_adaptive_droop_clips_to_its_limits() -> None:
 
 
 def test_soc_adaptive_droop_narrows_the_battery_power_spread_in_closed_loop() -> None:
-    net = cigre_lv_microgrid()
+    grid = paper_microgrid()
     # A small battery (0.5 Ah) makes the SoC loop act within a second (tau about 1.6 s).
     case = Case(
         name="spread",
@@ -174,6 +174,6 @@ def test_soc_adaptive_droop_narrows_the_battery_power_spread_in_closed_loop() ->
         events=(Event.controller_enable(0.0),),
         capacity_ah=0.5,
     )
-    fixed = p_bat_spread(simulate(case, FixedDroop(1.005), net=net)).iloc[-1]
-    adaptive = p_bat_spread(simulate(case, SocAdaptiveDroop(1.005), net=net)).iloc[-1]
+    fixed = p_bat_spread(simulate(case, FixedDroop(1.005), grid)).iloc[-1]
+    adaptive = p_bat_spread(simulate(case, SocAdaptiveDroop(1.005), grid)).iloc[-1]
     assert adaptive < 0.5 * fixed

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from paper_microgrid import DROOP, paper_battery, paper_microgrid
 
 from nnems.closed_loop.controllers import FixedDroop, Measurement
 from nnems.closed_loop.dynamics import (
@@ -21,16 +22,16 @@ from nnems.closed_loop.dynamics import (
 )
 from nnems.closed_loop.metrics import balancing_metrics, p_bat_spread, settling_time
 from nnems.data.pv import panel_power
-from nnems.grid.network import Network, cigre_lv_microgrid
-from nnems.grid.powerflow import DroopParams, LoadModel, solve_droop_power_flow
+from nnems.grid.network import Network
+from nnems.grid.powerflow import LoadModel, solve_droop_power_flow
 
-DROOP = DroopParams.from_physical()
 PV_KW_PER_W_M2 = 0.30717 * 232 / 1000  # slope of P_pv [kW per W/m2] above the threshold
+MICROGRID = paper_microgrid()
 
 
 @pytest.fixture(scope="module")
-def net() -> Network:
-    return cigre_lv_microgrid()
+def net(network) -> Network:
+    return network
 
 
 def _cols(prefix: str, n_dg: int = 3) -> list[str]:
@@ -57,7 +58,7 @@ def _row(frame: pd.DataFrame, t_s: float) -> pd.Series:
 
 
 def test_no_events_stays_at_the_droop_power_flow(net: Network) -> None:
-    frame = simulate(_quiet_case(), FixedDroop(1.005), net=net)
+    frame = simulate(_quiet_case(), FixedDroop(1.005), MICROGRID)
     exact = solve_droop_power_flow(net, 1.005, droop=DROOP)
     np.testing.assert_allclose(frame["f"], exact.f, rtol=0, atol=1e-9)
     np.testing.assert_allclose(frame[_cols("P_inv")], np.tile(exact.p_inv_kw, (len(frame), 1)),
@@ -70,8 +71,8 @@ def test_no_events_stays_at_the_droop_power_flow(net: Network) -> None:
 
 def test_constant_impedance_loads_stay_at_their_power_flow(net: Network) -> None:
     model = LoadModel(a_p=2.0, a_q=2.0)
-    params = SimulationParameters(load_model=model)
-    frame = simulate(_quiet_case(0.5, load_scale=1.5), FixedDroop(1.005), params, net)
+    grid = paper_microgrid(load_model=model)
+    frame = simulate(_quiet_case(0.5, load_scale=1.5), FixedDroop(1.005), grid)
     exact = solve_droop_power_flow(net, 1.005, droop=DROOP, load_scale=1.5, load_model=model)
     np.testing.assert_allclose(frame["f"], exact.f, rtol=0, atol=1e-9)
     np.testing.assert_allclose(frame[_cols("P_inv")].iloc[-1], exact.p_inv_kw, rtol=0, atol=1e-6)
@@ -79,20 +80,20 @@ def test_constant_impedance_loads_stay_at_their_power_flow(net: Network) -> None
 
 def test_output_is_sampled_at_the_output_interval(net: Network) -> None:
     params = SimulationParameters(output_interval_s=0.02)
-    frame = simulate(_quiet_case(0.5), FixedDroop(1.005), params, net)
+    frame = simulate(_quiet_case(0.5), FixedDroop(1.005), MICROGRID, params)
     np.testing.assert_allclose(frame["t"], np.arange(26) * 0.02, rtol=0, atol=1e-12)
 
 
 def test_irradiation_step_leaves_inverter_power_unchanged(net: Network) -> None:
     case = _quiet_case(1.5, events=(Event.irradiation_step(0.5, 3, 400.0),))
-    frame = simulate(case, FixedDroop(1.005), net=net)
+    frame = simulate(case, FixedDroop(1.005), MICROGRID)
     p_inv = frame[_cols("P_inv")].to_numpy()
     np.testing.assert_allclose(p_inv, np.tile(p_inv[0], (len(frame), 1)), rtol=0, atol=1e-9)
 
 
 def test_irradiation_step_moves_battery_power_by_minus_the_pv_change(net: Network) -> None:
     case = _quiet_case(1.5, events=(Event.irradiation_step(0.5, 3, 400.0),))
-    frame = simulate(case, FixedDroop(1.005), net=net)
+    frame = simulate(case, FixedDroop(1.005), MICROGRID)
     first, last = frame.iloc[0], frame.iloc[-1]
     pv_change = -200.0 * PV_KW_PER_W_M2  # after ten PV time constants
     assert last["P_pv_3"] - first["P_pv_3"] == pytest.approx(pv_change, abs=1e-3)
@@ -103,7 +104,7 @@ def test_irradiation_step_moves_battery_power_by_minus_the_pv_change(net: Networ
 def test_pv_power_follows_the_irradiation_with_a_first_order_lag(net: Network) -> None:
     params = SimulationParameters(tau_pv_s=0.1)
     case = _quiet_case(0.8, events=(Event.irradiation_step(0.5, 1, 300.0),))
-    frame = simulate(case, FixedDroop(1.005), params, net)
+    frame = simulate(case, FixedDroop(1.005), MICROGRID, params)
     before = float(panel_power(600.0, 0.30717, -2.19443)) * 0.232
     after = float(panel_power(300.0, 0.30717, -2.19443)) * 0.232
     expected = after + (before - after) * np.exp(-1.0)  # one time constant after the step
@@ -114,7 +115,7 @@ def test_load_step_settles_at_the_power_flow_with_the_stepped_load(net: Network)
     case = _quiet_case(
         2.0, load_scale=1.66, f_n=0.9876, events=(Event.load_step(0.5, 15, 5.0, 3.0),)
     )
-    frame = simulate(case, FixedDroop(0.9876), net=net)
+    frame = simulate(case, FixedDroop(0.9876), MICROGRID)
     p0 = net.p_load_rated_pu * 1.66
     q0 = net.q_load_rated_pu * 1.66
     p0[14] += 0.05
@@ -130,7 +131,7 @@ def test_load_step_settles_at_the_power_flow_with_the_stepped_load(net: Network)
 def test_set_point_step_of_one_dg_converges_to_the_power_flow(net: Network) -> None:
     stepped = np.array([1.0051, 1.005, 1.005])
     case = _quiet_case(2.0, events=(Event.controller_enable(0.2),))
-    frame = simulate(case, FixedDroop(stepped), net=net)
+    frame = simulate(case, FixedDroop(stepped), MICROGRID)
     exact = solve_droop_power_flow(net, stepped, droop=DROOP)
     last = frame.iloc[-1]
     np.testing.assert_allclose(last[_cols("P_inv")] / 100, exact.p_inv, rtol=0, atol=1e-5)
@@ -141,9 +142,10 @@ def test_set_point_step_of_one_dg_converges_to_the_power_flow(net: Network) -> N
 
 def test_soc_integrates_the_battery_power_through_a_pv_step(net: Network) -> None:
     tau, capacity_ah, v_bat = 0.1, 5.0, 550.0
-    params = SimulationParameters(tau_pv_s=tau, eta_charge=1.0, eta_discharge=1.0)
+    params = SimulationParameters(tau_pv_s=tau)
+    lossless = paper_microgrid(battery=paper_battery(eta_charge=1.0, eta_discharge=1.0))
     case = _quiet_case(2.0, events=(Event.irradiation_step(1.0, 2, 300.0),))
-    frame = simulate(case, FixedDroop(1.005), params, net)
+    frame = simulate(case, FixedDroop(1.005), lossless, params)
     p_inv = frame.iloc[0]["P_inv_2"]  # constant under fixed droop
     pv0 = float(panel_power(600.0, 0.30717, -2.19443)) * 0.232
     pv1 = float(panel_power(300.0, 0.30717, -2.19443)) * 0.232
@@ -155,8 +157,8 @@ def test_soc_integrates_the_battery_power_through_a_pv_step(net: Network) -> Non
 
 
 def test_charging_efficiency_scales_the_stored_energy(net: Network) -> None:
-    params = SimulationParameters(eta_charge=0.8, eta_discharge=1.0)
-    frame = simulate(_quiet_case(1.0), FixedDroop(1.005), params, net)
+    grid = paper_microgrid(battery=paper_battery(eta_charge=0.8, eta_discharge=1.0))
+    frame = simulate(_quiet_case(1.0), FixedDroop(1.005), grid)
     p_bat = frame.iloc[0]["P_bat_1"]
     assert p_bat < 0  # 600 W/m2 and the rated load charge the batteries
     expected = 50.0 - 0.8 * p_bat * 1.0 / 3600.0 / 2.75 * 100.0
@@ -165,7 +167,7 @@ def test_charging_efficiency_scales_the_stored_energy(net: Network) -> None:
 
 def test_soc_dif_is_the_deviation_from_the_mean(net: Network) -> None:
     case = _quiet_case(1.0, soc_pct=(40.0, 50.0, 66.0))
-    frame = simulate(case, FixedDroop(1.005), net=net)
+    frame = simulate(case, FixedDroop(1.005), MICROGRID)
     soc = frame[_cols("SoC")].to_numpy()
     np.testing.assert_allclose(frame["SoC_avg"], soc.mean(axis=1), rtol=0, atol=1e-12)
     np.testing.assert_allclose(
@@ -175,7 +177,7 @@ def test_soc_dif_is_the_deviation_from_the_mean(net: Network) -> None:
 
 def test_events_are_applied_in_time_order(net: Network) -> None:
     events = (Event.irradiation_step(0.6, 1, 200.0), Event.irradiation_step(0.3, 1, 400.0))
-    frame = simulate(_quiet_case(1.0, events=events), FixedDroop(1.005), net=net)
+    frame = simulate(_quiet_case(1.0, events=events), FixedDroop(1.005), MICROGRID)
     assert _row(frame, 0.2)["irr_1"] == 600.0
     assert _row(frame, 0.4)["irr_1"] == 400.0
     assert _row(frame, 0.7)["irr_1"] == 200.0
@@ -183,7 +185,7 @@ def test_events_are_applied_in_time_order(net: Network) -> None:
 
 def test_events_at_the_same_time_apply_in_list_order(net: Network) -> None:
     events = (Event.irradiation_step(0.3, 1, 400.0), Event.irradiation_step(0.3, 1, 100.0))
-    frame = simulate(_quiet_case(0.5, events=events), FixedDroop(1.005), net=net)
+    frame = simulate(_quiet_case(0.5, events=events), FixedDroop(1.005), MICROGRID)
     assert frame.iloc[-1]["irr_1"] == 100.0
 
 
@@ -207,7 +209,7 @@ class _Recorder:
 def test_controller_is_consulted_only_from_the_enable_event(net: Network) -> None:
     recorder = _Recorder(1.006)
     case = _quiet_case(0.5, events=(Event.controller_enable(0.25),))
-    frame = simulate(case, recorder, net=net)
+    frame = simulate(case, recorder, MICROGRID)
     assert recorder.times[0] == pytest.approx(0.25)
     assert (frame.loc[frame["t"] < 0.25 - 1e-9, "f_n_1"] == 1.005).all()
     assert (frame.loc[frame["t"] >= 0.25 - 1e-9, "f_n_1"] == 1.006).all()
@@ -215,7 +217,7 @@ def test_controller_is_consulted_only_from_the_enable_event(net: Network) -> Non
 
 def test_measurement_carries_the_pv_power_and_soc(net: Network) -> None:
     recorder = _Recorder(1.005)
-    simulate(_quiet_case(0.1, soc_pct=(20.0, 30.0, 40.0)), recorder, net=net)
+    simulate(_quiet_case(0.1, soc_pct=(20.0, 30.0, 40.0)), recorder, MICROGRID)
     first = recorder.measurements[0]
     pv = float(panel_power(600.0, 0.30717, -2.19443)) * 0.232
     np.testing.assert_allclose(first.p_pv_kw, pv, rtol=1e-12)
@@ -230,13 +232,13 @@ class _TwoSetPoints(_Recorder):
 
 def test_set_points_of_the_wrong_shape_are_rejected(net: Network) -> None:
     with pytest.raises(ValueError, match="shape"):
-        simulate(_quiet_case(0.1), _TwoSetPoints(1.0), net=net)
+        simulate(_quiet_case(0.1), _TwoSetPoints(1.0), MICROGRID)
 
 
 def test_charging_case_follows_the_paper() -> None:
     case = charging_case()
     irr = {event.dg: event.irr_w_m2 for event in case.events if event.kind == "irradiation"}
-    assert (case.f_n, case.load_scale, case.soc_pct) == (1.005, 1.0, (14.0, 14.0, 14.0))
+    assert (case.f_n, case.load_scale, case.soc_pct, case.irr_w_m2) == (1.005, 1.0, 14.0, 600.0)
     assert irr == {1: 575.0, 2: 600.0, 3: 550.0}
     assert (case.enable_t_s, case.duration_s) == (6.0, 40.0)
 
@@ -253,7 +255,7 @@ def test_euler_scheme_keeps_the_same_steady_state(net: Network) -> None:
     stepped = np.array([1.005, 1.0049, 1.005])
     params = SimulationParameters(method="euler")
     case = _quiet_case(2.0, events=(Event.controller_enable(0.2),))
-    frame = simulate(case, FixedDroop(stepped), params, net)
+    frame = simulate(case, FixedDroop(stepped), MICROGRID, params)
     exact = solve_droop_power_flow(net, stepped, droop=DROOP)
     np.testing.assert_allclose(frame.iloc[-1][_cols("P_inv")] / 100, exact.p_inv, rtol=0, atol=1e-5)
 

@@ -1,4 +1,4 @@
-"""Tests of nnems.stages.inputs.build_profiles_job: what it tracks about its inputs."""
+"""Tests of nnems.stages.inputs.build_profiles: what it tracks about its inputs."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 
 from nnems.data.profiles import ImplausibleInputError
 from nnems.pipeline.job import Job
-from nnems.stages.inputs import build_profiles_job
+from nnems.stages.inputs import build_profiles
 
 
 class RecordedRun:
@@ -47,7 +47,7 @@ def run_stage(repo: Path, tmp_path: Path, config: dict, load: Path) -> Recording
     pv_fit = tmp_path / "pv_fit.json"
     pv_fit.write_text(json.dumps({"c1": 0.3072, "c2": -2.1944}))
     job = RecordingJob()
-    build_profiles_job(
+    build_profiles(
         irradiance=str(repo / config["profiles"]["irradiance"]["path"]),
         load=str(load),
         pv_fit=str(pv_fit),

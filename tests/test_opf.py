@@ -4,24 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from paper_microgrid import DROOP, paper_battery, paper_microgrid, paper_network
 
-from nnems.grid.network import cigre_lv_microgrid
 from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
-from nnems.opf.step import (
-    OpfInfeasible,
-    OpfSettings,
-    StepInputs,
-    StepSolver,
-    fn_band,
-)
+from nnems.opf.bands import fn_band
+from nnems.opf.step import OpfInfeasible, OpfSettings, StepInputs, StepSolver
 
-NET = cigre_lv_microgrid()
-DROOP = DroopParams.from_physical()
+NET = paper_network()
+MICROGRID = paper_microgrid()
 
 
 @pytest.fixture(scope="module")
 def solver() -> StepSolver:
-    return StepSolver(NET, DROOP, OpfSettings())
+    return StepSolver(MICROGRID, OpfSettings())
 
 
 def step(p_pv_kw, load_pu=1.0, soc=(50.0, 50.0, 50.0), band=(0.995, 0.996)) -> StepInputs:
@@ -71,7 +66,7 @@ def test_band_rejects_load_outside_unit_interval():
 def test_no_pv_equal_soc_step_by_hand(solver):
     """Night, equal SoC: every battery carries a third of load plus losses, f_n at the band
     centre (the tie-break), f on the droop line, SoC down by P_bat dT / (eta V C)."""
-    s = solver.settings
+    s, b = solver.settings, MICROGRID.battery
     result = solver.solve(step([0.0, 0.0, 0.0], load_pu=1.0, band=(0.995, 0.996)))
     exact = solve_droop_power_flow(NET, result.f_n, droop=DROOP, load_scale=1.0)
     share_kw = (NET.total_rated_load_kw + exact.p_loss_kw) / 3
@@ -79,7 +74,7 @@ def test_no_pv_equal_soc_step_by_hand(solver):
     assert result.p_bat == pytest.approx(result.p_inv, abs=1e-9)
     assert result.f_n == pytest.approx([0.9955] * 3, abs=1e-9)
     assert result.f == pytest.approx(0.9955 - DROOP.m_p * share_kw / 100, abs=1e-9)
-    soc_drop = share_kw / s.eta_discharge * s.step_hours / s.energy_kwh * 100
+    soc_drop = share_kw / b.eta_discharge * s.step_hours / b.energy_kwh[0] * 100
     assert result.soc == pytest.approx([50.0 - soc_drop] * 3, abs=1e-9)
     assert result.curtail_kw == pytest.approx(0.0, abs=1e-6)
     assert result.shed_kw == pytest.approx(0.0, abs=1e-6)
@@ -100,7 +95,7 @@ def test_voltage_ceiling_at_v_n_limits_the_power_shift(solver):
     ceiling restores the balance, so the limit, not the solver, is what binds."""
     inputs = step([30.0, 26.0, 22.0], load_pu=1.2)
     assert np.ptp(solver.solve(inputs).p_bat) > 0.5
-    relaxed = StepSolver(NET, DROOP, OpfSettings(v_max_pu=1.05)).solve(inputs)
+    relaxed = StepSolver(MICROGRID, OpfSettings(v_max_pu=1.05)).solve(inputs)
     assert np.ptp(relaxed.p_bat) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -114,7 +109,7 @@ def test_label_equals_its_exact_re_solve(solver):
 
 
 def test_full_battery_curtails_pv_and_flags_it(solver):
-    s = solver.settings
+    s = MICROGRID.battery
     result = solver.solve(step([70.0, 70.0, 70.0], load_pu=0.9, soc=(s.soc_max_pct,) * 3))
     assert result.curtail_kw > 100.0
     assert result.soc == pytest.approx([s.soc_max_pct] * 3, abs=1e-9)
@@ -122,14 +117,14 @@ def test_full_battery_curtails_pv_and_flags_it(solver):
 
 
 def test_empty_battery_at_night_sheds_load_and_flags_it(solver):
-    s = solver.settings
+    s = MICROGRID.battery
     result = solver.solve(step([0.0, 0.0, 0.0], load_pu=1.0, soc=(s.soc_min_pct,) * 3))
     assert result.shed_kw == pytest.approx(NET.total_rated_load_kw, rel=1e-6)
     assert result.soc == pytest.approx([s.soc_min_pct] * 3, abs=1e-9)
 
 
 def test_partly_lit_empty_battery_sheds_only_the_deficit(solver):
-    s = solver.settings
+    s = MICROGRID.battery
     result = solver.solve(step([5.0, 5.0, 5.0], load_pu=1.0, soc=(s.soc_min_pct,) * 3))
     served_kw = NET.total_rated_load_kw - result.shed_kw
     assert served_kw + result.exact.p_loss_kw == pytest.approx(15.0, abs=1e-3)
@@ -140,12 +135,44 @@ def test_unreachable_voltage_band_names_the_family():
     # No voltage reaches V_n = 1 with a ceiling of 0.97, not even with every load shed.
     settings = OpfSettings(v_min_pu=0.95, v_max_pu=0.97)
     with pytest.raises(OpfInfeasible, match="voltage_limits"):
-        StepSolver(NET, DROOP, settings).solve(step([20.0, 20.0, 20.0], load_pu=1.0))
+        StepSolver(MICROGRID, settings).solve(step([20.0, 20.0, 20.0], load_pu=1.0))
 
 
 def test_lossless_battery_recovers_the_papers_soc_equation():
-    settings = OpfSettings(eta_charge=1.0, eta_discharge=1.0)
-    result = StepSolver(NET, DROOP, settings).solve(step([0.0, 0.0, 0.0], load_pu=1.0))
+    lossless = paper_microgrid(battery=paper_battery(eta_charge=1.0, eta_discharge=1.0))
+    settings = OpfSettings()
+    result = StepSolver(lossless, settings).solve(step([0.0, 0.0, 0.0], load_pu=1.0))
     # The paper: SoC_k = SoC_{k-1} - P_bat dT / (V_bat C) * 100 %.
-    expected = 50.0 - result.p_bat * settings.step_hours / settings.energy_kwh * 100
+    expected = 50.0 - result.p_bat * settings.step_hours / (550.0 * 4500.0 / 1000) * 100
     assert result.soc == pytest.approx(expected, abs=1e-9)
+
+
+# --- unequal DGs ------------------------------------------------------------------------------
+
+
+def test_unequal_ratings_share_by_rating_within_the_limit():
+    """DG 3 of half the rating: the sharing limit holds against each rated share
+    S_i / sum(S) of the total, and the exact re-solve uses the rating-scaled slopes."""
+    ratings = [100.0, 100.0, 50.0]
+    droop = DroopParams.from_physical(rating_kva=ratings, rating_ref_kva=100.0)
+    grid = paper_microgrid(droop=droop, rating_kva=ratings)
+    settings = OpfSettings(sharing_error_max_pct=20.0)
+    result = StepSolver(grid, settings).solve(step([40.0, 10.0, 10.0], load_pu=1.2))
+    share = result.p_inv.sum() * np.array(ratings) / sum(ratings)
+    error = np.abs(result.p_inv - share) / share
+    assert error.max() <= 0.20 + 1e-6
+    assert result.exact.p_inv_kw == pytest.approx(result.p_inv, abs=1e-3)
+    # The droop line of DG 3 is twice as steep: (f_n - f) = m_p,3 P_3 with m_p,3 = 2 m_p.
+    m_p = np.array(droop.m_p)
+    assert result.f_n - result.f == pytest.approx(m_p * result.p_inv / 100.0, abs=1e-9)
+
+
+def test_unequal_capacities_balance_the_socs_not_the_powers():
+    """Batteries of 4000, 4500 and 5000 Ah from equal SoC: the OPF keeps the SoCs equal, so
+    each battery's power is in proportion to its capacity."""
+    capacity = np.array([4000.0, 4500.0, 5000.0])
+    grid = paper_microgrid(battery=paper_battery(capacity_ah=capacity))
+    result = StepSolver(grid, OpfSettings()).solve(step([25.0, 25.0, 25.0], load_pu=1.0))
+    assert np.ptp(result.soc) == pytest.approx(0.0, abs=1e-7)
+    assert result.p_bat / capacity == pytest.approx(np.full(3, result.p_bat[0] / 4000.0), rel=1e-5)
+    assert np.ptp(result.p_bat) > 1.0  # unequal powers: equal powers would spread the SoCs

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from paper_microgrid import paper_microgrid, paper_network
 
 from nnems.data.profiles import build_profiles
-from nnems.grid.network import cigre_lv_microgrid
-from nnems.grid.powerflow import DroopParams
 from nnems.opf.days import (
     OpfDayFailed,
     day_problems,
@@ -22,8 +21,9 @@ from nnems.opf.days import (
 from nnems.opf.step import OpfSettings, StepSolver
 
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
-NET = cigre_lv_microgrid()
-DROOP = DroopParams.from_physical()
+NET = paper_network()
+MICROGRID = paper_microgrid()
+BATTERY = MICROGRID.battery
 SETTINGS = OpfSettings()
 
 
@@ -55,7 +55,7 @@ def profiles(repo) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def solver() -> StepSolver:
-    return StepSolver(NET, DROOP, SETTINGS)
+    return StepSolver(MICROGRID, SETTINGS)
 
 
 def parallel_then_reconciled(solver, profiles, soc_initial):
@@ -63,7 +63,8 @@ def parallel_then_reconciled(solver, profiles, soc_initial):
     starts = plan_day_starts(
         profiles,
         soc_initial=soc_initial,
-        settings=SETTINGS,
+        battery=BATTERY,
+        step_hours=SETTINGS.step_hours,
         rated_load_kw=NET.total_rated_load_kw,
         loss_frac=0.004,
     )
@@ -73,7 +74,7 @@ def parallel_then_reconciled(solver, profiles, soc_initial):
         starts,
         soc_initial,
         lambda day, soc: solve_day(solver, problems[day], soc),
-        SETTINGS,
+        BATTERY,
         deviation_tol_pct=1e-9,
         limit_margin_pct=1.0,
     )
@@ -107,7 +108,7 @@ def test_shift_is_refused_when_the_deviations_differ(solver, profiles):
     frame = solve_day(solver, problem, [60.0, 60.0, 60.0], progress_every=0)
     assumed = np.array([60.0, 60.0, 60.0])
     common = shift_if_valid(
-        frame, assumed, assumed + 0.5, SETTINGS, deviation_tol_pct=1e-9, limit_margin_pct=1.0
+        frame, assumed, assumed + 0.5, BATTERY, deviation_tol_pct=1e-9, limit_margin_pct=1.0
     )
     assert common is not None
     assert common["SoC_2"].to_numpy() == pytest.approx(frame["SoC_2"].to_numpy() + 0.5)
@@ -115,7 +116,7 @@ def test_shift_is_refused_when_the_deviations_differ(solver, profiles):
         frame,
         assumed,
         assumed + np.array([0.5, 0.5, 0.6]),
-        SETTINGS,
+        BATTERY,
         deviation_tol_pct=1e-9,
         limit_margin_pct=1.0,
     )
@@ -123,7 +124,7 @@ def test_shift_is_refused_when_the_deviations_differ(solver, profiles):
 
 
 def test_a_failing_step_names_day_and_step(profiles):
-    bad = StepSolver(NET, DROOP, OpfSettings(v_min_pu=0.95, v_max_pu=0.97))
+    bad = StepSolver(MICROGRID, OpfSettings(v_min_pu=0.95, v_max_pu=0.97))
     problem = day_problems(profiles, 20, BAND)["2020-05-02"]
     with pytest.raises(OpfDayFailed, match=r"day 2020-05-02, step 0 .*voltage_limits"):
         solve_day(bad, problem, [60.0, 60.0, 60.0])

@@ -5,22 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from paper_microgrid import paper_microgrid
 
 from nnems.data.pv import panel_power
-from nnems.grid.network import cigre_lv_microgrid
-from nnems.grid.powerflow import DroopParams
 from nnems.opf.envelope import (
     EnvelopeSpec,
     combine_training_data,
-    envelope_summary,
     sample_envelope,
     solve_envelope,
 )
 from nnems.opf.step import OpfSettings, StepSolver
+from nnems.opf.summary import envelope_summary
 from nnems.pipeline.config import ConfigError, validate_config
 
-NET = cigre_lv_microgrid()
-DROOP = DroopParams.from_physical()
 GAINS = {"low": 1.0, "high": 1.14}
 C1, C2 = 0.30717, -2.19443
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
@@ -89,7 +86,7 @@ def labels() -> pd.DataFrame:
     frame = points(samples=12, seed=1)
     # One point above the month's peak load: it must get the lowest band.
     frame.loc[0, "load_pu"] = 1.9
-    solver = StepSolver(NET, DROOP, OpfSettings())
+    solver = StepSolver(paper_microgrid(), OpfSettings())
     return solve_envelope(solver, frame, steps=20, band=BAND, load_norm_pu=1.5, soc_pct=50.0)
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from paper_microgrid import DROOP, paper_battery, paper_microgrid
 
-from nnems.grid.network import Network, cigre_lv_microgrid
+from nnems.grid.microgrid import Microgrid
 from nnems.grid.powerflow import DroopParams
 from nnems.learning.physics import (
     PhysicsLimits,
@@ -17,12 +18,10 @@ from nnems.learning.physics import (
     violation_counts,
 )
 
-DROOP = DroopParams.from_physical(0.005, 0.1)
-
 
 @pytest.fixture(scope="module")
-def net() -> Network:
-    return cigre_lv_microgrid()
+def net() -> Microgrid:
+    return paper_microgrid()
 
 
 @pytest.fixture(scope="module")
@@ -45,9 +44,9 @@ def labels(rows: pd.DataFrame) -> np.ndarray:
 
 
 def test_labels_through_the_physics_have_zero_error_against_themselves(
-    net: Network, rows: pd.DataFrame, labels: np.ndarray
+    net: Microgrid, rows: pd.DataFrame, labels: np.ndarray
 ) -> None:
-    physics = evaluate_set_points(net, labels, rows, droop=DROOP)
+    physics = evaluate_set_points(net, labels, rows)
     summary = compare_with_labels(physics, physics, PhysicsLimits())
     assert summary["pf_failed"] == {"pred": 0, "label": 0}
     assert summary["p_bat_spread_kW"]["abs_diff_mean"] == 0.0
@@ -56,9 +55,9 @@ def test_labels_through_the_physics_have_zero_error_against_themselves(
 
 
 def test_battery_power_is_inverter_power_minus_pv(
-    net: Network, rows: pd.DataFrame, labels: np.ndarray
+    net: Microgrid, rows: pd.DataFrame, labels: np.ndarray
 ) -> None:
-    physics = evaluate_set_points(net, labels, rows, droop=DROOP)
+    physics = evaluate_set_points(net, labels, rows)
     for i in (1, 2, 3):
         np.testing.assert_allclose(
             physics[f"P_bat_{i}"], physics[f"P_inv_{i}"] - rows[f"P_pv_{i}"], atol=1e-12
@@ -71,13 +70,13 @@ def test_battery_power_is_inverter_power_minus_pv(
 
 
 def test_raising_one_set_point_moves_the_battery_spread_by_delta_over_m_p(
-    net: Network, rows: pd.DataFrame
+    net: Microgrid, rows: pd.DataFrame
 ) -> None:
     equal_pv = rows.assign(P_pv_2=rows["P_pv_1"], P_pv_3=rows["P_pv_1"])
     base = np.ones((len(rows), 3))
     delta = 1e-4
-    before = evaluate_set_points(net, base, equal_pv, droop=DROOP)
-    after = evaluate_set_points(net, base + [delta, 0.0, 0.0], equal_pv, droop=DROOP)
+    before = evaluate_set_points(net, base, equal_pv)
+    after = evaluate_set_points(net, base + [delta, 0.0, 0.0], equal_pv)
     expected_kw = delta / DROOP.m_p * net.s_base_kva  # 6.28 kW
     shift = after["p_bat_spread_kW"] - before["p_bat_spread_kW"]
     np.testing.assert_allclose(shift, expected_kw, rtol=0.02)
@@ -112,3 +111,30 @@ def test_excess_is_zero_inside_the_limits_and_counted_per_eps_multiple() -> None
 def test_served_load_scale_removes_the_shed_share() -> None:
     frame = pd.DataFrame({"load_pu": [1.0, 1.5], "P_load": [33.0, 49.5], "shed_kW": [0.0, 9.9]})
     np.testing.assert_allclose(served_load_scale(frame), [1.0, 1.5 * 0.8])
+
+
+def test_sharing_error_is_against_each_dgs_rated_share(rows: pd.DataFrame) -> None:
+    """A DG of half the rating carrying half the power of the others shares perfectly."""
+    ratings = [100.0, 100.0, 50.0]
+    droop = DroopParams.from_physical(rating_kva=ratings, rating_ref_kva=100.0)
+    grid = paper_microgrid(droop=droop, rating_kva=ratings)
+    physics = evaluate_set_points(grid, np.full((len(rows), 3), 1.0), rows)
+    p_inv = physics[["P_inv_1", "P_inv_2", "P_inv_3"]].to_numpy()
+    np.testing.assert_allclose(p_inv[:, 2], p_inv[:, 0] / 2, rtol=1e-9)
+    np.testing.assert_allclose(physics["sharing_error_pct"], 0.0, atol=1e-7)
+    # The same powers on equal ratings: DG 3 is 40 % below the mean.
+    equal = paper_microgrid().sharing_error_pct(p_inv)
+    np.testing.assert_allclose(equal.max(axis=1), 40.0, rtol=1e-9)
+
+
+def test_balancing_spread_scales_powers_to_the_batteries_energy(rows: pd.DataFrame) -> None:
+    """Batteries of 4000, 4500, 5000 Ah move their SoCs alike when their powers are in
+    proportion to their capacity: that spread is zero, the raw power spread is not."""
+    from nnems.learning.physics import balancing_spread_kw
+
+    battery = paper_battery(capacity_ah=[4000.0, 4500.0, 5000.0])
+    p_bat = np.array([[-8.0, -9.0, -10.0], [-9.0, -9.0, -9.0]])
+    spread = balancing_spread_kw(p_bat, battery)
+    assert spread[0] == pytest.approx(0.0, abs=1e-12)
+    assert spread[1] > 1.0
+    np.testing.assert_array_equal(balancing_spread_kw(p_bat, paper_battery()), [2.0, 0.0])

@@ -5,26 +5,24 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from paper_microgrid import DROOP, paper_battery, paper_microgrid
 
 from nnems.closed_loop.controllers import FixedDroop, Measurement, PolicyFromCallable
+from nnems.closed_loop.month import month_metrics, soc_spread
 from nnems.closed_loop.quasi_static import (
-    BatteryLimits,
     LoopSettings,
     MonthPlant,
     closed_loop_month,
-    month_metrics,
     resample_profiles,
-    soc_spread,
 )
-from nnems.grid.network import Network, cigre_lv_microgrid
-from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
+from nnems.grid.network import Network
+from nnems.grid.powerflow import solve_droop_power_flow
 
-DROOP = DroopParams.from_physical()
+MICROGRID = paper_microgrid()
 
 
-@pytest.fixture(scope="module")
-def net() -> Network:
-    return cigre_lv_microgrid()
+def _plant() -> MonthPlant:
+    return MonthPlant(MICROGRID)
 
 
 def _profiles(n: int = 4, p_pv=(40.0, 38.0, 36.0), load: float = 1.0) -> pd.DataFrame:
@@ -39,13 +37,6 @@ def _cols(prefix: str) -> list[str]:
     return [f"{prefix}_{i}" for i in (1, 2, 3)]
 
 
-def test_soc_change_uses_the_efficiencies() -> None:
-    battery = BatteryLimits(v_bat_v=500.0, capacity_ah=2.0, eta_charge=0.9, eta_discharge=0.8)
-    # 1 kWh battery, 1 h: +1 kW discharge draws 1.25 kWh (125 %), -1 kW stores 0.9 kWh.
-    np.testing.assert_allclose(battery.soc_change(np.array([1.0, -1.0]), 1.0), [-125.0, 90.0])
-    np.testing.assert_allclose(battery.max_discharge_kw(np.array([10.5]), 1.0), [0.004])
-
-
 def test_resample_profiles_interpolates_linearly() -> None:
     frame = _profiles(2)
     frame.loc[1, "load_pu"] = 1.5
@@ -54,30 +45,30 @@ def test_resample_profiles_interpolates_linearly() -> None:
     np.testing.assert_allclose(out["load_pu"], [1.0, 1.1, 1.2, 1.3, 1.4, 1.5])
 
 
-def test_fixed_droop_month_is_the_droop_power_flow(net: Network) -> None:
-    battery = BatteryLimits()
+def test_fixed_droop_month_is_the_droop_power_flow(network: Network) -> None:
+    battery = paper_battery()
     frame = closed_loop_month(
-        _profiles(), FixedDroop(1.0), MonthPlant(net, DROOP), battery, [50.0, 50.0, 50.0],
+        _profiles(), FixedDroop(1.0), _plant(), battery, [50.0, 50.0, 50.0],
         loop=LoopSettings(loop_gain=False),
     )  # fmt: skip
-    exact = solve_droop_power_flow(net, 1.0, droop=DROOP, load_scale=1.0)
+    exact = solve_droop_power_flow(network, 1.0, droop=DROOP, load_scale=1.0)
     np.testing.assert_allclose(frame["f"], exact.f, atol=1e-12)
     np.testing.assert_allclose(frame[_cols("P_inv")].iloc[0], exact.p_inv_kw, atol=1e-9)
     p_bat = exact.p_inv_kw - np.array([40.0, 38.0, 36.0])
     np.testing.assert_allclose(frame[_cols("P_bat")].iloc[0], p_bat, atol=1e-9)
     # SoC after k steps: 50 % minus k times one step's change (charging: eta_charge).
-    step = battery.soc_change(p_bat, 5.0 / 60.0)
+    step = battery.soc_change_pct(p_bat, 5.0 / 60.0)
     np.testing.assert_allclose(frame[_cols("SoC")].iloc[2], 50.0 + 3 * step, atol=1e-9)
     assert frame["loop_converged"].all() and (frame["loop_iterations"] == 1).all()
 
 
-def test_full_battery_curtails_pv_and_keeps_the_ac_point(net: Network) -> None:
-    battery = BatteryLimits(soc_max_pct=90.0)
+def test_full_battery_curtails_pv_and_keeps_the_ac_point(network: Network) -> None:
+    battery = paper_battery(soc_max_pct=90.0)
     frame = closed_loop_month(
-        _profiles(2), FixedDroop(1.0), MonthPlant(net, DROOP), battery, [89.9999, 50.0, 50.0],
+        _profiles(2), FixedDroop(1.0), _plant(), battery, [89.9999, 50.0, 50.0],
         loop=LoopSettings(loop_gain=False),
     )  # fmt: skip
-    exact = solve_droop_power_flow(net, 1.0, droop=DROOP, load_scale=1.0)
+    exact = solve_droop_power_flow(network, 1.0, droop=DROOP, load_scale=1.0)
     np.testing.assert_allclose(frame[_cols("P_inv")].iloc[1], exact.p_inv_kw, atol=1e-9)
     assert frame["SoC_1"].iloc[-1] == pytest.approx(90.0)
     assert frame["curtail_kW"].iloc[1] == pytest.approx(40.0 - exact.p_inv_kw[0], rel=1e-9)
@@ -85,11 +76,11 @@ def test_full_battery_curtails_pv_and_keeps_the_ac_point(net: Network) -> None:
     assert frame["shed_kW"].sum() == 0.0
 
 
-def test_empty_battery_sheds_load_until_it_holds(net: Network) -> None:
-    battery = BatteryLimits(soc_min_pct=10.0)
+def test_empty_battery_sheds_load_until_it_holds(network: Network) -> None:
+    battery = paper_battery(soc_min_pct=10.0)
     dt_h = 5.0 / 60.0
     frame = closed_loop_month(
-        _profiles(2, p_pv=(0.0, 0.0, 0.0), load=1.2), FixedDroop(1.0), MonthPlant(net, DROOP),
+        _profiles(2, p_pv=(0.0, 0.0, 0.0), load=1.2), FixedDroop(1.0), _plant(),
         battery, [10.0005, 60.0, 60.0], loop=LoopSettings(loop_gain=False),
     )  # fmt: skip
     first = frame.iloc[0]
@@ -99,7 +90,7 @@ def test_empty_battery_sheds_load_until_it_holds(net: Network) -> None:
     assert frame["SoC_1"].min() >= 10.0 - 1e-12
 
 
-def test_fixed_point_equals_the_iterated_samples(net: Network) -> None:
+def test_fixed_point_equals_the_iterated_samples(network: Network) -> None:
     # f_n = a f + (1 - a) c + offsets: loop gain a (the plant passes f_n's mean through).
     a, c = 0.6, 1.002
     offsets = np.array([1e-4, 0.0, -1e-4])
@@ -109,25 +100,25 @@ def test_fixed_point_equals_the_iterated_samples(net: Network) -> None:
 
     settings = LoopSettings(sample_period_s=1.0, tol_pu=1e-12, loop_gain=True)
     frame = closed_loop_month(
-        _profiles(2), PolicyFromCallable(law), MonthPlant(net, DROOP), BatteryLimits(),
+        _profiles(2), PolicyFromCallable(law), _plant(), paper_battery(),
         [50.0, 50.0, 50.0], loop=settings,
     )  # fmt: skip
     # The direct iteration of the samples from the fixed-droop start.
-    f = solve_droop_power_flow(net, 1.0, droop=DROOP).f
+    f = solve_droop_power_flow(network, 1.0, droop=DROOP).f
     for _ in range(200):
-        f = solve_droop_power_flow(net, law(np.array([0, 0, 0, f])), droop=DROOP).f
+        f = solve_droop_power_flow(network, law(np.array([0, 0, 0, f])), droop=DROOP).f
     assert frame["f"].iloc[0] == pytest.approx(f, abs=1e-11)
     assert frame["loop_gain"].iloc[0] == pytest.approx(a, rel=1e-3)
     assert frame["loop_converged"].all()
 
 
-def test_an_expanding_loop_is_flagged(net: Network) -> None:
+def test_an_expanding_loop_is_flagged(network: Network) -> None:
     def law(x: np.ndarray) -> np.ndarray:
         return np.full(3, 1.5 * x[-1] - 0.5 * 1.0)  # gain 1.5 around f = 1 - m_p P / 3
 
     settings = LoopSettings(sample_period_s=60.0, max_iter=3)
     frame = closed_loop_month(
-        _profiles(2), PolicyFromCallable(law), MonthPlant(net, DROOP), BatteryLimits(),
+        _profiles(2), PolicyFromCallable(law), _plant(), paper_battery(),
         [50.0, 50.0, 50.0], loop=settings,
     )  # fmt: skip
     assert not frame["loop_converged"].any()
@@ -153,7 +144,7 @@ def test_month_metrics_on_a_hand_made_trace() -> None:
         reference[f"SoC_{i}"] = 50.0
     reference["shed_kW"] = 0.0
     np.testing.assert_allclose(soc_spread(frame), [0, 1, 3, 0])
-    m = month_metrics(frame, battery=BatteryLimits(), f_band=(0.98, 1.02),
+    m = month_metrics(frame, battery=paper_battery(), f_band=(0.98, 1.02),
                       v_band=(0.95, 1.0), penalties=(1.0, 100.0), reference=reference)  # fmt: skip
     assert m["soc_spread_pct"] == pytest.approx({"max": 3, "mean": 1, "p99": 2.94, "final": 0})
     assert m["curtailed_kWh"] == pytest.approx(0.1)
@@ -172,20 +163,3 @@ def test_month_metrics_on_a_hand_made_trace() -> None:
 def test_measurement_carries_the_load() -> None:
     m = Measurement(1.0, np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), np.ones(3))
     assert m.load_pu is None
-
-
-def test_the_month_and_the_opf_share_one_soc_law():
-    from nnems.opf.step import OpfSettings
-
-    settings = OpfSettings(step_hours=5 / 60)
-    limits = BatteryLimits(
-        v_bat_v=settings.v_bat_v,
-        capacity_ah=settings.capacity_ah,
-        eta_charge=settings.eta_charge,
-        eta_discharge=settings.eta_discharge,
-    )
-    p_bat = np.array([30.0, 0.0, -30.0])  # discharging, idle, charging [kW]
-    month = limits.soc_change(p_bat, 5 / 60)
-    np.testing.assert_array_equal(month, settings.soc_change_pct(p_bat))
-    # 30 kW for 5 minutes from 2475 kWh: -0.1063 % discharging (1/0.95), +0.0960 % charging.
-    np.testing.assert_allclose(month, [-100 * 2.5 / 0.95 / 2475, 0.0, 100 * 2.5 * 0.95 / 2475])

@@ -9,19 +9,19 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from paper_microgrid import paper_network
 
-from nnems.grid.network import cigre_lv_microgrid, network_to_dict
+from nnems.grid.network import network_to_dict
 from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
 from nnems.learning import TrainingConfig, load_controller, train_model
+from nnems.learning.dataset import training_rows, variant_name
 from nnems.pipeline.job import untracked
 from nnems.pipeline.outputs import write_json_atomic
 from nnems.stages.learning import (
     assemble_ablation,
     find_fixed_point,
     select_best_decentral,
-    train_variants,
-    training_rows,
-    variant_name,
+    train_models,
 )
 
 N_ROWS, N_SHED = 300, 12
@@ -30,7 +30,7 @@ N_ROWS, N_SHED = 300, 12
 def synthetic_dataset(n: int = N_ROWS, seed: int = 0) -> pd.DataFrame:
     """OPF-like rows: smooth f_n labels solved through the exact droop power flow."""
     rng = np.random.default_rng(seed)
-    net = cigre_lv_microgrid()
+    net = paper_network()
     droop = DroopParams.from_physical(0.005, 0.1)
     p_pv = rng.uniform(0.0, 60.0, (n, 1)) * rng.uniform(0.9, 1.1, (n, 3))
     load = rng.uniform(0.85, 1.5, n)
@@ -71,7 +71,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory, _default_config: dict) -
     dataset = root / "dataset.parquet"
     synthetic_dataset().to_parquet(dataset)
     network = root / "network.json"
-    write_json_atomic(network_to_dict(cigre_lv_microgrid()), network)
+    write_json_atomic(network_to_dict(paper_network()), network)
     cfg = _default_config
     learning = {
         **cfg["learning"],
@@ -81,7 +81,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory, _default_config: dict) -
         "baselines": ["linear"],
     }
     model = {
-        **{k: cfg[k] for k in ("bases", "network", "droop", "power_flow")},
+        **{k: cfg[k] for k in ("bases", "network", "droop", "power_flow", "battery")},
         "opf": {
             k: cfg["opf"][k]
             for k in ("v_min_pu", "v_max_pu", "f_min_pu", "f_max_pu", "sharing_error_max_pct")
@@ -91,7 +91,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory, _default_config: dict) -
     for formulation in ("central", "decentral", "decentral-pset"):
         name = variant_name(formulation, 20, 3, 0)
         tables[formulation] = root / "ablation" / f"{formulation}_K20.csv"
-        train_variants(
+        train_models(
             dataset=str(dataset),
             network=str(network),
             formulation=formulation,
@@ -208,7 +208,7 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
     envelope.to_parquet(envelope_file)
     name = variant_name("central", 20, 3, 0)
     out = root / "with_envelope" / name / "model.pt"
-    train_variants(
+    train_models(
         dataset=str(workspace["dataset"]),
         envelope=str(envelope_file),
         network=str(workspace["network"]),

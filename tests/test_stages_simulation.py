@@ -19,16 +19,12 @@ from nnems.closed_loop.controllers import (
     SampledController,
     SocAdaptiveDroop,
 )
-from nnems.closed_loop.dynamics import charging_case, discharging_case
-from nnems.grid.network import cigre_lv_microgrid, network_to_dict
+from nnems.closed_loop.dynamics import Case, charging_case, discharging_case
+from nnems.closed_loop.metrics import case_metrics, summarise_cases
+from nnems.closed_loop.registry import CaseContext, build_case_controller
+from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.job import untracked
-from nnems.stages.simulation import (
-    build_case,
-    build_case_controller,
-    case_metrics,
-    simulate_case_job,
-    summarise_cases,
-)
+from nnems.stages.simulation import simulate_case
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +34,7 @@ def sim_config(repo) -> dict:
 
 def test_the_config_section_matches_its_schema(repo, sim_config) -> None:
     schema = yaml.safe_load((repo / "workflow/schemas/config.schema.yaml").read_text())
-    section = schema["properties"]["simulation"]
+    section = {**schema["properties"]["simulation"], "$defs": schema["$defs"]}
     jsonschema.validate(sim_config, section)
     bad = json.loads(json.dumps(sim_config))
     bad["month"]["unknown"] = 1
@@ -49,37 +45,39 @@ def test_the_config_section_matches_its_schema(repo, sim_config) -> None:
 @pytest.mark.parametrize(("name", "factory"), [("charging", charging_case),
                                               ("discharging", discharging_case)])  # fmt: skip
 def test_configured_cases_are_the_papers(sim_config, name, factory) -> None:
-    assert build_case(name, sim_config["cases"][name]) == factory()
+    assert Case.from_config(name, sim_config["cases"][name]) == factory()
 
 
-def test_controllers_by_name(sim_config) -> None:
+def _context(case, controllers, paper_config, network_file) -> CaseContext:
+    grid = Microgrid.from_config(paper_config, network_file)
+    grid = grid.with_battery(grid.battery.with_capacity(case.capacity_ah))
+    return CaseContext(case, grid, controllers, None, paper_config)
+
+
+def test_controllers_by_name(sim_config, paper_config, network_file) -> None:
     case = charging_case()
-    cfg = sim_config["controllers"]
-    assert isinstance(build_case_controller("fixed_droop", case, cfg), FixedDroop)
-    soc = build_case_controller("soc_adaptive_droop", case, cfg)
+    ctx = _context(case, sim_config["controllers"], paper_config, network_file)
+    assert isinstance(build_case_controller("fixed_droop", ctx), FixedDroop)
+    soc = build_case_controller("soc_adaptive_droop", ctx)
     assert isinstance(soc, SocAdaptiveDroop) and soc.soc_ref_pct == pytest.approx(14.0)
-    with pytest.raises(ValueError, match="model file"):
-        build_case_controller("nn_central", case, cfg)
-    with pytest.raises(ValueError, match="unknown controller"):
-        build_case_controller("pid", case, cfg)
+    with pytest.raises(ValueError, match="needs an exported model"):
+        build_case_controller("nn_central", ctx)
+    with pytest.raises(ValueError, match="unknown controller 'pid'"):
+        build_case_controller("pid", ctx)
 
 
-def test_the_opf_samples_at_its_own_period_with_that_step(repo, sim_config, tmp_path) -> None:
-    cfg = yaml.safe_load((repo / "config.yaml").read_text())
-    sections = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
-    model = {k: cfg[k] for k in sections}
-    network = tmp_path / "network.json"
-    network.write_text(json.dumps(network_to_dict(cigre_lv_microgrid())))
+def test_the_opf_samples_at_its_own_period_with_that_step(
+    sim_config, paper_config, network_file
+) -> None:
     controllers = json.loads(json.dumps(sim_config["controllers"]))
     controllers["opf"]["sample_period_s"] = 0.25
     case = charging_case()
-    ctrl = build_case_controller("opf", case, controllers, model=model, network=str(network))
+    ctrl = build_case_controller("opf", _context(case, controllers, paper_config, network_file))
     assert isinstance(ctrl, SampledController) and isinstance(ctrl.inner, OpfInTheLoop)
     assert ctrl.sample_period_s == 0.25  # not the NN's 10 ms
     assert ctrl.delay_s == sim_config["controllers"]["ems"]["delay_s"]
-    settings = ctrl.inner.solver.settings
-    assert settings.step_hours == pytest.approx(0.25 / 3600.0)
-    assert settings.capacity_ah == case.capacity_ah
+    assert ctrl.inner.solver.settings.step_hours == pytest.approx(0.25 / 3600.0)
+    assert ctrl.inner.solver.microgrid.battery.capacity_ah.tolist() == [case.capacity_ah] * 3
 
 
 def test_local_from_joint_keeps_each_dgs_own_output() -> None:
@@ -158,9 +156,7 @@ def test_summary_against_fixed_droop_and_the_target() -> None:
     assert summary["targets"]["a"]["met"] and not summary["targets"]["b"]["met"]
 
 
-def test_simulate_case_job_writes_trace_and_metrics(tmp_path, sim_config, default_config):
-    net_file = tmp_path / "network.json"
-    net_file.write_text(json.dumps(network_to_dict(cigre_lv_microgrid())))
+def test_simulate_case_writes_trace_and_metrics(tmp_path, sim_config, paper_config, network_file):
     sim = json.loads(json.dumps(sim_config))
     spec = sim["cases"]["discharging"]
     spec["duration_s"] = 0.6
@@ -168,12 +164,11 @@ def test_simulate_case_job_writes_trace_and_metrics(tmp_path, sim_config, defaul
                       "p_kw": 5.0, "q_kvar": 3.0}]  # fmt: skip
     sim["metrics"].update({"before_window_s": 0.1, "settle_s": 0.05, "load_step_settle_s": 0.05,
                            "final_window_s": 0.05})  # fmt: skip
-    model = {k: default_config[k] for k in ("bases", "network", "droop", "power_flow",
-                                            "battery", "period", "opf")}  # fmt: skip
     out = tmp_path / "soc_adaptive_droop"
-    metrics = simulate_case_job(
-        case="discharging", controller="soc_adaptive_droop", simulation=sim, model=model,
-        network=str(net_file), pv_fit=None, model_file=None,
+    metrics = simulate_case(
+        case="discharging", controller="soc_adaptive_droop", case_spec=spec,
+        dynamics=sim["dynamics"], controllers=sim["controllers"], metrics=sim["metrics"],
+        model=paper_config, network=str(network_file), pv_fit=None, model_file=None,
         out_frame=f"{out}.parquet", out_metrics=f"{out}.metrics.json",
         job=untracked("simulate_case"),
     )  # fmt: skip

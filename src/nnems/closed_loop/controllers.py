@@ -407,7 +407,8 @@ class OpfInTheLoop:
 
     def __call__(self, measurement: Measurement) -> np.ndarray:
         """The OPF's set-points [p.u.] at the measured state."""
-        from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs, fn_band
+        from nnems.opf.bands import fn_band
+        from nnems.opf.step import OpfInfeasible, OpfSolverFailure, StepInputs
 
         if measurement.load_pu is None:
             raise ValueError("the OPF in the loop needs Measurement.load_pu")

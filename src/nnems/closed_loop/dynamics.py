@@ -340,9 +340,9 @@ def charging_case(*, capacity_ah: float = DEMO_CAPACITY_AH) -> Case:
     return Case(
         name="charging",
         duration_s=40.0,
-        irr_w_m2=(600.0, 600.0, 600.0),
+        irr_w_m2=600.0,
         load_scale=1.0,
-        soc_pct=(14.0, 14.0, 14.0),
+        soc_pct=14.0,
         f_n=1.005,
         events=(
             Event.irradiation_step(4.0, 1, 575.0),
@@ -374,9 +374,9 @@ def discharging_case(*, capacity_ah: float = DEMO_CAPACITY_AH) -> Case:
     return Case(
         name="discharging",
         duration_s=40.0,
-        irr_w_m2=(150.0, 150.0, 150.0),
+        irr_w_m2=150.0,
         load_scale=1.66,
-        soc_pct=(31.0, 31.0, 31.0),
+        soc_pct=31.0,
         f_n=49.38 / 50.0,
         events=(
             Event.irradiation_step(4.0, 1, 150.0),

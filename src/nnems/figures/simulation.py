@@ -106,7 +106,7 @@ def plot_month_soc_spread(
         PNG file.
     title : str
     """
-    from nnems.closed_loop.quasi_static import soc_spread
+    from nnems.closed_loop.month import soc_spread
 
     figure = Figure(figsize=(12.0, 7.0), layout="constrained")
     top, bottom = figure.subplots(2, 1, sharex=True)

@@ -1,0 +1,41 @@
+"""Every import of the package names something that exists, including those inside functions.
+
+The stages import lazily (a job imports only what it needs, for its start-up time), so a moved
+or renamed function would otherwise fail only in the job that reaches it, in the middle of a run.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+
+from conftest import REPO
+
+TREES = ("src", "tests", "benchmarks", "scripts", "workflow")
+
+
+def _imports():
+    for tree in TREES:
+        for path in sorted((REPO / tree).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("nnems"):
+                    for alias in node.names:
+                        yield path.relative_to(REPO), node.lineno, node.module, alias.name
+
+
+def _missing(module: str, name: str) -> bool:
+    target = importlib.import_module(module)
+    if hasattr(target, name):
+        return False
+    try:
+        importlib.import_module(f"{module}.{name}")  # a submodule imported by name
+    except ModuleNotFoundError:
+        return True
+    return False
+
+
+def test_every_imported_name_exists():
+    imports = list(_imports())
+    assert len(imports) > 300  # the walk found the tree
+    missing = [f"{p}:{line}: {m} has no {n}" for p, line, m, n in imports if _missing(m, n)]
+    assert not missing, "\n".join(missing)
