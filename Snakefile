@@ -10,6 +10,7 @@ configfile: "config.yaml"
 
 
 include: "workflow/rules/common.smk"
+include: "workflow/rules/targets.smk"
 include: "workflow/rules/tracking.smk"
 include: "workflow/rules/inputs.smk"
 include: "workflow/rules/opf.smk"

@@ -1,4 +1,82 @@
 # Named scenarios: each maps to overrides of config.yaml (deep-merged), selected by
 # run.names. Outputs go to results/{name}/, each scenario is its own MLflow parent run.
-# "paper" is the default configuration itself and needs no overrides.
+# "paper" is the default configuration itself and needs no overrides. Lists (a case's events,
+# say) replace the default's list whole.
 paper: {}
+
+# The paper's feeder with a fourth DG on bus 11 (the end of the lateral 3-11), of half the
+# rating and with half the battery: unequal droop slopes (m_p,4 = 2 m_p), sharing by rating,
+# a store that moves twice as fast. Run it with config/run_four_dg.yaml.
+four_dg_unequal:
+  network:
+    dg_buses: [1, 14, 18, 11]
+    dg_rating_kva: [100.0, 100.0, 100.0, 50.0]
+  battery:
+    capacity_ah: [4500.0, 4500.0, 4500.0, 2250.0]
+  simulation:
+    cases:
+      charging:
+        capacity_ah: [5.0, 5.0, 5.0, 2.5]
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}
+      discharging:
+        capacity_ah: [5.0, 5.0, 5.0, 2.5]
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 150.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 140.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 130.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 135.0}
+          - {kind: enable, t_s: 6.0}
+          - {kind: load, t_s: 30.0, bus: 15, p_kw: 5.0, q_kvar: 3.0}
+      charging_decentralised:
+        capacity_ah: [5.0, 5.0, 5.0, 2.5]
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}
+
+# A second feeder: pandapower's Kerber Landnetz Kabel 1 (a rural cable network, 8 houses of
+# 8 kW on two branches; data/raw/kerber_landnetz_kabel_1.json), islanded at four DGs: the
+# former transformer's busbar, the middle and the end of the long branch, the end of the
+# short one. Its own loads (64 kW rated, unity power factor). The DGs at the branch ends
+# absorb reactive power under fixed droop, so their buses sit above V_n = 1.0 p.u. already:
+# the paper's ceiling V_max = V_n leaves the OPF no room here, and 1.05 p.u. is used (inside
+# EN 50160's +-10 %). Run it with config/run_kerber.yaml.
+kerber_landnetz:
+  network:
+    source: pandapower_json
+    pandapower_json: data/raw/kerber_landnetz_kabel_1.json
+    loads: null
+    dg_buses: [main_busbar, KV_1_4, loadbus_1_6, loadbus_2_2]
+  opf:
+    v_max_pu: 1.05
+  simulation:
+    cases:
+      charging:
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}
+      discharging:
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 150.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 140.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 130.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 135.0}
+          - {kind: enable, t_s: 6.0}
+          - {kind: load, t_s: 30.0, bus: loadbus_1_3, p_kw: 5.0, q_kvar: 3.0}
+      charging_decentralised:
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}

@@ -17,6 +17,11 @@ no network access and every byte can be traced to its source:
     mapped linearly to the paper's range (minimum 0.85, peak 1.5 pu of the rated load).
 ``pv_panel_spr305e.csv``
     The paper's 41-point table of irradiance vs output of one SunPower SPR-305E-WHT-D.
+``kerber_landnetz_kabel_1.json``
+    A second feeder for scenario ``kerber_landnetz``: pandapower's "Kerber Landnetz Kabel 1"
+    (a rural low-voltage cable network of 8 houses of 8 kW on two branches, Kerber 2011),
+    written by ``pandapower.to_json``. pandapower draws the house connections' cable types at
+    random (``random``); the draw is seeded (``KERBER_SEED``) so the file is reproducible.
 ``MANIFEST.csv``
     sha256, source, licence and generation of each of the three files above.
 
@@ -92,6 +97,9 @@ LOAD_MAX_PU = 1.5  # [pu] the paper's peak load
 LOAD_TIMEZONE = "Europe/Oslo"
 # Norwegian public holidays inside the window that the BDEW profile needs around May 2020.
 HOLIDAYS = ["2020-05-01", "2020-05-17", "2020-05-21", "2020-06-01"]
+
+KERBER_FILE = "kerber_landnetz_kabel_1.json"
+KERBER_SEED = 0  # seed of pandapower's random choice of the house connection cables
 
 IRRADIANCE_FILE = "irradiance_trondheim_2020-05.csv"
 LOAD_FILE = "load_trondheim_2020-05.csv"
@@ -256,6 +264,21 @@ def panel_csv() -> str:
     return "\n".join(lines) + "\n"
 
 
+def kerber_json() -> str:
+    """pandapower's Kerber Landnetz Kabel 1 as ``pandapower.to_json`` writes it."""
+    import random
+
+    import pandapower as pp
+    import pandapower.networks as pn
+
+    random.seed(KERBER_SEED)
+    np.random.seed(KERBER_SEED)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pandapower's deprecation notices of its own API
+        text = pp.to_json(pn.create_kerber_landnetz_kabel_1())
+    return text if text.endswith("\n") else text + "\n"
+
+
 def manifest_csv(contents: dict[str, str]) -> str:
     """MANIFEST.csv text: file, sha256, source, licence, generation, script."""
     pv = f"pvlib {version('pvlib')}"
@@ -281,12 +304,19 @@ def manifest_csv(contents: dict[str, str]) -> str:
             "from the paper (cite Gupta & Amin); SunPower SPR-305E-WHT-D",
             "transcribed from the paper's LaTeX table, 41 points",
         ),
+        KERBER_FILE: (
+            f"pandapower {version('pandapower')}: pandapower.networks."
+            "create_kerber_landnetz_kabel_1 (Kerber 2011, 'Aufnahmefaehigkeit von "
+            "Niederspannungsverteilnetzen fuer die Einspeisung aus Photovoltaikkleinanlagen')",
+            "BSD-3-Clause (pandapower)",
+            f"pandapower.to_json of the network; house cables drawn with random.seed({KERBER_SEED})",
+        ),
     }
     buffer = io.StringIO()
     frame = pd.DataFrame(
         [
             (name, hashlib.sha256(contents[name].encode()).hexdigest(), *rows[name], SCRIPT)
-            for name in (IRRADIANCE_FILE, LOAD_FILE, PANEL_FILE)
+            for name in (IRRADIANCE_FILE, LOAD_FILE, PANEL_FILE, KERBER_FILE)
         ],
         columns=["file", "sha256", "source", "licence", "generation", "script"],
     )
@@ -300,6 +330,7 @@ def build_all() -> dict[str, str]:
         IRRADIANCE_FILE: irradiance_csv(make_irradiance()["poa"]),
         LOAD_FILE: load_csv(make_load()),
         PANEL_FILE: panel_csv(),
+        KERBER_FILE: kerber_json(),
     }
     contents["MANIFEST.csv"] = manifest_csv(contents)
     return contents
