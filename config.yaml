@@ -1,6 +1,6 @@
 # nnems default configuration.
 #
-# Every physical default of ../shared/MODEL.md lives here, by section, with its unit in the
+# Every physical default of the model (docs/model/) lives here, by section, with its unit in the
 # key name or the comment. The file is validated when the Snakefile is parsed
 # (workflow/schemas/config.schema.yaml plus the cross-field checks in src/nnems/pipeline/config.py):
 # an unknown key, a wrong type or an impossible value stops the run and names the key.
@@ -36,7 +36,7 @@ tracking:
 # Seed of every random draw (irradiance gains, data splits, network initialisation).
 seed: 20200501
 
-# --- Per-unit bases (MODEL.md "Bases and units") ---------------------------------------------
+# --- Per-unit bases (docs/model/bases.md) ---------------------------------------------
 bases:
   s_base_kva: 100.0
   v_base_v: 400.0 # line-to-line RMS
@@ -81,19 +81,19 @@ profiles:
     # each finding is logged as a warning and tracked (MLflow tag implausible_accepted).
     accept: [] # [] | [irradiance] | [load] | [irradiance, load]
   # Unequal irradiation: Irr_i = Irr * g_i, g_i uniform in [low, high], one draw per DG and
-  # per hourly sample, before the interpolation to 5 minutes (MODEL.md "PV").
+  # per hourly sample, before the interpolation to 5 minutes (docs/model/pv.md).
   gains:
     low: 1.0
     high: 1.14
 
-# --- PV array (MODEL.md "PV") -------------------------------------------------------------
+# --- PV array (docs/model/pv.md) -------------------------------------------------------------
 pv:
   table: data/raw/pv_panel_spr305e.csv # the paper's 41-point Irr vs P_panel table
   n_panels: 232 # 8 x 29 panels per DG, about 70 kWp
   cec_module: SunPower_SPR_305E_WHT_D # pvlib CEC entry of the same module (cross-check)
   cec_cell_temperature_c: 25.0
 
-# --- Network: modified CIGRE LV residential feeder, islanded (MODEL.md "Network") --------
+# --- Network: modified CIGRE LV residential feeder, islanded (docs/model/network.md) --------
 network:
   # cigre_lv_residential: the paper's feeder, buses by the paper's numbers 1..18 (R1..R18 of
   # pandapower's CIGRE LV benchmark). pandapower_json: any radial network written by
@@ -131,7 +131,7 @@ power_flow:
   tolerance_pu: 1.0e-10
   max_iterations: 20
 
-# --- Battery (MODEL.md "Battery") ---------------------------------------------------------
+# --- Battery (docs/model/battery.md) ---------------------------------------------------------
 battery:
   v_bat_v: 550.0
   # Per-DG keys (v_bat_v, capacity_ah, soc_initial_pct, p_max_kw): one value for every DG or
@@ -145,7 +145,7 @@ battery:
   eta_discharge: 0.95
   p_max_kw: 100.0 # converter rating; also the big-M of the charge/discharge binary
 
-# --- The MILP OPF, one per 5-minute step (MODEL.md "The OPF") -----------------------------
+# --- The MILP OPF, one per 5-minute step (docs/model/opf.md) -----------------------------
 opf:
   f_min_pu: 0.98 # +-2 %, EN 50160 for islanded systems (the paper's table says 0.95..1.0)
   f_max_pu: 1.02
@@ -267,7 +267,7 @@ simulation:
     network_tol_pu: 1.0e-11 # load-bus voltage fixed point, largest change [p.u.]
     network_max_iter: 60
     n_panels: 232 # panels per DG (pv.n_panels)
-  # The paper's cases (MODEL.md "The paper's test cases"). capacity_ah: the paper does not
+  # The paper's cases (docs/model/closed_loop.md). capacity_ah: the paper does not
   # state its Simulink batteries' capacity; 5 Ah (2.75 kWh) makes SoC_dif move visibly in
   # 40 s as in its figures (4500 Ah would move it 1000 times slower; nnems.closed_loop.dynamics).
   # Events: irradiation {t_s, dg, irr_w_m2}; load {t_s, bus, p_kw, q_kvar} (added on the

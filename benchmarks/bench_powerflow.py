@@ -7,7 +7,7 @@ Usage::
 
 The load profile is the ``load_pu`` column of the profiles file when it exists, otherwise a
 seeded synthetic month (diurnal shape plus noise, 0.85..1.5 p.u.). The set-points follow
-the load as the OPF's bands do (MODEL.md): ``f_n = 1.01 - 0.02 * load / max(load)`` plus
+the load as the OPF's bands do (docs/model/opf.md): ``f_n = 1.01 - 0.02 * load / max(load)`` plus
 per-DG offsets of up to +-1e-4 p.u. Warm-started sequential solves (each from the previous
 step's solution, as in the month's re-solve and the quasi-static simulations) are compared
 with flat starts.

@@ -80,7 +80,7 @@ import pandas as pd
 import pvlib
 from demandlib import bdew
 
-LATITUDE = 63.43  # [deg N], Trondheim (MODEL.md, "Data")
+LATITUDE = 63.43  # [deg N], Trondheim (docs/model/data.md)
 LONGITUDE = 10.40  # [deg E]
 PERIOD_START = pd.Timestamp("2020-05-01 00:00", tz="UTC")
 PERIOD_END = pd.Timestamp("2020-06-01 00:00", tz="UTC")  # inclusive: the 745th hour
@@ -272,7 +272,6 @@ def kerber_json() -> str:
     import pandapower.networks as pn
 
     random.seed(KERBER_SEED)
-    np.random.seed(KERBER_SEED)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # pandapower's deprecation notices of its own API
         text = pp.to_json(pn.create_kerber_landnetz_kabel_1())
@@ -309,7 +308,7 @@ def manifest_csv(contents: dict[str, str]) -> str:
             "create_kerber_landnetz_kabel_1 (Kerber 2011, 'Aufnahmefaehigkeit von "
             "Niederspannungsverteilnetzen fuer die Einspeisung aus Photovoltaikkleinanlagen')",
             "BSD-3-Clause (pandapower)",
-            f"pandapower.to_json of the network; house cables drawn with random.seed({KERBER_SEED})",
+            f"pandapower.to_json of the network; house cables drawn, random.seed({KERBER_SEED})",
         ),
     }
     buffer = io.StringIO()

@@ -322,7 +322,7 @@ class Case:
 
 
 def charging_case(*, capacity_ah: float = DEMO_CAPACITY_AH) -> Case:
-    """The paper's "Battery charging scenario" (MODEL.md "The paper's test cases").
+    """The paper's "Battery charging scenario" (docs/model/closed_loop.md).
 
     Fixed droop at f_n = 50.25 Hz (1.005 p.u.) until 6 s; SoC 14 % on every DG; irradiation
     600 W/m2, load 1 p.u.; at 4 s the irradiation steps to 575 / 600 / 550 W/m2 on
@@ -355,7 +355,7 @@ def charging_case(*, capacity_ah: float = DEMO_CAPACITY_AH) -> Case:
 
 
 def discharging_case(*, capacity_ah: float = DEMO_CAPACITY_AH) -> Case:
-    """The paper's "Battery discharging scenario" (MODEL.md "The paper's test cases").
+    """The paper's "Battery discharging scenario" (docs/model/closed_loop.md).
 
     Fixed droop at f_n = 49.38 Hz (0.9876 p.u.) until 6 s; SoC 31 % on every DG;
     irradiation 150 W/m2, load 1.66 p.u. (outside the training range); at 4 s the

@@ -1,7 +1,7 @@
 """The closed loop ``f -> controller -> f_n -> plant -> f`` at fixed PV power.
 
 In operation the controller reads the frequency that its own last set-points produced
-(MODEL.md, "The learned controller"). With ``g(f) = plant(controller(P_pv, f))`` the loop
+(docs/model/learned_controller.md). With ``g(f) = plant(controller(P_pv, f))`` the loop
 iterates ``f_{k+1} = g(f_k)``; it settles at a fixed point ``f* = g(f*)`` only where the
 loop gain ``|g'(f*)|`` is below one (the contraction condition), which the paper leaves
 unproven. :func:`iterate_fixed_point` runs the iteration and measures the gain by central

@@ -8,7 +8,7 @@ The steps, as :func:`build_profiles` chains them:
    (:func:`check_plausibility`), before any rescaling can hide a wrong value;
 4. bring the load to per unit of the rated load (:func:`rescale_load`);
 5. draw one irradiance gain per DG and hourly sample (:func:`draw_irradiance_gains`),
-   before the interpolation, as MODEL.md's default says;
+   before the interpolation, as docs/model/pv.md's default says;
 6. interpolate linearly to the OPF's resolution (:func:`to_resolution`);
 7. PV power per DG from the paper's linear panel model (:func:`nnems.data.pv.panel_power`).
 """
@@ -558,7 +558,7 @@ def draw_irradiance_gains(
     """Random irradiance gain per DG and hourly sample, uniform in [low, high].
 
     The paper scales one irradiance profile by random gains to get unequal irradiation at
-    the DGs; it does not say how often. Default (MODEL.md): per DG and per hourly sample,
+    the DGs; it does not say how often. Default (docs/model/pv.md): per DG and per hourly sample,
     before the interpolation, so the gains vary smoothly between hours.
 
     Parameters

@@ -1,7 +1,7 @@
 """The learned controller: models, Levenberg-Marquardt training, metrics, baselines, export.
 
-Inputs ``P_pv_1..N`` [kW] and ``f`` [p.u.]; outputs ``f_n_1..N`` [p.u.] (MODEL.md,
-"The learned controller").
+Inputs ``P_pv_1..N`` [kW] and ``f`` [p.u.]; outputs ``f_n_1..N`` [p.u.]
+(docs/model/learned_controller.md).
 """
 
 from nnems.learning.baselines import BASELINES, Baseline, evaluate_baselines, fit_baseline

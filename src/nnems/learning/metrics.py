@@ -27,7 +27,7 @@ __all__ = [
     "regression_metrics",
 ]
 
-F_BASE_HZ = 50.0  # [Hz] MODEL.md "Bases and units"
+F_BASE_HZ = 50.0  # [Hz] docs/model/bases.md
 METRIC_COLUMNS = ["mse_pu2", "rmse_mHz", "r", "max_abs_err_pu"]
 
 Predictor = Callable[[np.ndarray], np.ndarray]

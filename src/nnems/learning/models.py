@@ -53,7 +53,7 @@ __all__ = [
 
 DTYPE = torch.float64
 # Defaults only: the stage passes the configured droop slope and power base (train_model).
-S_BASE_KVA = 100.0  # [kVA] MODEL.md "Bases and units"
+S_BASE_KVA = 100.0  # [kVA] docs/model/bases.md
 M_P_PU = DroopParams.from_physical(s_base_kva=S_BASE_KVA).m_p  # [p.u./p.u.] 1.5915e-3
 
 Target = Literal["f_n", "power_setpoint"]

@@ -2,11 +2,11 @@
 
 A learned controller is judged by what its ``f_n`` does to the microgrid, not only by how
 close it comes to the OPF's labels: 1e-4 p.u. of f_n moves about 6 kW between two DGs
-(MODEL.md, "Bases and units"), so an error that looks tiny against the labels can undo
+(docs/model/bases.md), so an error that looks tiny against the labels can undo
 the SoC balancing. For every evaluated row the set-points are sent, with the row's load,
 to the exact droop power flow (:func:`nnems.grid.powerflow.droop_power_flow_batch`); the PV
 power used is the row's, so the battery power follows from the lossless dc link
-(MODEL.md, "Battery"):
+(docs/model/battery.md):
 
     P_bat_i = P_inv_i - P_pv_i    [kW],
 

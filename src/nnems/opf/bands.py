@@ -23,7 +23,7 @@ def fn_band(
     high_pu: float = 1.01,
     higher_load_lower_band: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The f_n band of each step, stepped by the forecast load (``MODEL.md`` "The OPF").
+    """The f_n band of each step, stepped by the forecast load (docs/model/opf.md).
 
     ``K = steps`` equal bands of width ``(high - low) / K``; the band index is
     ``b = min(K - 1, floor(x K))`` for the load ``x`` normalised by its maximum over the

@@ -2,7 +2,7 @@
 
 The OPF chooses the no-load frequency set-points ``f_n`` of the grid-forming inverters so
 that the batteries' states of charge stay equal (Gupta & Amin, section "OPF formulation";
-``MODEL.md`` "The OPF"). One problem is compiled once in cvxpy with parameters (DPP) and
+docs/model/opf.md). One problem is compiled once in cvxpy with parameters (DPP) and
 re-solved by HiGHS for every step; a step's SoC is the next step's start.
 
 The network model is linear: LinDistFlow-style line flows and voltage drops on the radial
