@@ -137,7 +137,9 @@ battery:
   # Per-DG keys (v_bat_v, capacity_ah, soc_initial_pct, p_max_kw): one value for every DG or
   # a list of one value per DG.
   capacity_ah: 4500.0 # the paper's commented-out value
-  soc_initial_pct: 80.0 # the paper does not state it; see README "Data"
+  # The paper does not state it: the middle of the SoC range (as opf.envelope.soc_pct and the
+  # SoC droop's reference). docs/stages/inputs.md says why not 80 % any more.
+  soc_initial_pct: 50.0
   soc_min_pct: 10.0
   soc_max_pct: 90.0
   dsoc_max_pct: 10.0 # pairwise |SoC_i - SoC_j| limit

@@ -4,6 +4,17 @@
 # say) replace the default's list whole.
 paper: {}
 
+# The stand-in month of earlier releases: Trondheim's clear sky times the May of NREL TMY3
+# station Sand Point, Alaska (mean clear-sky index 0.44, 21.6 MWh of PV against 27.9 MWh of
+# load). From 80 % the batteries reach their 10 % floor in the last third and the OPF sheds
+# load: the scenario that exercises the SoC floor and shedding.
+dark_month:
+  profiles:
+    irradiance:
+      path: data/raw/irradiance_trondheim_2020-05_dark.csv
+  battery:
+    soc_initial_pct: 80.0
+
 # The paper's feeder with a fourth DG on bus 11 (the end of the lateral 3-11), of half the
 # rating and with half the battery: unequal droop slopes (m_p,4 = 2 m_p), sharing by rating,
 # a store that moves twice as fast. Run it with config/run_four_dg.yaml.

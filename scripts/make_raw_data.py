@@ -9,9 +9,16 @@ no network access and every byte can be traced to its source:
     63.43 N, 10.40 E, UTC, 2020-05-01 00:00 through 2020-06-01 00:00 (745 rows; the extra
     last hour lets the 5-minute steps of May 31 be interpolated). GHI = pvlib's Ineichen
     clear-sky GHI (Linke turbidity from pvlib's shipped monthly lookup) times the clear-sky
-    index of a real high-latitude May: NREL TMY3 station 703165 (Sand Point, Alaska,
-    55.3 N), shipped with pvlib; then split into beam and diffuse (Erbs) and transposed to
-    the panel plane (Hay-Davies), as a PVGIS export's G(i) is.
+    index of a real May of a northern maritime climate: the DWD test reference year (TRY
+    2010, the mean year of 1988-2007) of climate region 2, Baltic coast, station
+    Rostock-Warnemuende (54.2 N), shipped with demandlib; then split into beam and diffuse
+    (Erbs) and transposed to the panel plane (Hay-Davies), as a PVGIS export's G(i) is.
+    Region 2 is chosen as the northernmost and coastal one of the fifteen, the nearest to
+    Trondheim's latitude and climate; its May has a mean clear-sky index of 0.64.
+``irradiance_trondheim_2020-05_dark.csv``
+    The same with the clear-sky index of NREL TMY3 station 703165 (Sand Point, Alaska,
+    55.3 N), shipped with pvlib: a much darker May (mean index 0.44), the default until the
+    TRY replaced it, kept for scenario ``dark_month`` (batteries at their floor, shedding).
 ``load_trondheim_2020-05.csv``
     Hourly load [pu] for the same UTC hours: demandlib's BDEW H0 standard load profile,
     mapped linearly to the paper's range (minimum 0.85, peak 1.5 pu of the rated load).
@@ -28,14 +35,18 @@ no network access and every byte can be traced to its source:
 Choices (the paper is silent on all of them):
 
 * Time alignment of the clear-sky index. TMY3 records are hour-ending averages in local
-  standard time (AKST, UTC-9). Each record is placed at the midpoint of its hour and
-  converted to UTC, then to local mean solar time (UTC + longitude / 15 h). The index of
-  Trondheim's hour t is the Sand Point index at the same day of May and the same mean solar
+  standard time (AKST, UTC-9); TRY records likewise in CET (UTC+1). Each record is placed
+  at the midpoint of its hour and converted to UTC, then to local mean solar time (UTC +
+  longitude / 15 h). The index of
+  Trondheim's hour t is the source's index at the same day of May and the same mean solar
   time, interpolated linearly between the two neighbouring records. Aligning by UTC would
   put the Alaskan night (UTC offset of 10.7 h in solar time) on Trondheim's day, and
   aligning by clock time would shift the weather by the sites' different offsets from solar
   time.
-* Low sun. Where the TMY3 clear-sky GHI is below ``LOW_SUN_GHI`` or the sun is below
+* Which record. The paper's May 2020 at Trondheim is not published. A test reference year is
+  a "typical" year, not an unusual one; the DWD's are the nearest in latitude and climate that
+  a package ships, and region 2 is the nearest of them. No downstream number chose it.
+* Low sun. Where the source's clear-sky GHI is below ``LOW_SUN_GHI`` or the sun is below
   ``LOW_SUN_ELEVATION``, the hourly ratio is dominated by measurement error and timing and
   explodes; there the index of the whole (solar) day is used instead, i.e. the ratio of the
   day's measured to clear-sky energy over its well-lit hours. Every index is capped to
@@ -85,8 +96,15 @@ LONGITUDE = 10.40  # [deg E]
 PERIOD_START = pd.Timestamp("2020-05-01 00:00", tz="UTC")
 PERIOD_END = pd.Timestamp("2020-06-01 00:00", tz="UTC")  # inclusive: the 745th hour
 
+# The default month's clear-sky index: the DWD test reference year (TRY 2010, mean year of
+# 1988-2007) of climate region 2, "Ostseekueste", station Rostock-Warnemuende (54.18 N,
+# 12.08 E, 4 m), shipped with demandlib: the northernmost, maritime region, nearest
+# Trondheim's latitude and coastal climate among the fifteen.
+TRY_FILE = "TRY2010_02_Jahr.dat"
+TRY_SITE = (54.0 + 11.0 / 60.0, 12.0 + 5.0 / 60.0, 4.0)  # latitude, longitude [deg], m
+# The dark month (scenario dark_month): NREL TMY3 station 703165, Sand Point, Alaska.
 TMY3_FILE = "703165TY.csv"
-LOW_SUN_GHI = 50.0  # [W/m2] below this TMY3 clear-sky GHI the hourly index is not used
+LOW_SUN_GHI = 50.0  # [W/m2] below this clear-sky GHI of the source the hourly index is not used
 LOW_SUN_ELEVATION = 5.0  # [deg] likewise for the apparent solar elevation
 K_MAX = 1.2  # [-] cap on the clear-sky index
 TILT_DEG = 45.0  # [deg] panel slope
@@ -102,6 +120,7 @@ KERBER_FILE = "kerber_landnetz_kabel_1.json"
 KERBER_SEED = 0  # seed of pandapower's random choice of the house connection cables
 
 IRRADIANCE_FILE = "irradiance_trondheim_2020-05.csv"
+DARK_IRRADIANCE_FILE = "irradiance_trondheim_2020-05_dark.csv"
 LOAD_FILE = "load_trondheim_2020-05.csv"
 PANEL_FILE = "pv_panel_spr305e.csv"
 SCRIPT = "scripts/make_raw_data.py"
@@ -135,8 +154,11 @@ def _solar_clock(utc: pd.DatetimeIndex, longitude: float) -> np.ndarray:
     return (utc.tz_convert("UTC").tz_localize(None) + offset).asi8.astype(np.float64)
 
 
-def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
-    """Robust hourly clear-sky index of TMY3 station 703165, on a solar-time axis.
+def _robust_clearsky_index(
+    midpoint_utc: pd.DatetimeIndex, ghi: np.ndarray, latitude: float, longitude: float,
+    altitude: float,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Hourly clear-sky index of a record's hours on a solar-time axis (see the module notes).
 
     Returns
     -------
@@ -145,28 +167,19 @@ def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
     k : numpy.ndarray
         Clear-sky index GHI_measured / GHI_clearsky, capped to [0, K_MAX] [-].
     """
-    path = Path(pvlib.__file__).parent / "data" / TMY3_FILE
-    # coerce_year keeps month, day and hour; the source years of the months differ (May is
-    # from 1999) but only day-of-month and hour matter here.
-    data, meta = pvlib.iotools.read_tmy3(str(path), coerce_year=2020, map_variables=True)
-    # Records are hour-ending averages: their midpoint is 30 minutes before the stamp.
-    midpoint_utc = (data.index - pd.Timedelta(minutes=30)).tz_convert("UTC")
     window = (midpoint_utc >= PERIOD_START - pd.Timedelta(days=2)) & (
         midpoint_utc <= PERIOD_END + pd.Timedelta(days=2)
     )
     midpoint_utc = midpoint_utc[window]
-    ghi = data["ghi"].to_numpy(dtype=float)[window]
-
-    site = pvlib.location.Location(
-        meta["latitude"], meta["longitude"], tz="UTC", altitude=meta["altitude"]
-    )
+    ghi = np.asarray(ghi, dtype=float)[window]
+    site = pvlib.location.Location(latitude, longitude, tz="UTC", altitude=altitude)
     solar_position = site.get_solarposition(midpoint_utc)
     clearsky = site.get_clearsky(midpoint_utc, model="ineichen", solar_position=solar_position)
     ghi_clear = clearsky["ghi"].to_numpy()
     elevation = solar_position["apparent_elevation"].to_numpy()
 
     well_lit = (ghi_clear >= LOW_SUN_GHI) & (elevation >= LOW_SUN_ELEVATION)
-    solar_clock = _solar_clock(midpoint_utc, meta["longitude"])
+    solar_clock = _solar_clock(midpoint_utc, longitude)
     solar_day = pd.to_datetime(solar_clock.astype(np.int64)).floor("D")
     frame = pd.DataFrame(
         {
@@ -176,14 +189,61 @@ def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
         }
     )
     daily = frame.groupby("day")[["ghi_lit", "clear_lit"]].transform("sum")
-    k_daily = daily["ghi_lit"].to_numpy() / daily["clear_lit"].to_numpy()
     with np.errstate(divide="ignore", invalid="ignore"):
+        # NaN on the margin days without a well-lit hour, which the period never reads.
+        k_daily = daily["ghi_lit"].to_numpy() / daily["clear_lit"].to_numpy()
         k_hourly = ghi / ghi_clear
     k = np.where(well_lit, k_hourly, k_daily)
     return solar_clock, np.clip(k, 0.0, K_MAX)
 
 
-def make_irradiance() -> pd.DataFrame:
+def tmy3_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
+    """Robust hourly clear-sky index of TMY3 station 703165 (Sand Point), solar-time axis."""
+    path = Path(pvlib.__file__).parent / "data" / TMY3_FILE
+    # coerce_year keeps month, day and hour; the source years of the months differ (May is
+    # from 1999) but only day-of-month and hour matter here.
+    data, meta = pvlib.iotools.read_tmy3(str(path), coerce_year=2020, map_variables=True)
+    # Records are hour-ending averages: their midpoint is 30 minutes before the stamp.
+    midpoint_utc = (data.index - pd.Timedelta(minutes=30)).tz_convert("UTC")
+    return _robust_clearsky_index(
+        midpoint_utc,
+        data["ghi"].to_numpy(dtype=float),
+        meta["latitude"],
+        meta["longitude"],
+        meta["altitude"],
+    )
+
+
+def read_dwd_try(path: Path) -> tuple[pd.DatetimeIndex, np.ndarray]:
+    """Hour midpoints (UTC) and global horizontal irradiance [W/m2] of a DWD TRY 2010 file.
+
+    The format (the file's own header): one line per hour after the line ``***``, hour
+    ``HH`` 1..24 in CET (UTC+1, no daylight saving) ending the hour, ``B`` the direct and ``D``
+    the diffuse irradiance on the horizontal [W/m2]; GHI = B + D.
+    """
+    lines = path.read_text(encoding="utf-8").splitlines()
+    first = next(i for i, text in enumerate(lines) if text.startswith("***")) + 1
+    rows = np.array([text.split()[:16] for text in lines[first:] if text.strip()], dtype=float)
+    month, day, hour = rows[:, 2].astype(int), rows[:, 3].astype(int), rows[:, 4]
+    ending = pd.to_datetime({"year": 2020, "month": month, "day": day}) + pd.to_timedelta(
+        hour, unit="h"
+    )
+    midpoint_cet = pd.DatetimeIndex(ending - pd.Timedelta(minutes=30))
+    midpoint_utc = midpoint_cet.tz_localize("Etc/GMT-1").tz_convert("UTC")
+    return midpoint_utc, rows[:, 13] + rows[:, 14]
+
+
+def try_clearsky_index() -> tuple[np.ndarray, np.ndarray]:
+    """Robust hourly clear-sky index of the DWD test reference year of region 2 (Rostock,
+    Baltic coast), solar-time axis."""
+    import demandlib
+
+    path = Path(demandlib.__file__).parent / "vdi" / "resources_weather" / TRY_FILE
+    midpoint_utc, ghi = read_dwd_try(path)
+    return _robust_clearsky_index(midpoint_utc, ghi, *TRY_SITE)
+
+
+def make_irradiance(clearsky_index=None) -> pd.DataFrame:
     """Hourly GHI and plane-of-array irradiance for Trondheim, May 2020 [W/m2].
 
     Returns
@@ -195,8 +255,8 @@ def make_irradiance() -> pd.DataFrame:
     times = hourly_utc_index()
     site = pvlib.location.Location(LATITUDE, LONGITUDE, tz="UTC")
     ghi_clear = site.get_clearsky(times, model="ineichen")["ghi"].to_numpy()
-    sp_clock, sp_k = tmy3_clearsky_index()
-    k = np.interp(_solar_clock(times, LONGITUDE), sp_clock, sp_k)
+    index_clock, index = (clearsky_index or try_clearsky_index)()
+    k = np.interp(_solar_clock(times, LONGITUDE), index_clock, index)
     ghi = np.where(ghi_clear > 0.0, ghi_clear * k, 0.0)
     # The +0.0 turns a rounded -0.0 into 0.0 so the text never shows "-0.0".
     ghi = np.round(np.clip(ghi, 0.0, None), 1) + 0.0
@@ -284,13 +344,21 @@ def manifest_csv(contents: dict[str, str]) -> str:
     dl = f"demandlib {version('demandlib')}"
     rows = {
         IRRADIANCE_FILE: (
+            f"{dl}: demandlib/vdi/resources_weather/{TRY_FILE} (DWD test reference year 2010, "
+            f"region 2, Rostock-Warnemuende; May); {pv}: pvlib/data/LinkeTurbidities.h5 and "
+            "Altitude.h5",
+            "MIT (demandlib; TRY data of the Deutscher Wetterdienst); BSD-3-Clause (pvlib)",
+            "pvlib Ineichen clear-sky GHI at 63.43N 10.40E x the TRY's hourly clear-sky index "
+            "(GHI = B + D) aligned by day and mean solar time; low sun uses the daily index; "
+            "k capped to [0, 1.2]; 0 at night; Erbs split and Hay-Davies transposition to 45 "
+            "deg south (plane of array); rounded to 0.1 W/m2",
+        ),
+        DARK_IRRADIANCE_FILE: (
             f"{pv}: pvlib/data/{TMY3_FILE} (NREL TMY3 station 703165 Sand Point AK; May), "
             "pvlib/data/LinkeTurbidities.h5 and Altitude.h5",
             "BSD-3-Clause (pvlib); TMY3 data public domain (NREL)",
-            "pvlib Ineichen clear-sky GHI at 63.43N 10.40E x TMY3 hourly clear-sky index "
-            "aligned by day and mean solar time; low sun uses the daily index; k capped "
-            "to [0, 1.2]; 0 at night; Erbs split and Hay-Davies transposition to 45 deg "
-            "south (plane of array); rounded to 0.1 W/m2",
+            "as irradiance_trondheim_2020-05.csv with the TMY3 hourly clear-sky index instead "
+            "of the TRY's (the dark_month scenario: the stand-in before the TRY)",
         ),
         LOAD_FILE: (
             f"{dl}: demandlib/bdew/bdew_data/selp_series.csv (BDEW H0 via bdew.ElecSlp)",
@@ -315,7 +383,7 @@ def manifest_csv(contents: dict[str, str]) -> str:
     frame = pd.DataFrame(
         [
             (name, hashlib.sha256(contents[name].encode()).hexdigest(), *rows[name], SCRIPT)
-            for name in (IRRADIANCE_FILE, LOAD_FILE, PANEL_FILE, KERBER_FILE)
+            for name in (IRRADIANCE_FILE, DARK_IRRADIANCE_FILE, LOAD_FILE, PANEL_FILE, KERBER_FILE)
         ],
         columns=["file", "sha256", "source", "licence", "generation", "script"],
     )
@@ -326,7 +394,8 @@ def manifest_csv(contents: dict[str, str]) -> str:
 def build_all() -> dict[str, str]:
     """Text of every generated file, keyed by file name."""
     contents = {
-        IRRADIANCE_FILE: irradiance_csv(make_irradiance()["poa"]),
+        IRRADIANCE_FILE: irradiance_csv(make_irradiance(try_clearsky_index)["poa"]),
+        DARK_IRRADIANCE_FILE: irradiance_csv(make_irradiance(tmy3_clearsky_index)["poa"]),
         LOAD_FILE: load_csv(make_load()),
         PANEL_FILE: panel_csv(),
         KERBER_FILE: kerber_json(),

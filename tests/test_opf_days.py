@@ -29,9 +29,10 @@ SETTINGS = OpfSettings()
 
 @pytest.fixture(scope="module")
 def profiles(repo) -> pd.DataFrame:
-    """Three days of the committed May data, through the real ingestion."""
+    """Three days of the committed dark May (scenario dark_month), through the real ingestion:
+    from 13 % its batteries reach the floor, from 60 % they stay clear of both limits."""
     frame, _ = build_profiles(
-        irradiance_path=repo / "data/raw/irradiance_trondheim_2020-05.csv",
+        irradiance_path=repo / "data/raw/irradiance_trondheim_2020-05_dark.csv",
         irradiance_format="plain",
         load_path=repo / "data/raw/load_trondheim_2020-05.csv",
         load_format="plain",

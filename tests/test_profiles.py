@@ -422,7 +422,7 @@ def test_irradiance_in_kw_per_m2_under_a_w_per_m2_header_is_refused(
 ) -> None:
     with pytest.raises(
         ImplausibleInputError,
-        match="irr.csv: irradiance never reaches 10 W/m2.*1.0261 at 2020-05-18T11:00Z.*kW/m2",
+        match="irr.csv: irradiance never reaches 10 W/m2.*1.0827 at 2020-05-09T11:00Z.*kW/m2",
     ):
         build_may(repo, irradiance=kw_per_m2_irradiance(repo, tmp_path))
 

@@ -138,7 +138,13 @@ def test_figure_is_a_reproducible_png(table: pd.DataFrame, tmp_path: Path) -> No
 
 @pytest.mark.parametrize(
     "name",
-    ["irradiance_trondheim_2020-05.csv", "load_trondheim_2020-05.csv", "pv_panel_spr305e.csv"],
+    [
+        "irradiance_trondheim_2020-05.csv",
+        "irradiance_trondheim_2020-05_dark.csv",
+        "load_trondheim_2020-05.csv",
+        "pv_panel_spr305e.csv",
+        "kerber_landnetz_kabel_1.json",
+    ],
 )
 def test_committed_file_matches_its_manifest_sha256(name: str) -> None:
     manifest = pd.read_csv(RAW / "MANIFEST.csv").set_index("file")
@@ -169,6 +175,15 @@ def test_committed_irradiance_passes_validation_for_may() -> None:
     # reach about 1000 W/m2, which the paper's "about 80 kW" per DG needs.
     assert series["2020-05-15T23:00Z"] == 0.0
     assert 900.0 < series.max() < 1200.0
+
+
+def test_the_default_month_is_brighter_than_the_dark_one() -> None:
+    """The TRY month (mean clear-sky index 0.64) against Sand Point's (0.44): about half as
+    much energy again on the panels, with clear noons alike."""
+    default, _ = validate_committed("irradiance_trondheim_2020-05.csv", "irradiance")
+    dark, _ = validate_committed("irradiance_trondheim_2020-05_dark.csv", "irradiance")
+    assert 1.4 < default.sum() / dark.sum() < 1.7
+    assert abs(default.max() - dark.max()) < 100.0
 
 
 def test_committed_load_passes_validation_with_the_papers_range() -> None:
