@@ -29,11 +29,13 @@ tracking:
   tracking_uri: sqlite:///results/mlflow/mlflow.db
   artifact_root: results/mlflow/artifacts
   experiment: nnems
-  # What to do when the tracking store cannot be reached before any job starts:
-  # "error" stops the run; "warn" logs a warning and the pipeline still writes its files.
+  # What to do when the tracking store cannot be reached, checked before any job starts and
+  # again by every job: "error" stops (naming the store and the problem); "warn" logs a
+  # warning and the job runs untracked, writing its files as usual.
   on_unreachable: error
 
-# Seed of every random draw (irradiance gains, data splits, network initialisation).
+# Seed of the per-DG irradiance gains. (The splits and network weights use learning.seeds,
+# the envelope opf.envelope.seed, HiGHS opf.solver.random_seed.)
 seed: 20200501
 
 # --- Per-unit bases (docs/model/bases.md) ---------------------------------------------
@@ -221,7 +223,7 @@ learning:
   seeds: [0, 1, 2]
   optimiser: lm # lm (the paper: Levenberg-Marquardt) | adam
   max_epochs: 100 # LM epochs at most (MATLAB's default is 1000; early stopping ends most)
-  max_fail: 6 # validation checks (MATLAB's max_fail)
+  max_fail: 6 # validation checks (MATLAB's max_fail); LM only (Adam has its own, longer)
   split: [0.8, 0.1, 0.1] # random train / validation / test (the paper)
   # Train on the month and the operating envelope (opf.envelope); false: the month only
   # (the paper). The split is drawn over all kept rows; metrics are reported for both parts.
@@ -268,10 +270,9 @@ simulation:
     method: rk4 # rk4 | euler (euler: one network solve per step instead of four)
     network_tol_pu: 1.0e-11 # load-bus voltage fixed point, largest change [p.u.]
     network_max_iter: 60
-    n_panels: 232 # panels per DG (pv.n_panels)
   # The paper's cases (docs/model/closed_loop.md). capacity_ah: the paper does not
   # state its Simulink batteries' capacity; 5 Ah (2.75 kWh) makes SoC_dif move visibly in
-  # 40 s as in its figures (4500 Ah would move it 1000 times slower; nnems.closed_loop.dynamics).
+  # 40 s as in its figures (4500 Ah would move it 900 times slower; nnems.closed_loop.dynamics).
   # Events: irradiation {t_s, dg, irr_w_m2}; load {t_s, bus, p_kw, q_kvar} (added on the
   # paper's bus); enable {t_s} (the controller takes over from the fixed droop f_n_pu).
   # controllers: which controllers run the case; ems: the one drawn dotted in its figure.
@@ -380,5 +381,5 @@ simulation:
       tol_pu: 1.0e-9
       max_iter: 50
       fd_step_pu: 1.0e-6
-    # Issue 5 target: the central NN-EMS's SoC spread within this of the OPF's at all times.
+    # Target of every controller's SoC spread: within this of the OPF's at all times [pp].
     drift_target_pp: 1.0

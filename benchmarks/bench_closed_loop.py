@@ -96,6 +96,7 @@ def main() -> None:
             metrics = simulate_case(
                 case=case, controller=controller, case_spec=spec, dynamics=sim["dynamics"],
                 controllers=sim["controllers"], metrics=sim["metrics"], model=model,
+                n_panels=config["pv"]["n_panels"],
                 network=network, pv_fit=pv_fit, model_file=model_file(controller),
                 out_frame=f"{out}.parquet", out_metrics=f"{out}.metrics.json",
                 job=untracked("simulate_case"),

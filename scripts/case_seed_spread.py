@@ -39,7 +39,7 @@ def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, dict]:
     network = f"results/{run}/network/network.json"
     case = Case.from_config(case_name, sim["cases"][case_name])
     pv_line = json.loads(Path(f"results/{run}/pv/pv_fit.json").read_text())
-    params = SimulationParameters.from_config(sim["dynamics"], pv_line)
+    params = SimulationParameters.from_config(sim["dynamics"], pv_line, cfg["pv"]["n_panels"])
     microgrid = Microgrid.from_config(model, network)
     microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
     model_file = f"results/{run}/models/{variant}/model.pt"

@@ -205,3 +205,19 @@ def test_unknown_time_zone_is_named_at_parse_time(default_config, profile):
 def test_known_time_zone_is_accepted(default_config):
     default_config["profiles"]["load"]["timezone"] = "Europe/Oslo"
     validate_config(default_config)
+
+
+def test_a_cases_ems_must_be_one_of_its_controllers(default_config):
+    default_config["simulation"]["cases"]["charging"]["ems"] = "opf"
+    default_config["simulation"]["cases"]["charging"]["controllers"] = ["fixed_droop"]
+    with pytest.raises(ConfigError, match=r"charging\.ems: 'opf' is not one of the case"):
+        validate_config(default_config)
+
+
+def test_a_case_needs_an_enable_event(default_config):
+    events = default_config["simulation"]["cases"]["charging"]["events"]
+    default_config["simulation"]["cases"]["charging"]["events"] = [
+        e for e in events if e["kind"] != "enable"
+    ]
+    with pytest.raises(ConfigError, match=r"charging\.events: no enable event"):
+        validate_config(default_config)

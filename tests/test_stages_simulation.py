@@ -168,7 +168,7 @@ def test_simulate_case_writes_trace_and_metrics(tmp_path, sim_config, paper_conf
     metrics = simulate_case(
         case="discharging", controller="soc_adaptive_droop", case_spec=spec,
         dynamics=sim["dynamics"], controllers=sim["controllers"], metrics=sim["metrics"],
-        model=paper_config, network=str(network_file), pv_fit=None, model_file=None,
+        model=paper_config, n_panels=232, network=str(network_file), pv_fit=None, model_file=None,
         out_frame=f"{out}.parquet", out_metrics=f"{out}.metrics.json",
         job=untracked("simulate_case"),
     )  # fmt: skip

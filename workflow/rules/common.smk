@@ -137,7 +137,7 @@ def case_specs(wildcards):
 
 def pv_panel_count(wildcards):
     """Panels per DG of the dynamic model: the cases' P_pv, as simulate_case computes it."""
-    return scenario(wildcards.run)["simulation"]["dynamics"]["n_panels"]
+    return scenario(wildcards.run)["pv"]["n_panels"]
 
 
 def uses_envelope(run):

@@ -21,6 +21,7 @@ rule simulate_case:
         controllers=simulation_section("controllers"),
         metrics=simulation_section("metrics"),
         model=opf_model_params,
+        n_panels=config_section("pv", "n_panels"),
     message:
         "Simulating the {wildcards.case} case with {wildcards.controller} ({wildcards.run})"
     script:

@@ -838,11 +838,11 @@ properties:
       dynamics:
         description: "Reduced-order phasor model of the droop inverters (Pogaku, Prodanovic & Green
           2007); battery, droop, network and load model come from their sections, the PV line from
-          pv_fit.json."
+          pv_fit.json and the panels per DG from pv.n_panels."
         type: object
         additionalProperties: false
         required: [omega_c_rad_s, tau_pv_s, dt_s, output_interval_s, method, network_tol_pu,
-                   network_max_iter, n_panels]
+                   network_max_iter]
         properties:
           omega_c_rad_s:
             description: "Cut-off of the first-order low-pass filters of the inverters' power
@@ -873,11 +873,6 @@ properties:
             exclusiveMinimum: 0
           network_max_iter:
             description: "Iterations of that fixed point at most per network solve."
-            type: integer
-            minimum: 1
-          n_panels:
-            description: "PV panels per DG in the dynamic model [-]; the profiles, the OPF and the
-              month use pv.n_panels, so keep the two equal."
             type: integer
             minimum: 1
       cases:

@@ -10,6 +10,7 @@ if __name__ == "__main__":
         controllers=snakemake.params.controllers,
         metrics=snakemake.params.metrics,
         model=snakemake.params.model,
+        n_panels=snakemake.params.n_panels,
         network=snakemake.input.network,
         pv_fit=snakemake.input.pv_fit,
         model_file=snakemake.input.get("model"),

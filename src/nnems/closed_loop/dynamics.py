@@ -150,10 +150,13 @@ class SimulationParameters:
 
     @classmethod
     def from_config(
-        cls, dynamics: Mapping[str, Any], pv_line: Mapping[str, float] | None = None
+        cls,
+        dynamics: Mapping[str, Any],
+        pv_line: Mapping[str, float] | None = None,
+        n_panels: int = 232,
     ) -> SimulationParameters:
-        """``simulation.dynamics`` and the fitted panel line (``pv_fit.json``; the paper's
-        fit when None)."""
+        """``simulation.dynamics``, the fitted panel line (``pv_fit.json``; the paper's fit when
+        None) and the panels per DG (``pv.n_panels``, as the profiles and the OPF)."""
         pv = (
             {}
             if pv_line is None
@@ -167,7 +170,7 @@ class SimulationParameters:
             method=dynamics["method"],
             network_tol_pu=dynamics["network_tol_pu"],
             network_max_iter=dynamics["network_max_iter"],
-            n_panels=int(dynamics["n_panels"]),
+            n_panels=int(n_panels),
             **pv,
         )
 

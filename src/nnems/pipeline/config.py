@@ -340,6 +340,16 @@ def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
         where = f"simulation.cases.{name}"
         for key in ("irr_w_m2", "soc_pct", "capacity_ah"):
             per_dg(f"{where}.{key}", case[key])
+        if case["ems"] not in case["controllers"]:
+            failures.append(
+                f"{where}.ems: {case['ems']!r} is not one of the case's controllers "
+                f"{case['controllers']} (the case's figure draws it)"
+            )
+        if not any(event["kind"] == "enable" for event in case["events"]):
+            failures.append(
+                f"{where}.events: no enable event; the balancing metrics compare the spread "
+                "before and after the controller takes over"
+            )
         for k, event in enumerate(case["events"]):
             if event["kind"] == "irradiation" and not 1 <= event["dg"] <= n_dg:
                 failures.append(

@@ -44,6 +44,7 @@ def simulate_case(
     controllers: Mapping[str, Any],
     metrics: Mapping[str, Any],
     model: Mapping[str, Any],
+    n_panels: int,
     network: str,
     pv_fit: str | None,
     model_file: str | None,
@@ -63,6 +64,8 @@ def simulate_case(
         ``simulation.dynamics``, ``simulation.controllers``, ``simulation.metrics``.
     model : mapping
         The scenario's microgrid and OPF sections.
+    n_panels : int
+        PV panels per DG (``pv.n_panels``).
     """
     from nnems.closed_loop.dynamics import Case, SimulationParameters, simulate
     from nnems.closed_loop.metrics import case_metrics
@@ -82,7 +85,7 @@ def simulate_case(
         )
         started = time.perf_counter()
         frame = simulate(
-            the_case, ctrl, microgrid, SimulationParameters.from_config(dynamics, pv_line)
+            the_case, ctrl, microgrid, SimulationParameters.from_config(dynamics, pv_line, n_panels)
         )
         wall_s = time.perf_counter() - started
         result = case_metrics(frame, metrics_cfg=metrics)
