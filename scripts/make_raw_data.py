@@ -30,7 +30,7 @@ no network access and every byte can be traced to its source:
     written by ``pandapower.to_json``. pandapower draws the house connections' cable types at
     random (``random``); the draw is seeded (``KERBER_SEED``) so the file is reproducible.
 ``MANIFEST.csv``
-    sha256, source, licence and generation of each of the three files above.
+    sha256, source, licence and generation of each of the files above.
 
 Choices (the paper is silent on all of them):
 

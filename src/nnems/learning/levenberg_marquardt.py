@@ -161,7 +161,8 @@ def lm_step(
     while mu <= mu_max:
         solves += 1
         chol, info = torch.linalg.cholesky_ex(jtj + mu * eye)
-        if int(info) == 0:  # not positive definite at this mu: treat as a failed step
+        # info > 0: not positive definite at this mu, a failed step like a worse one.
+        if int(info) == 0:
             step = torch.cholesky_solve(-grad[:, None], chol)[:, 0]
             candidate = params + step
             with torch.no_grad():
