@@ -144,7 +144,7 @@ def test_case_points_apply_the_events_and_share_a_point():
 
     cases = {
         "a": {
-            "irr_w_m2": [600.0, 600.0, 600.0],
+            "irr_w_m2": 600.0,  # one value for every DG
             "load_scale": 1.0,
             "events": [
                 {"kind": "irradiation", "t_s": 4.0, "dg": 3, "irr_w_m2": 300.0},
@@ -157,7 +157,9 @@ def test_case_points_apply_the_events_and_share_a_point():
             "events": [],
         },
     }
-    points = case_operating_points(cases, c1=C1, c2=C2, n_panels=232, rated_load_kw=50.0)
+    points = case_operating_points(
+        cases, n_dg=3, c1=C1, c2=C2, n_panels=232, rated_load_kw=50.0
+    )
     p_pv = float(np.mean(np.asarray(panel_power(np.array([600.0, 600.0, 300.0]), C1, C2)))) * 0.232
     assert [p["case"] for p in points] == ["a, b", "a after 30 s"]
     assert points[0]["P_pv_kW"] == pytest.approx(p_pv)

@@ -118,10 +118,11 @@ def plot_fn_surface(frame: pd.DataFrame, *, steps: int, out: str | Path, dg: int
 
 
 def case_operating_points(
-    cases: dict, *, c1: float, c2: float, n_panels: int, rated_load_kw: float
+    cases: dict, *, n_dg: int, c1: float, c2: float, n_panels: int, rated_load_kw: float
 ) -> list[dict[str, float | str]]:
     """Mean P_pv per DG [kW] and load [p.u.] of each case once its irradiation steps are in,
-    and again after each load step (``simulation.cases``); cases at one point share it."""
+    and again after each load step (``simulation.cases``); cases at one point share it.
+    A case's ``irr_w_m2`` is one value for every DG or one per DG."""
     points: list[dict[str, float | str]] = []
 
     def add(name: str, p_pv_kw: float, load_pu: float) -> None:
@@ -132,7 +133,7 @@ def case_operating_points(
         points.append({"case": name, "P_pv_kW": p_pv_kw, "load_pu": load_pu})
 
     for name, spec in cases.items():
-        irr = np.asarray(spec["irr_w_m2"], dtype=float).copy()
+        irr = np.broadcast_to(np.asarray(spec["irr_w_m2"], dtype=float), (n_dg,)).copy()
         load = float(spec["load_scale"])
         events = sorted(spec.get("events", []), key=lambda e: e["t_s"])
         for event in events:

@@ -51,6 +51,7 @@ def plot_envelope_coverage(
         rated_load_kw = float((month["P_load"] / month["load_pu"]).median())
         points = opf_figures.case_operating_points(
             dict(cases),
+            n_dg=sum(1 for c in month.columns if c.startswith("P_pv_avail_")),
             c1=float(fit["c1"]),
             c2=float(fit["c2"]),
             n_panels=n_panels,
