@@ -178,6 +178,10 @@ opf:
     tol_f_pu: 1.0e-8
     tol_p_kw: 1.0e-4
   solver: # HiGHS; threads come from the rule's threads
+    # highs: the compiled step on one persistent HiGHS instance, warm-started, the MILP as the
+    # best of its 2^N_DG charge/discharge patterns (nnems.opf.highs_model); cvxpy: cvxpy's
+    # problem.solve at every step with HiGHS's branch and bound (the reference formulation).
+    backend: highs
     random_seed: 0
     mip_rel_gap: 1.0e-6
     mip_abs_gap: 1.0e-9

@@ -582,8 +582,14 @@ properties:
         description: "HiGHS options; its threads are the Snakemake rule's threads."
         type: object
         additionalProperties: false
-        required: [random_seed, mip_rel_gap, mip_abs_gap, time_limit_s]
+        required: [backend, random_seed, mip_rel_gap, mip_abs_gap, time_limit_s]
         properties:
+          backend:
+            description: "How each step's linear model is solved: highs (the compiled problem
+              on one persistent, warm-started HiGHS instance; the MILP as the best of the
+              2^N_DG charge/discharge patterns) or cvxpy (problem.solve with HiGHS's branch and
+              bound at every step, the reference)."
+            enum: [highs, cvxpy]
           random_seed:
             description: "HiGHS random_seed, fixed so that a rerun gives the same labels."
             type: integer

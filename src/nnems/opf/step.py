@@ -37,6 +37,7 @@ from nnems.grid.powerflow import (
     LoadModel,
     PowerFlowDidNotConverge,
 )
+from nnems.opf.highs_model import HighsStep
 
 logger = logging.getLogger(__name__)
 
@@ -97,6 +98,7 @@ class OpfSettings:
         }
     )
     mip_gap_tolerance: float = 1.0e-6
+    backend: str = "highs"
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any], threads: int = 1) -> OpfSettings:
@@ -129,7 +131,28 @@ class OpfSettings:
                 "time_limit": solver["time_limit_s"],
             },
             mip_gap_tolerance=solver["mip_rel_gap"],
+            backend=solver["backend"],
         )
+
+
+class _UncheckedParameter:
+    """Writes a cvxpy Parameter's value without cvxpy's checks of shape and sign at every
+    assignment, which cost more than HiGHS's solve of the step; ``set_parameters`` builds
+    every value in its parameter's shape, and its signs from positive impedances, voltages and
+    loads."""
+
+    __slots__ = ("_parameter",)
+
+    def __init__(self, parameter: cp.Parameter) -> None:
+        self._parameter = parameter
+
+    @property
+    def value(self) -> Any:
+        return self._parameter.value
+
+    @value.setter
+    def value(self, value: Any) -> None:
+        self._parameter.save_value(np.asarray(value, dtype=float))
 
 
 def _scalar_if_equal(values: np.ndarray) -> float | np.ndarray:
@@ -361,6 +384,7 @@ class StepOpf:
             + p["loss_q_const"],
         }
         self.par, self.var, self.expr = p, v, e
+        self._unchecked = {name: _UncheckedParameter(param) for name, param in p.items()}
 
         constraints: list[cp.Constraint] = []
         builders = {
@@ -389,7 +413,7 @@ class StepOpf:
 
     def set_parameters(self, inputs: StepInputs, lin: LinearisationPoint) -> None:
         """Load the step's data and the linear network model around ``lin``."""
-        net, p = self.net, self.par
+        net, p = self.net, self._unchecked
         p_load = net.p_load_rated_pu * inputs.load_pu * lin.load_factor_p
         q_load = net.q_load_rated_pu * inputs.load_pu * lin.load_factor_q
         p["p_pv_avail"].value = np.maximum(np.asarray(inputs.p_pv_avail, dtype=float), 0.0)
@@ -648,6 +672,7 @@ class StepSolver:
         # battery (never both), it is feasible for the MILP at the MILP's lower bound, hence
         # optimal, and HiGHS's branch-and-bound set-up (most of a MILP solve here) is saved.
         self.relaxed = StepOpf(microgrid, settings, integral=False)
+        self._highs: HighsStep | None = None  # built at the first solve (backend highs)
 
     @classmethod
     def from_config(
@@ -674,6 +699,46 @@ class StepSolver:
     ) -> DroopSolution:
         """The exact droop power flow at these set-points and nominal loads."""
         return self.microgrid.solve(f_n, p_load_pu=p_load_pu, q_load_pu=q_load_pu, x0=x0)
+
+    def _solve_linear_model(
+        self, inputs: StepInputs, lin: LinearisationPoint
+    ) -> tuple[StepOpf, str, float, float, str, float]:
+        """The linear model's optimum around ``lin``: the LP relaxation where it is
+        complementary, the MILP otherwise.
+
+        Returns the problem holding the solution, the status, the MIP gap, HiGHS's time [s],
+        how it was solved and the objective. Backend ``highs``: one persistent HiGHS instance
+        with its last basis (:mod:`nnems.opf.highs_model`), the MILP as the best of the
+        binaries' patterns; ``cvxpy``: ``problem.solve`` each time (the reference).
+        """
+        opf = self.relaxed
+        opf.set_parameters(inputs, lin)
+        if self.settings.backend == "highs":
+            if self._highs is None:
+                self._highs = HighsStep(
+                    opf.problem, opf.var, opf.var["charging"], dict(self.settings.highs_options)
+                )
+            relaxed = self._highs.solve_relaxation()
+            if relaxed.status == "optimal" and _complementary(opf):
+                return (
+                    opf,
+                    relaxed.status,
+                    0.0,
+                    relaxed.run_time_s,
+                    "lp_relaxation",
+                    relaxed.objective,
+                )
+            exact = self._highs.solve_milp_by_patterns()
+            run_time = relaxed.run_time_s + exact.run_time_s
+            return opf, exact.status, 0.0, run_time, "milp_patterns", exact.objective
+        status, gap, run_time = opf.solve_milp()
+        if status == "optimal" and _complementary(opf):
+            return opf, status, 0.0, run_time, "lp_relaxation", _value(opf)
+        total = run_time
+        opf = self.opf
+        opf.set_parameters(inputs, lin)
+        status, gap, run_time = opf.solve_milp()
+        return opf, status, gap, total + run_time, "milp", _value(opf)
 
     def initial_point(self, inputs: StepInputs) -> DroopSolution:
         """Exact solution with every f_n at the band's centre: the first expansion point."""
@@ -704,18 +769,8 @@ class StepSolver:
         tried_no_load = False
         exact = None
         for iteration in range(1, s.linearisation_max_iterations + 1):  # noqa: B007 - read after
-            opf = self.relaxed
-            opf.set_parameters(inputs, lin)
-            status, gap, run_time = opf.solve_milp()
+            opf, status, gap, run_time, solved_as, objective = self._solve_linear_model(inputs, lin)
             total_time += run_time
-            if status == "optimal" and _complementary(opf):
-                gap, solved_as = 0.0, "lp_relaxation"
-            else:
-                opf = self.opf
-                opf.set_parameters(inputs, lin)
-                status, gap, run_time = opf.solve_milp()
-                total_time += run_time
-                solved_as = "milp"
             if status in ("infeasible", "infeasible_or_unbounded") and not tried_no_load:
                 # Far from the expansion point (most load shed, say) the tangent of the
                 # losses turns negative and the linear model can be infeasible where the
@@ -769,12 +824,17 @@ class StepSolver:
             served=served,
             mip_gap=gap,
             solve_time_s=total_time,
-            objective=float(opf.problem.value),
+            objective=objective,
             lin_iterations=iteration,
             lin_converged=converged,
             solved_as=solved_as,
             exact=exact,
         )
+
+
+def _value(opf: StepOpf) -> float:
+    value = opf.problem.value
+    return float("nan") if value is None else float(value)
 
 
 def _complementary(opf: StepOpf, tol_pu: float = 1e-9) -> bool:
