@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 from torch.func import functional_call, jacfwd, jacrev, vmap
@@ -328,18 +329,30 @@ def two_layer_jacobian(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) ->
     n_hidden, n_in = hidden.weight.shape
     n_out = output.weight.shape[0]
     sizes = (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
-    eye = torch.eye(n_out, dtype=u.dtype, device=u.device)
     n = u.shape[0]
+    # The Jacobian is written into one buffer, blocks in place: the parts that do not depend
+    # on the weights (the output bias's identity, the zeros of the other outputs' weights)
+    # once, the rest at every call. The values are the same as concatenating the blocks, which
+    # copied a matrix of n * O * P entries at every epoch.
+    starts = np.cumsum((0, *sizes))
+    jac = torch.zeros(n, n_out, int(starts[-1]), dtype=u.dtype, device=u.device)
+    jac[:, :, starts[3] :] = torch.eye(n_out, dtype=u.dtype, device=u.device)
+    w1_block = jac[:, :, starts[0] : starts[1]].view(n, n_out, n_hidden, n_in)
+    b1_block = jac[:, :, starts[1] : starts[2]]
+    w2_blocks = [
+        jac[:, k, starts[2] + k * n_hidden : starts[2] + (k + 1) * n_hidden] for k in range(n_out)
+    ]
 
     def jacobian_fn(p: torch.Tensor) -> torch.Tensor:
         w1, b1, w2, _ = torch.split(p, sizes)
         w1, w2 = w1.reshape(n_hidden, n_in), w2.reshape(n_out, n_hidden)
         h = torch.tanh(u @ w1.T + b1)  # (n, H)
         g = w2[None, :, :] * (1.0 - h * h)[:, None, :]  # (n, O, H)
-        d_w1 = (g[:, :, :, None] * u[:, None, None, :]).reshape(n, n_out, -1)
-        d_w2 = (eye[None, :, :, None] * h[:, None, None, :]).reshape(n, n_out, -1)
-        d_b2 = eye.expand(n, n_out, n_out)
-        return torch.cat((d_w1, g, d_w2, d_b2), dim=2).reshape(n * n_out, -1)
+        torch.mul(g[:, :, :, None], u[:, None, None, :], out=w1_block)
+        b1_block.copy_(g)
+        for block in w2_blocks:
+            block.copy_(h)
+        return jac.view(n * n_out, -1)
 
     return jacobian_fn
 
