@@ -165,6 +165,12 @@ opf:
   penalties:
     curtailment_per_kw: 1.0 # in objective units: % SoC difference per kW
     shedding_per_kw: 100.0
+    # Slacks of the limits that can leave a step unsolvable from an unequal start, flagged:
+    # the pairwise SoC limit battery.dsoc_max_pct (per % beyond it) and the sharing limit
+    # (per kW beyond it). Sharing gives way before load is shed (10 < 100); the pairwise
+    # limit holds whenever it can (100 against the balancing term's 1 per %).
+    soc_limit_excess_per_pct: 100.0
+    sharing_excess_per_kw: 10.0
   # Once the SoCs are equal the f_n level is free; a small secondary term picks one label.
   # band_centre: |mean(f_n) - band centre| (per mille); power_sharing: sum |P_inv - P_avg|
   # [kW]; none: the solver's arbitrary vertex (the paper's behaviour).

@@ -176,3 +176,32 @@ def test_unequal_capacities_balance_the_socs_not_the_powers():
     assert np.ptp(result.soc) == pytest.approx(0.0, abs=1e-7)
     assert result.p_bat / capacity == pytest.approx(np.full(3, result.p_bat[0] / 4000.0), rel=1e-5)
     assert np.ptp(result.p_bat) > 1.0  # unequal powers: equal powers would spread the SoCs
+
+
+# --- soft limits ------------------------------------------------------------------------------
+
+
+def test_a_step_from_beyond_the_pairwise_limit_is_solved_and_flagged(solver):
+    """From a 12 pp spread (above dSoC_max = 10) a hard limit has no solution; the soft one
+    narrows the spread as far as it can and flags what remains above the limit."""
+    result = solver.solve(step([20.0, 20.0, 20.0], load_pu=1.0, soc=(62.0, 50.0, 56.0)))
+    spread = np.ptp(result.soc)
+    assert spread < 12.0
+    assert result.dsoc_excess_pct == pytest.approx(spread - 10.0, abs=1e-6)
+    assert result.shed_kw == pytest.approx(0.0, abs=1e-6)
+
+
+def test_no_load_is_shed_while_other_batteries_can_serve_it(solver):
+    """At night with DG 1's battery at its floor: its sharing gives way (flagged) and the
+    other batteries serve the whole load, instead of shedding it."""
+    b = MICROGRID.battery
+    result = solver.solve(step([0.0, 0.0, 0.0], load_pu=1.0, soc=(b.soc_min_pct, 15.0, 15.0)))
+    assert result.shed_kw == pytest.approx(0.0, abs=1e-6)
+    assert result.p_bat[0] <= 1e-9  # the empty battery does not discharge
+    assert result.sharing_excess_kw > 1.0
+
+
+def test_the_slacks_are_unused_where_the_limits_hold(solver):
+    result = solver.solve(step([30.0, 28.0, 26.0], load_pu=1.2))
+    assert result.dsoc_excess_pct == pytest.approx(0.0, abs=1e-9)
+    assert result.sharing_excess_kw == pytest.approx(0.0, abs=1e-9)

@@ -528,12 +528,23 @@ properties:
               false: a higher load gets a higher band (the paper's prose)."
             type: boolean
       penalties:
-        description: "Weights of the two slacks in the objective, whose main term is the sum of
+        description: "Weights of the slacks in the objective, whose main term is the sum of
           pairwise SoC differences [%]."
         type: object
         additionalProperties: false
-        required: [curtailment_per_kw, shedding_per_kw]
+        required: [curtailment_per_kw, shedding_per_kw, soc_limit_excess_per_pct,
+                   sharing_excess_per_kw]
         properties:
+          soc_limit_excess_per_pct:
+            description: "Weight of a pairwise SoC difference beyond battery.dsoc_max_pct [per %
+              of excess]: the limit is soft, so that a step from an unequal start stays
+              solvable; every use is flagged in the labels (dsoc_excess_pct)."
+            $ref: "#/$defs/positive"
+          sharing_excess_per_kw:
+            description: "Weight of a DG's power beyond the sharing limit [per kW of excess];
+              below shedding_per_kw, so that a DG with an empty battery hands its share to the
+              others before load is shed; flagged in the labels (sharing_excess_kW)."
+            $ref: "#/$defs/positive"
           curtailment_per_kw:
             description: "Weight of curtailed PV power [% SoC difference per kW]."
             $ref: "#/$defs/positive"

@@ -190,6 +190,8 @@ def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict
     row["P_loss"] = result.p_loss
     row["V_min"], row["V_max"] = result.v_min, result.v_max
     row["curtail_kW"], row["shed_kW"] = result.curtail_kw, result.shed_kw
+    row["dsoc_excess_pct"] = result.dsoc_excess_pct
+    row["sharing_excess_kW"] = result.sharing_excess_kw
     row["status"] = result.status
     row["solved_as"] = result.solved_as
     row["mip_gap"] = result.mip_gap

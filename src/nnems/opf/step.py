@@ -83,6 +83,8 @@ class OpfSettings:
     step_hours: float = 5.0 / 60.0
     curtailment_penalty_per_kw: float = 1.0
     shedding_penalty_per_kw: float = 100.0
+    soc_limit_excess_penalty_per_pct: float = 100.0
+    sharing_excess_penalty_per_kw: float = 10.0
     tie_break: str = "band_centre"
     tie_break_weight: float = 1.0e-3
     linearisation_max_iterations: int = 6
@@ -118,6 +120,8 @@ class OpfSettings:
             step_hours=config["period"]["step_minutes"] / 60.0,
             curtailment_penalty_per_kw=opf["penalties"]["curtailment_per_kw"],
             shedding_penalty_per_kw=opf["penalties"]["shedding_per_kw"],
+            soc_limit_excess_penalty_per_pct=opf["penalties"]["soc_limit_excess_per_pct"],
+            sharing_excess_penalty_per_kw=opf["penalties"]["sharing_excess_per_kw"],
             tie_break=opf["tie_break"]["kind"],
             tie_break_weight=opf["tie_break"]["weight"],
             linearisation_max_iterations=opf["linearisation"]["max_iterations"],
@@ -248,6 +252,8 @@ class StepResult:
     curtail_kw: float
     shed_kw: float  # nominal load not served [kW]
     served: float  # served share of every load [-]
+    dsoc_excess_pct: float  # largest excess of a pairwise SoC difference over its limit [%]
+    sharing_excess_kw: float  # total excess of the sharing errors over their limit [kW]
     mip_gap: float
     solve_time_s: float
     objective: float
@@ -358,6 +364,12 @@ class StepOpf:
             "served": cp.Variable(bounds=[0, 1], name="served"),
             "soc": cp.Variable(n_dg, name="soc"),
             "soc_pair_abs": cp.Variable(len(list(combinations(range(n_dg), 2))), name="dsoc"),
+            # Slacks of the two limits that can leave a step without a solution from an
+            # unequal start: the pairwise SoC limit [%] and the sharing limit [p.u.].
+            "dsoc_excess": cp.Variable(
+                len(list(combinations(range(n_dg), 2))), nonneg=True, name="dsoc_excess"
+            ),
+            "sharing_excess": cp.Variable(n_dg, nonneg=True, name="sharing_excess"),
             "tie_break_abs": cp.Variable(nonneg=True, name="tie_break"),
         }
         # The linear network model. A line's sending-end flow is the served load below it,
@@ -524,16 +536,22 @@ def define_battery_constraints(opf: StepOpf) -> list[cp.Constraint]:
 
 
 def define_soc_balance_constraints(opf: StepOpf) -> list[cp.Constraint]:
-    """Pairwise SoC differences: their absolute values (objective) and their limit.
+    """Pairwise SoC differences: their absolute values (objective) and their soft limit.
 
-    .. math:: t_{ij} \\ge \\pm (SoC_i - SoC_j), \\quad t_{ij} \\le dSoC_{max}
+    .. math:: t_{ij} \\ge \\pm (SoC_i - SoC_j), \\quad
+              t_{ij} \\le dSoC_{max} + e_{ij}, \\quad e_{ij} \\ge 0
+
+    The excess ``e_ij`` [%] is penalised heavily in the objective and flagged in the labels.
+    A hard limit leaves a step from a spread above it without a solution, and near it forces
+    load shedding while the batteries hold energy; soft, the limit binds as long as it can
+    hold and the step stays solvable when it cannot.
     """
     v = opf.var
     constraints = []
     for k, (i, j) in enumerate(combinations(range(opf.net.n_dg), 2)):
         diff = v["soc"][i] - v["soc"][j]
         constraints += [v["soc_pair_abs"][k] >= diff, v["soc_pair_abs"][k] >= -diff]
-    constraints.append(v["soc_pair_abs"] <= opf.settings.dsoc_max_pct)
+    constraints.append(v["soc_pair_abs"] <= opf.settings.dsoc_max_pct + v["dsoc_excess"])
     return constraints
 
 
@@ -582,17 +600,24 @@ def define_fn_band_constraints(opf: StepOpf) -> list[cp.Constraint]:
 
 
 def define_power_sharing_constraints(opf: StepOpf) -> list[cp.Constraint]:
-    """Power-sharing error against each DG's rated share.
+    """Power-sharing error against each DG's rated share, a soft limit.
 
-    .. math:: |P_{inv,i} - P_{share,i}| \\le \\epsilon P_{share,i}, \\quad
-              P_{share,i} = \\frac{S_i}{\\sum_j S_j} \\sum_j P_{inv,j}
+    .. math:: |P_{inv,i} - P_{share,i}| \\le \\epsilon P_{share,i} + e_i, \\quad e_i \\ge 0,
+              \\quad P_{share,i} = \\frac{S_i}{\\sum_j S_j} \\sum_j P_{inv,j}
 
-    With equal ratings ``P_share,i`` is the paper's ``P_avg``.
+    With equal ratings ``P_share,i`` is the paper's ``P_avg``. The excess ``e_i`` [p.u.] is
+    penalised in the objective (below the shedding penalty) and flagged: a DG whose battery
+    is empty at night cannot carry its share, and a hard limit would shed load that the other
+    batteries can serve.
     """
     v = opf.var
     p_share = _rated_share(opf)
     eps = opf.settings.sharing_error_max_pct / 100.0
-    return [v["p_inv"] - p_share <= eps * p_share, p_share - v["p_inv"] <= eps * p_share]
+    excess = v["sharing_excess"]
+    return [
+        v["p_inv"] - p_share <= eps * p_share + excess,
+        p_share - v["p_inv"] <= eps * p_share + excess,
+    ]
 
 
 def _rated_share(opf: StepOpf) -> cp.Expression:
@@ -619,12 +644,16 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
 
     .. math::
         \\min \\sum_{i<j} |SoC_i - SoC_j| + w_c \\sum_i (P^{avail}_{pv,i} - P_{pv,i})
-        + w_s (1 - \\sigma) \\sum_k P_{L,k} + w_t\\, T
+        + w_s (1 - \\sigma) \\sum_k P_{L,k} + w_d \\sum_{i<j} e_{ij} + w_e \\sum_i e_i
+        + w_t\\, T
 
     ``T`` is ``|mean(f_n) - centre of the band|`` (``band_centre``) or the power-sharing
     error ``sum_i |P_inv,i - P_share,i|`` (``power_sharing``). Once the SoCs are equal the f_n
     level is free; without ``T`` the solver returns an arbitrary vertex.
-    Penalties are per kW, so that their weights read as "% SoC per kW".
+    Penalties are per kW, so that their weights read as "% SoC per kW"; the pairwise
+    excess's per % of SoC. The order ``w_e < w_s`` makes a DG's sharing give way before load is
+    shed; ``w_d`` is far above the balancing term's 1 per %, so the pairwise limit holds
+    whenever it can.
     """
     v, p, s = opf.var, opf.par, opf.settings
     curtail_kw = opf.s_base * cp.sum(p["p_pv_avail"] - v["p_pv"])
@@ -633,6 +662,8 @@ def define_objective(opf: StepOpf) -> tuple[cp.Expression, list[cp.Constraint]]:
         cp.sum(v["soc_pair_abs"])
         + s.curtailment_penalty_per_kw * curtail_kw
         + s.shedding_penalty_per_kw * shed_kw
+        + s.soc_limit_excess_penalty_per_pct * cp.sum(v["dsoc_excess"])
+        + s.sharing_excess_penalty_per_kw * opf.s_base * cp.sum(v["sharing_excess"])
     )
     if s.tie_break == "none" or s.tie_break_weight == 0:
         return objective, []
@@ -822,6 +853,8 @@ class StepSolver:
             curtail_kw=float(np.clip(avail - p_pv, 0.0, None).sum()),
             shed_kw=(1.0 - served) * float(p_nominal.sum()) * net.s_base_kva,
             served=served,
+            dsoc_excess_pct=float(np.max(values["dsoc_excess"].value, initial=0.0)),
+            sharing_excess_kw=float(np.sum(values["sharing_excess"].value)) * net.s_base_kva,
             mip_gap=gap,
             solve_time_s=total_time,
             objective=objective,

@@ -104,6 +104,7 @@ def opf_summary(
             "energy_kWh": float(shed.sum() * dt_h),
             "steps_flagged": int((shed > slack_eps_kw).sum()),
         },
+        **_limit_excess(frame, dt_h),
         "status_counts": {str(k): int(v) for k, v in statuses.items()},
         "steps_not_optimal": int((frame["status"] != "optimal").sum()),
         "steps_lp_relaxation": int((frame["solved_as"] == "lp_relaxation").sum()),
@@ -147,3 +148,23 @@ def envelope_summary(frame: pd.DataFrame, label_check: Mapping[str, float]) -> d
         "f_min_pu": float(frame["f"].min()) if len(frame) else float("nan"),
         "f_max_pu": float(frame["f"].max()) if len(frame) else float("nan"),
     }
+
+
+def _limit_excess(frame: pd.DataFrame, dt_h: float) -> dict[str, Any]:
+    """Use of the soft limits' slacks: steps and size beyond the pairwise SoC limit [%], steps
+    and energy beyond the sharing limit [kWh]."""
+    out: dict[str, Any] = {}
+    if "dsoc_excess_pct" in frame:
+        dsoc = frame["dsoc_excess_pct"].to_numpy(float)
+        out["dsoc_limit_excess"] = {
+            "steps_flagged": int((dsoc > 1e-9).sum()),
+            "max_pct": float(dsoc.max()) if len(dsoc) else 0.0,
+        }
+    if "sharing_excess_kW" in frame:
+        sharing = frame["sharing_excess_kW"].to_numpy(float)
+        out["sharing_limit_excess"] = {
+            "steps_flagged": int((sharing > 1e-6).sum()),
+            "energy_kWh": float(sharing.sum() * dt_h),
+        }
+    return out
+

@@ -113,13 +113,13 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "every initial SoC must lie within [soc_min_pct, soc_max_pct]",
     ),
     (
-        "battery.soc_initial_pct",
+        "opf.penalties.sharing_excess_per_kw",
         lambda c: (
-            max(_values(c["battery"]["soc_initial_pct"]))
-            - min(_values(c["battery"]["soc_initial_pct"]))
-            <= c["battery"]["dsoc_max_pct"]
+            c["opf"]["penalties"]["sharing_excess_per_kw"]
+            < c["opf"]["penalties"]["shedding_per_kw"]
         ),
-        "the initial SoC spread must not exceed dsoc_max_pct",
+        "must lie below shedding_per_kw: otherwise the OPF sheds load that the other batteries "
+        "could serve rather than let a DG's sharing give way",
     ),
     (
         "opf.f_min_pu",
