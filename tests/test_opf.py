@@ -205,3 +205,13 @@ def test_the_slacks_are_unused_where_the_limits_hold(solver):
     result = solver.solve(step([30.0, 28.0, 26.0], load_pu=1.2))
     assert result.dsoc_excess_pct == pytest.approx(0.0, abs=1e-9)
     assert result.sharing_excess_kw == pytest.approx(0.0, abs=1e-9)
+
+
+def test_rebalancing_time_is_the_first_step_below_the_threshold():
+    from nnems.opf.summary import soc_rebalancing
+
+    spread = np.array([10.0, 6.0, 2.0, 0.9, 1.2, 0.4])
+    result = soc_rebalancing(spread, 0.5)
+    assert result["time_h"] == pytest.approx(2.0)  # the end of the 4th half-hour step
+    assert result["spread_max_after_pp"] == pytest.approx(1.2)
+    assert soc_rebalancing(np.array([5.0, 4.0]), 0.5)["time_h"] is None

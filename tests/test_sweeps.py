@@ -258,6 +258,7 @@ def _summary(path, steps, shed_kwh):
         "soc_spread_pct": {"max": 0.2, "mean": 0.1},
         "shedding": {"energy_kWh": shed_kwh},
         "curtailment": {"energy_kWh": 5.0},
+        "soc_rebalancing": {"time_h": None if steps == 1 else 4.5},
     }
     path.write_text(json.dumps(summary))
     return str(path)

@@ -11,7 +11,7 @@ import pandas as pd
 
 from nnems.grid.microgrid import sharing_error_pct
 
-__all__ = ["envelope_summary", "label_errors", "opf_summary"]
+__all__ = ["envelope_summary", "label_errors", "opf_summary", "soc_rebalancing"]
 
 
 def label_errors(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -92,6 +92,7 @@ def opf_summary(
             "steps_undefined": int((~defined).sum()),
         },
         "soc_spread_pct": {"max": float(spread.max()), "mean": float(spread.mean())},
+        "soc_rebalancing": soc_rebalancing(spread, dt_h),
         "soc_final_pct": soc[-1].tolist(),
         "soc_range_pct": [float(soc.min()), float(soc.max())],
         "f_pu": {"min": float(frame["f"].min()), "max": float(frame["f"].max())},
@@ -167,4 +168,37 @@ def _limit_excess(frame: pd.DataFrame, dt_h: float) -> dict[str, Any]:
             "energy_kWh": float(sharing.sum() * dt_h),
         }
     return out
+
+
+def soc_rebalancing(
+    spread_pp: np.ndarray, step_hours: float, threshold_pp: float = 1.0
+) -> dict[str, float | None]:
+    """How long the batteries take to rebalance: the first time the SoC spread is below
+    ``threshold_pp``.
+
+    Parameters
+    ----------
+    spread_pp : numpy.ndarray
+        ``max_i SoC_i - min_i SoC_i`` after each step [percentage points].
+    step_hours : float
+        Step length [h].
+    threshold_pp : float
+        The spread that counts as balanced [pp].
+
+    Returns
+    -------
+    dict
+        ``spread_first_pp`` (after the first step), ``threshold_pp``, ``time_h`` (the end of
+        the first step below the threshold, ``None`` if the spread never falls below it) and
+        ``spread_max_after_pp`` (the largest spread from then on, ``None`` likewise).
+    """
+    spread = np.asarray(spread_pp, dtype=float)
+    below = np.flatnonzero(spread < threshold_pp)
+    first = int(below[0]) if below.size else None
+    return {
+        "spread_first_pp": float(spread[0]) if spread.size else float("nan"),
+        "threshold_pp": float(threshold_pp),
+        "time_h": None if first is None else float((first + 1) * step_hours),
+        "spread_max_after_pp": None if first is None else float(spread[first:].max()),
+    }
 

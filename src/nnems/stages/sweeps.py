@@ -23,13 +23,15 @@ COLUMNS = (
     ("soc_spread_mean_pct", ("soc_spread_pct", "mean"), "SoC spread mean [%]"),
     ("shed_kWh", ("shedding", "energy_kWh"), "load shed [kWh]"),
     ("curtailed_kWh", ("curtailment", "energy_kWh"), "PV curtailed [kWh]"),
+    ("rebalancing_time_h", ("soc_rebalancing", "time_h"), "time to a spread < 1 pp [h]"),
 )
 
 
 def _value(summary: Mapping, path: Sequence[str]) -> float:
+    """The summary's number at ``path``; NaN where it is None (a time never reached)."""
     for key in path:
         summary = summary[key]
-    return float(summary)
+    return float("nan") if summary is None else float(summary)
 
 
 def point_text(value: Any) -> str:
