@@ -216,6 +216,24 @@ opf:
     load_pu: [0.5, 2.0]
     irradiance_max_w_m2: null
     soc_pct: 50.0
+  # Labels with imbalance (nnems.opf.imbalance) for the SoC-aware formulations, built at the K
+  # in steps only: the month's first `days` days from each of `starts` (one SoC per DG [%]),
+  # and an envelope like the one above with each DG's SoC deviation from the mean drawn up
+  # to +-soc_deviation_pp as well (pairwise up to twice that, beyond battery.dsoc_max_pct).
+  # The study solves starts[0] again under other physics, to report what the voltage ceiling
+  # and unequal capacities cost in rebalancing time (spread below rebalancing_threshold_pp).
+  imbalance:
+    steps: [20]
+    starts: [[80.0, 70.0, 75.0]]
+    days: 3
+    rebalancing_threshold_pp: 1.0
+    envelope:
+      samples: 4096
+      seed: 1
+      soc_deviation_pp: 8.0
+    study:
+      v_max_pu: [1.0, 1.01, 1.05]
+      capacity_ah: [[4000.0, 4500.0, 5000.0]]
 
 # --- Figures -------------------------------------------------------------------------------
 figures:
@@ -226,8 +244,13 @@ figures:
 learning:
   # Formulations trained for every K of opf.fn_band.steps; each names its variants
   # {formulation}_K{K}_h{hidden}_s{seed}. central / decentral learn f_n (the paper);
-  # "-pset" learns the droop power set-point (f_n - f) / m_p [kW] and converts back.
-  formulations: [central, decentral, decentral-pset]
+  # "-pset" learns the droop power set-point (f_n - f) / m_p [kW] and converts back. The
+  # SoC-aware ones (nnems.learning.formulations), at the K of opf.imbalance.steps only and on
+  # the labels with imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i,
+  # P_load, SoC_dev_i: the measured load in place of f, so no input passes back through
+  # the network's own output) and decentral-soc (per DG P_pv_i, f, SoC_dev_i; the mean SoC
+  # broadcast).
+  formulations: [central, decentral, decentral-pset, central-soc, central-load, decentral-soc]
   # The ablation grid; it is shared by all scenarios (it names the rules' outputs).
   hidden: [5, 10, 20]
   seeds: [0, 1, 2]
@@ -259,10 +282,14 @@ learning:
     K: 20
     hidden: 10
     seed: 0
+  # Its loop iterated at every month test row from three disturbances (the band centre, the
+  # neighbouring band, each case's fixed f_n); the loop gain also at every envelope row's
+  # label. The same for these central formulations at the paper variant's K, size and seed.
   fixed_point:
     tol_pu: 1.0e-9
     max_iter: 50
     fd_step_pu: 1.0e-6
+    formulations: [central-soc, central-load]
   # The best decentralised variant (smallest mean P_bat error through the physics) is
   # chosen among the decentralised formulations at this K and kept as best_decentral.
   best_decentral_K: 20
@@ -299,8 +326,24 @@ simulation:
         - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
         - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
         - {kind: enable, t_s: 6.0}
-      controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, soc_adaptive_droop, opf]
+      controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
+                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
       ems: nn_central
+    charging_imbalanced: # the charging case from unequal SoCs: does SoC_dif fall toward zero?
+      duration_s: 40.0
+      irr_w_m2: 600.0
+      load_scale: 1.0
+      soc_pct: [14.0, 12.0, 16.0]
+      f_n_pu: 1.005
+      capacity_ah: 5.0
+      events:
+        - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+        - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+        - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+        - {kind: enable, t_s: 6.0}
+      controllers: [fixed_droop, nn_central, nn_central_soc, nn_central_load, nn_decentral_soc,
+                    soc_adaptive_droop, opf]
+      ems: nn_central_soc
     discharging:
       duration_s: 40.0
       irr_w_m2: 150.0
@@ -314,7 +357,8 @@ simulation:
         - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 130.0}
         - {kind: enable, t_s: 6.0}
         - {kind: load, t_s: 30.0, bus: 15, p_kw: 5.0, q_kvar: 3.0}
-      controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, soc_adaptive_droop, opf]
+      controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
+                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
       ems: nn_central
     charging_decentralised: # the charging plant, run with the decentralised controllers
       duration_s: 40.0
@@ -328,7 +372,7 @@ simulation:
         - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
         - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
         - {kind: enable, t_s: 6.0}
-      controllers: [fixed_droop, nn_decentral, nn_decentral_best]
+      controllers: [fixed_droop, nn_decentral, nn_decentral_best, nn_decentral_soc]
       ems: nn_decentral
   controllers:
     # The EMS samples every T_s. The paper's NN "predicts instantaneously"; it states no
@@ -348,6 +392,9 @@ simulation:
       nn_central: central_K20_h10_s0 # the paper's network
       nn_decentral: decentral_K20_h10_s0 # the paper's decentralised structure
       nn_decentral_best: best_decentral # the learning stage's best decentralised variant
+      nn_central_soc: central-soc_K20_h10_s0
+      nn_central_load: central-load_K20_h10_s0
+      nn_decentral_soc: decentral-soc_K20_h10_s0
     # Lu et al. (2015) double-quadrant SoC droop, small-signal form (nnems.closed_loop.controllers):
     # f_n = f_n0 + k (SoC - SoC_ref), clipped. In the cases f_n0 is the case's f_n_pu and
     # SoC_ref its initial mean SoC; in the month, month.fixed_droop_f_n_pu and soc_ref_pct.
@@ -380,7 +427,8 @@ simulation:
   # per step, from battery.soc_initial_pct with battery.capacity_ah and the efficiencies.
   month:
     step_minutes: 5 # 5 (the profiles) or 1 (profiles interpolated linearly)
-    controllers: [fixed_droop, nn_central, nn_decentral_best, soc_adaptive_droop, opf]
+    controllers: [fixed_droop, nn_central, nn_decentral_best, nn_central_soc, nn_central_load,
+                  nn_decentral_soc, soc_adaptive_droop, opf]
     fixed_droop_f_n_pu: 1.0 # fixed droop set-point, also f_n0 of the SoC droop [p.u.]
     soc_ref_pct: 50.0 # SoC droop reference [%]
     opf_steps: 20 # K of the OPF controller's f_n bands (the month's own load maximum)
@@ -393,3 +441,9 @@ simulation:
       fd_step_pu: 1.0e-6
     # Target of every controller's SoC spread: within this of the OPF's at all times [pp].
     drift_target_pp: 1.0
+    # The month again from other starting SoCs, name: one SoC per DG [%]; every controller
+    # above drives each, summarised apart (results/{run}/sim/month/start-{name}/). The
+    # rebalancing time is when the SoC spread first falls below rebalancing_threshold_pp.
+    starts:
+      imbalanced: [80.0, 70.0, 75.0]
+    rebalancing_threshold_pp: 1.0

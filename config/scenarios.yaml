@@ -24,7 +24,13 @@ four_dg_unequal:
     dg_rating_kva: [100.0, 100.0, 100.0, 50.0]
   battery:
     capacity_ah: [4500.0, 4500.0, 4500.0, 2250.0]
+  opf:
+    imbalance:
+      starts: [[80.0, 70.0, 75.0, 78.0]]
+      study: {v_max_pu: [1.0, 1.05], capacity_ah: []}
   simulation:
+    month:
+      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0]}
     cases:
       charging:
         capacity_ah: [5.0, 5.0, 5.0, 2.5]
@@ -43,6 +49,15 @@ four_dg_unequal:
           - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 135.0}
           - {kind: enable, t_s: 6.0}
           - {kind: load, t_s: 30.0, bus: 15, p_kw: 5.0, q_kvar: 3.0}
+      charging_imbalanced:
+        soc_pct: [14.0, 12.0, 16.0, 13.0]
+        capacity_ah: [5.0, 5.0, 5.0, 2.5]
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}
       charging_decentralised:
         capacity_ah: [5.0, 5.0, 5.0, 2.5]
         events:
@@ -67,7 +82,12 @@ kerber_landnetz:
     dg_buses: [main_busbar, KV_1_4, loadbus_1_6, loadbus_2_2]
   opf:
     v_max_pu: 1.05
+    imbalance:
+      starts: [[80.0, 70.0, 75.0, 78.0]]
+      study: {v_max_pu: [1.0, 1.05], capacity_ah: []}
   simulation:
+    month:
+      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0]}
     cases:
       charging:
         events:
@@ -84,6 +104,14 @@ kerber_landnetz:
           - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 135.0}
           - {kind: enable, t_s: 6.0}
           - {kind: load, t_s: 30.0, bus: loadbus_1_3, p_kw: 5.0, q_kvar: 3.0}
+      charging_imbalanced:
+        soc_pct: [14.0, 12.0, 16.0, 13.0]
+        events:
+          - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}
+          - {kind: irradiation, t_s: 4.0, dg: 2, irr_w_m2: 600.0}
+          - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
+          - {kind: irradiation, t_s: 4.0, dg: 4, irr_w_m2: 560.0}
+          - {kind: enable, t_s: 6.0}
       charging_decentralised:
         events:
           - {kind: irradiation, t_s: 4.0, dg: 1, irr_w_m2: 575.0}

@@ -7,8 +7,11 @@ period:
 opf:
   fn_band: {steps: [20]}
   envelope: {samples: 256}
+  imbalance:
+    days: 2
+    envelope: {samples: 256}
 figures: {opf_steps: [20]}
 learning:
-  formulations: [central, decentral]
+  formulations: [central, decentral, central-soc, central-load, decentral-soc]
   hidden: [10]
   seeds: [0]

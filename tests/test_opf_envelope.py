@@ -23,8 +23,10 @@ C1, C2 = 0.30717, -2.19443
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
 
 
-def spec(samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0) -> EnvelopeSpec:
-    return EnvelopeSpec(samples, seed, load, irr_max, soc)
+def spec(
+    samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0, dev=0.0
+) -> EnvelopeSpec:
+    return EnvelopeSpec(samples, seed, load, irr_max, soc, dev)
 
 
 def points(**kwargs) -> pd.DataFrame:
@@ -87,7 +89,49 @@ def labels() -> pd.DataFrame:
     # One point above the month's peak load: it must get the lowest band.
     frame.loc[0, "load_pu"] = 1.9
     solver = StepSolver(paper_microgrid(), OpfSettings())
-    return solve_envelope(solver, frame, steps=20, band=BAND, load_norm_pu=1.5, soc_pct=50.0)
+    return solve_envelope(solver, frame, steps=20, band=BAND, load_norm_pu=1.5)
+
+
+def test_the_balanced_envelope_starts_every_point_from_equal_soc():
+    soc = points(samples=32)[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    assert np.all(soc == 50.0)
+
+
+def test_soc_deviations_keep_the_mean_and_reach_beyond_the_pairwise_limit():
+    frame = points(samples=512, dev=8.0)
+    soc = frame[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    assert soc.mean(axis=1) == pytest.approx(50.0, abs=1e-12)
+    spread = soc.max(axis=1) - soc.min(axis=1)
+    assert spread.max() <= 16.0 + 1e-12
+    assert spread.max() > 10.0  # beyond the 10 pp pairwise limit, so the slack is exercised
+    # The (P_pv, load) design is drawn in more dimensions, but fills the same box.
+    load = frame["load_pu"].to_numpy()
+    assert sorted(np.floor((load - 0.5) / 1.5 * 512).astype(int)) == list(range(512))
+
+
+def test_a_negative_soc_deviation_is_rejected():
+    with pytest.raises(ValueError, match="SoC deviation"):
+        spec(dev=-1.0)
+
+
+def test_imbalanced_points_are_rebalanced_and_a_spread_beyond_the_limit_is_flagged():
+    frame = points(samples=6, seed=2, dev=8.0)
+    soc0 = np.array([[56.0, 44.0, 50.0], [53.0, 47.0, 50.0]])
+    frame = frame.iloc[:2].copy()
+    frame[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]] = soc0
+    frame["load_pu"] = 1.0
+    solver = StepSolver(paper_microgrid(), OpfSettings())
+    out = solve_envelope(solver, frame, steps=20, band=BAND, load_norm_pu=1.5)
+    soc = out[["SoC_1", "SoC_2", "SoC_3"]].to_numpy()
+    p_bat = out[["P_bat_1", "P_bat_2", "P_bat_3"]].to_numpy()
+    # The emptiest battery charges the most and the fullest charges less. (With three DGs the
+    # pairwise objective is twice the spread, whatever the middle one does.)
+    assert np.all(p_bat[:, 1] < p_bat[:, 0]) and np.all(p_bat[:, 1] < p_bat[:, 2])
+    assert np.all(soc.max(axis=1) - soc.min(axis=1) < soc0.max(axis=1) - soc0.min(axis=1))
+    # 12 pp apart: beyond the 10 pp limit, which one step cannot close, flagged in the slack.
+    assert out.loc[0, "dsoc_excess_pct"] > 1.0
+    assert out.loc[1, "dsoc_excess_pct"] == pytest.approx(0.0, abs=1e-9)
+    assert out[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy() == pytest.approx(soc0)
 
 
 def test_every_label_is_checked_by_the_exact_power_flow(labels):

@@ -163,3 +163,84 @@ def test_month_metrics_on_a_hand_made_trace() -> None:
 def test_measurement_carries_the_load() -> None:
     m = Measurement(1.0, np.ones(3), np.zeros(3), np.zeros(3), np.zeros(3), np.ones(3))
     assert m.load_pu is None
+
+
+def test_settling_with_delay_counts_d_plus_one_samples_per_contraction() -> None:
+    from nnems.closed_loop.loop import samples_to_settle
+
+    # e_k = 0.5^k: 1e-3 -> 1e-9 takes ceil(log(1e-6)/log(0.5)) = 20 samples without delay.
+    assert samples_to_settle(0.5, 1e-3, 1e-9) == 20.0
+    # With a delay of 2 every factor 0.5 takes 3 samples: 3 * 19 + 1.
+    assert samples_to_settle(0.5, 1e-3, 1e-9, delay=2) == 58.0
+    assert samples_to_settle(-0.5, 1e-3, 1e-9, delay=2) == 58.0
+    assert samples_to_settle(0.5, 1e-10, 1e-9, delay=2) == 1.0
+    assert np.isnan(samples_to_settle(1.0, 1e-3, 1e-9, delay=2))
+
+
+def test_the_delayed_iteration_is_the_delayed_recurrence() -> None:
+    from nnems.closed_loop.loop import iterate_delayed
+
+    # A linear loop f -> f_n = a f + b -> plant f = mean(f_n): f_{k+1} = a f_{k-d} + b.
+    a, b, f0, d = 0.8, 0.2, 0.9, 2
+    held = np.full(3, 0.95)
+    applied, f, failed = iterate_delayed(
+        lambda f_n: float(np.mean(f_n)), lambda f: np.full(3, a * f + b), f0, held, 7, d
+    )
+    fs = [f0]
+    pending = [held, held]
+    for _ in range(7):
+        pending.append(np.full(3, a * fs[-1] + b))
+        fs.append(float(np.mean(pending.pop(0))))
+    assert f == pytest.approx(fs[-1], abs=1e-15) and not failed
+    assert applied == pytest.approx(np.full(3, fs[-1]))
+    # The first d samples run at the held set-points.
+    assert fs[1] == pytest.approx(0.95) and fs[2] == pytest.approx(0.95)
+    # A plant without a solution stops the loop at the last good set-points.
+    calls = []
+
+    def plant(f_n: np.ndarray) -> float:
+        calls.append(1)
+        return float("nan") if len(calls) == 3 else float(np.mean(f_n))
+
+    applied, f, failed = iterate_delayed(plant, lambda f: np.full(3, a * f + b), f0, held, 5, 0)
+    assert failed and len(calls) == 3
+    assert f == pytest.approx(a * (a * f0 + b) + b)
+
+
+def test_the_month_reports_settling_with_the_delay(network: Network) -> None:
+    a, c = 0.6, 1.002
+
+    def law(x: np.ndarray) -> np.ndarray:
+        return np.full(3, a * x[-1] + (1.0 - a) * c)
+
+    frames = {
+        d: closed_loop_month(
+            _profiles(2), PolicyFromCallable(law), _plant(), paper_battery(), [50.0] * 3,
+            loop=LoopSettings(sample_period_s=1.0, tol_pu=1e-12, delay_samples=d),
+        )  # fmt: skip
+        for d in (0, 2)
+    }
+    # The same fixed point; every factor of the gain takes three samples with the delay.
+    assert frames[2]["f"].to_numpy() == pytest.approx(frames[0]["f"].to_numpy(), abs=1e-12)
+    n0, n2 = frames[0]["loop_samples"].iloc[0], frames[2]["loop_samples"].iloc[0]
+    assert n2 == 3 * (n0 - 1) + 1
+
+
+def test_an_unsettled_delayed_loop_iterates_its_samples(network: Network) -> None:
+    # Gain 0.99 and 5 samples a step: the fixed point is not reached; the samples are run
+    # with the delay, the first two at the held fixed-droop set-points.
+    def law(x: np.ndarray) -> np.ndarray:
+        return np.full(3, 0.99 * x[-1] + 0.01 * 1.004)
+
+    frame = closed_loop_month(
+        _profiles(2), PolicyFromCallable(law), _plant(), paper_battery(), [50.0] * 3,
+        loop=LoopSettings(sample_period_s=60.0, tol_pu=1e-12, delay_samples=2),
+        f_n_initial=1.0,
+    )  # fmt: skip
+    f = solve_droop_power_flow(network, 1.0, droop=DROOP).f
+    pending = [np.full(3, 1.0)] * 2
+    for _ in range(5):
+        pending.append(law(np.array([0, 0, 0, f])))
+        f = solve_droop_power_flow(network, pending.pop(0), droop=DROOP).f
+    assert not frame["loop_converged"].iloc[0]
+    assert frame["f"].iloc[0] == pytest.approx(f, abs=1e-11)

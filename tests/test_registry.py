@@ -7,13 +7,21 @@ import yaml
 from nnems.closed_loop.registry import REGISTRY, controller_names
 
 
+def _enum(schema: dict, node: dict) -> list[str]:
+    """A node's enum, following a local ``$ref``."""
+    if "$ref" in node:
+        node = schema["$defs"][node["$ref"].removeprefix("#/$defs/")]
+    return node["enum"]
+
+
 def _enums(schema: dict) -> dict[str, list[str]]:
     sim = schema["properties"]["simulation"]["properties"]
     case = sim["cases"]["additionalProperties"]["properties"]
+    month = sim["month"]["properties"]
     return {
-        "simulation.cases.*.controllers": case["controllers"]["items"]["enum"],
-        "simulation.cases.*.ems": case["ems"]["enum"],
-        "simulation.month.controllers": sim["month"]["properties"]["controllers"]["items"]["enum"],
+        "simulation.cases.*.controllers": _enum(schema, case["controllers"]["items"]),
+        "simulation.cases.*.ems": _enum(schema, case["ems"]),
+        "simulation.month.controllers": _enum(schema, month["controllers"]["items"]),
         "simulation.controllers.models": list(
             sim["controllers"]["properties"]["models"]["properties"]
         ),

@@ -51,7 +51,8 @@ def synthetic_dataset(n: int = N_ROWS, seed: int = 0) -> pd.DataFrame:
             }
         )
     frame = pd.DataFrame(records)
-    frame.insert(0, "time", pd.date_range("2020-05-01", periods=n, freq="5min", tz="UTC"))
+    # Half-hourly, so that the rows span six days (the day-blocked split needs three).
+    frame.insert(0, "time", pd.date_range("2020-05-01", periods=n, freq="30min", tz="UTC"))
     for i in range(3):
         frame[f"P_pv_{i + 1}"] = p_pv[:, i]
         frame[f"f_n_{i + 1}"] = f_n[:, i]
@@ -187,17 +188,30 @@ def test_ablation_best_decentral_and_fixed_point(workspace: dict) -> None:
     summary = find_fixed_point(
         dataset=str(workspace["dataset"]),
         network=str(workspace["network"]),
-        model_file=str(root / "central_K20_h3_s0" / "model.pt"),
+        model_files=[str(root / "central_K20_h3_s0" / "model.pt")],
         steps=20,
-        variant="central_K20_h3_s0",
+        variants=["central_K20_h3_s0"],
         learning=workspace["learning"],
         model=workspace["model"],
+        ems={"sample_period_s": 0.01, "delay_s": 0.02},
+        cases={"a": {"f_n_pu": 1.005}, "b": {"f_n_pu": 0.9876}},
         out=str(root / "fixed_point_K20.json"),
         job=untracked("find_fixed_point"),
     )
     assert summary["n_test"] == round(0.1 * (N_ROWS - N_SHED))
     assert 0.0 <= summary["fraction_converged"] <= 1.0
     assert np.isfinite(summary["loop_gain"]["median"])
+    assert summary["delay_samples"] == 2
+    assert list(summary["starts"]) == [
+        "band_centre", "neighbouring_band", "fixed_0.9876", "fixed_1.005",
+    ]  # fmt: skip
+    settle = summary["starts"]["neighbouring_band"]["samples_to_settle"]
+    if settle["no_delay"]["max"] is not None and settle["no_delay"]["max"] > 1:
+        assert settle["with_delay"]["max"] == 3 * (settle["no_delay"]["max"] - 1) + 1
+    split = summary["split_comparison"]
+    assert split["random"]["test_month_rows"] == summary["n_test"]
+    assert split["day_blocked"]["test_days"] >= 1
+    assert split["day_blocked"]["test_days"] < split["random"]["test_days"]
 
 
 def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> None:
@@ -237,12 +251,15 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
         dataset=str(workspace["dataset"]),
         envelope=str(envelope_file),
         network=str(workspace["network"]),
-        model_file=str(out),
+        model_files=[str(out)],
         steps=20,
-        variant=name,
+        variants=[name],
         learning=workspace["learning"],
         model=workspace["model"],
+        ems={"sample_period_s": 0.01, "delay_s": 0.02},
+        cases={"a": {"f_n_pu": 1.005}},
         out=str(root / "with_envelope" / "fixed_point_K20.json"),
         job=untracked("find_fixed_point"),
     )
     assert summary["n_test"] == fit["test_month"]["rows"]
+    assert summary["loop_gain_at_envelope_labels"]["rows"] == 60

@@ -24,7 +24,8 @@ wildcard_constraints:
     day="[0-9]{4}-[0-9]{2}-[0-9]{2}",
     case="|".join(SIM_CASES),
     controller="[a-z_]+",
-    formulation="central|decentral|central-pset|decentral-pset",
+    start="[a-z0-9]+",
+    formulation="central|decentral|central-pset|decentral-pset|central-soc|central-load|decentral-soc",
 
 
 def scenario(run):
@@ -116,6 +117,7 @@ def opf_model_params(wildcards):
     cfg = scenario(wildcards.run)
     opf = {**cfg["opf"], "fn_band": {k: v for k, v in cfg["opf"]["fn_band"].items() if k != "steps"}}
     opf.pop("envelope")  # read by solve_opf_envelope only (envelope_params)
+    opf.pop("imbalance")  # read by solve_opf_imbalance only (imbalance_params)
     sections = ("bases", "network", "droop", "power_flow", "battery", "period")
     return {**{key: cfg[key] for key in sections}, "opf": opf}
 
@@ -128,6 +130,33 @@ def envelope_params(wildcards):
         "gains": cfg["profiles"]["gains"],
         "n_panels": cfg["pv"]["n_panels"],
     }
+
+
+def imbalance_params(wildcards):
+    """opf.imbalance with the envelope box it shares and the PV gains and panel count."""
+    cfg = scenario(wildcards.run)
+    return {
+        **cfg["opf"]["imbalance"],
+        "base_envelope": cfg["opf"]["envelope"],
+        "gains": cfg["profiles"]["gains"],
+        "n_panels": cfg["pv"]["n_panels"],
+    }
+
+
+def imbalance_counts(run):
+    """The band counts K with labels with imbalance (where the SoC-aware formulations train)."""
+    return scenario(run)["opf"]["imbalance"]["steps"]
+
+
+def formulations_at(run, steps):
+    """The formulations trained at K = ``steps``: the SoC-aware ones only where the labels
+    with imbalance are built."""
+    soc_aware = {"central-soc", "central-load", "decentral-soc"}
+    return [
+        f
+        for f in scenario(run)["learning"]["formulations"]
+        if f not in soc_aware or int(steps) in imbalance_counts(run)
+    ]
 
 
 def case_specs(wildcards):
@@ -147,10 +176,14 @@ def uses_envelope(run):
 
 
 def training_data(wildcards):
-    """The month's dataset, and the envelope's where learning.envelope asks for it."""
-    files = {"dataset": f"results/{wildcards.run}/opf/K{wildcards.steps}/dataset.parquet"}
+    """The month's dataset, the envelope's where learning.envelope asks for it, and the labels
+    with imbalance for an SoC-aware formulation."""
+    folder = f"results/{wildcards.run}/opf/K{wildcards.steps}"
+    files = {"dataset": f"{folder}/dataset.parquet"}
     if uses_envelope(wildcards.run):
-        files["envelope"] = f"results/{wildcards.run}/opf/K{wildcards.steps}/envelope.parquet"
+        files["envelope"] = f"{folder}/envelope.parquet"
+    if wildcards.get("formulation") in ("central-soc", "central-load", "decentral-soc"):
+        files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
     return files
 
 
@@ -224,11 +257,10 @@ def variant_files(name):
 
 
 def ablation_tables(wildcards):
-    learning = scenario(wildcards.run)["learning"]
     return [
         f"results/{wildcards.run}/models/ablation/{formulation}_K{steps}.csv"
         for steps in band_counts(wildcards.run)
-        for formulation in learning["formulations"]
+        for formulation in formulations_at(wildcards.run, steps)
     ]
 
 
@@ -237,7 +269,7 @@ def best_decentral_candidates(wildcards):
     return [
         variant_path(wildcards.run, formulation, learning["best_decentral_K"], hidden, seed)
         for formulation in learning["formulations"]
-        if formulation.startswith("decentral")
+        if formulation in ("decentral", "decentral-pset")
         for hidden in LEARNING_HIDDEN
         for seed in LEARNING_SEEDS
     ]
@@ -255,6 +287,33 @@ def paper_variant(wildcards):
 
 def paper_variant_model(wildcards):
     return f"results/{wildcards.run}/models/{paper_variant(wildcards)}/model.pt"
+
+
+def fixed_point_variants(wildcards):
+    """The variants of the fixed-point study: the paper's, then the same K, size and seed of
+    every formulation in learning.fixed_point.formulations trained at this K."""
+    paper = scenario(wildcards.run)["learning"]["paper_variant"]
+    studied = scenario(wildcards.run)["learning"]["fixed_point"]["formulations"]
+    trained = formulations_at(wildcards.run, wildcards.steps)
+    return [paper_variant(wildcards)] + [
+        f"{f}_K{wildcards.steps}_h{paper['hidden']}_s{paper['seed']}" for f in studied if f in trained
+    ]
+
+
+def fixed_point_inputs(wildcards):
+    """The study's models and the rows they were trained on (with the labels with imbalance
+    where an SoC-aware formulation is studied)."""
+    folder = f"results/{wildcards.run}/opf/K{wildcards.steps}"
+    variants = fixed_point_variants(wildcards)
+    files = {
+        "dataset": f"{folder}/dataset.parquet",
+        "models": [f"results/{wildcards.run}/models/{v}/model.pt" for v in variants],
+    }
+    if uses_envelope(wildcards.run):
+        files["envelope"] = f"{folder}/envelope.parquet"
+    if any(v.split("_K")[0] in ("central-soc", "central-load") for v in variants):
+        files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
+    return files
 
 
 def paper_hidden(wildcards):
@@ -307,8 +366,25 @@ def sim_case_ems_label(wildcards):
 
 
 def sim_month_files(wildcards):
+    """Every controller's month, from the default start or from ``wildcards.start``."""
     controllers = scenario(wildcards.run)["simulation"]["month"]["controllers"]
-    return [f"results/{wildcards.run}/sim/month/{c}.parquet" for c in controllers]
+    start = wildcards.get("start")
+    folder = f"results/{wildcards.run}/sim/month" + (f"/start-{start}" if start else "")
+    return [f"{folder}/{c}.parquet" for c in controllers]
+
+
+def comparison_inputs(wildcards):
+    """The summaries of every month start, the months of the first (the unequal start), and
+    the loop-gain certificates where the learning stage builds them."""
+    month = scenario(wildcards.run)["simulation"]["month"]
+    starts = list(month["starts"])
+    folder = f"results/{wildcards.run}/sim/month"
+    files = {"start_summaries": [f"{folder}/start-{s}/summary.json" for s in starts]}
+    if starts:
+        files["imbalanced_frames"] = [
+            f"{folder}/start-{starts[0]}/{c}.parquet" for c in month["controllers"]
+        ]
+    return files
 
 
 def sweep_rows(wildcards):

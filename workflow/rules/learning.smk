@@ -69,13 +69,14 @@ rule find_fixed_point:
     message:
         "Iterating the closed loop f -> NN -> f_n -> f of the K={wildcards.steps} central model ({wildcards.run})"
     params:
-        variant=paper_variant,
+        variants=fixed_point_variants,
         learning=config_section("learning"),
         model=learning_model_params,
+        ems=simulation_section("controllers", "ems"),
+        cases=case_specs,
     input:
-        unpack(training_data),
+        unpack(fixed_point_inputs),
         network="results/{run}/network/network.json",
-        model=paper_variant_model,
         tracking=tracking_parent,
     output:
         fixed_point="results/{run}/models/fixed_point_K{steps}.json",

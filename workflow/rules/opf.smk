@@ -90,6 +90,64 @@ rule solve_opf_envelope:
         "../scripts/solve_opf_envelope.py"
 
 
+rule solve_opf_imbalance:
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        pv_fit="results/{run}/pv/pv_fit.json",
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        envelope="results/{run}/opf/K{steps}/envelope_soc.parquet",
+        perturbed="results/{run}/opf/K{steps}/perturbed.parquet",
+        summary="results/{run}/opf/K{steps}/imbalance_summary.json",
+    log:
+        "results/{run}/logs/solve_opf_imbalance/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/solve_opf_imbalance/K{steps}.tsv"
+    threads: 1
+    resources:
+        mem_mb=600,
+    params:
+        model=opf_model_params,
+        imbalance=imbalance_params,
+    message:
+        "Solving the OPF from unequal SoCs, K={wildcards.steps}: perturbed starts and the "
+        "SoC-deviation envelope ({wildcards.run})"
+    script:
+        "../scripts/solve_opf_imbalance.py"
+
+
+rule study_opf_rebalancing:
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        network="results/{run}/network/network.json",
+        perturbed="results/{run}/opf/K{steps}/perturbed.parquet",
+        tracking=tracking_parent,
+    output:
+        summary="results/{run}/opf/K{steps}/rebalancing.json",
+        spread="results/{run}/opf/K{steps}/rebalancing_spread.parquet",
+        figure=report(
+            "results/{run}/figures/fig_opf_rebalancing_K{steps}.png",
+            caption="../report/fig_opf_rebalancing.rst",
+            category="OPF",
+        ),
+    log:
+        "results/{run}/logs/study_opf_rebalancing/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/study_opf_rebalancing/K{steps}.tsv"
+    threads: 1
+    resources:
+        mem_mb=600,
+    params:
+        model=opf_model_params,
+        imbalance=imbalance_params,
+    message:
+        "How fast the OPF rebalances against the voltage ceiling and capacities, "
+        "K={wildcards.steps} ({wildcards.run})"
+    script:
+        "../scripts/study_opf_rebalancing.py"
+
+
 rule summarise_opf:
     input:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",

@@ -130,3 +130,77 @@ rule plot_sim_month:
         "Plotting the SoC spread of the month per controller ({wildcards.run})"
     script:
         "../scripts/plot_sim_month.py"
+
+
+# The month again from each of simulation.month.starts: the same rules, the start's own folder.
+use rule simulate_month as simulate_month_from_start with:
+    output:
+        frame="results/{run}/sim/month/start-{start}/{controller}.parquet",
+    log:
+        "results/{run}/logs/simulate_month/start-{start}_{controller}.log",
+    benchmark:
+        "results/{run}/benchmarks/simulate_month/start-{start}_{controller}.tsv"
+    message:
+        "Driving the month from start {wildcards.start} with {wildcards.controller} ({wildcards.run})"
+
+
+use rule summarise_sim_month as summarise_sim_month_from_start with:
+    input:
+        frames=sim_month_files,
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        summary="results/{run}/sim/month/start-{start}/summary.json",
+        table="results/{run}/sim/month/start-{start}/summary.md",
+    log:
+        "results/{run}/logs/summarise_sim_month_start-{start}.log",
+    benchmark:
+        "results/{run}/benchmarks/summarise_sim_month_start-{start}.tsv"
+    message:
+        "Summarising the month from start {wildcards.start} against the OPF ({wildcards.run})"
+
+
+use rule plot_sim_month as plot_sim_month_from_start with:
+    input:
+        frames=sim_month_files,
+        tracking=tracking_parent,
+    output:
+        figure=report(
+            "results/{run}/figures/fig_sim_month_soc_spread_{start}.png",
+            caption="../report/fig_sim_month_soc_spread.rst",
+            category="Closed loop",
+        ),
+    log:
+        "results/{run}/logs/plot_sim_month_start-{start}.log",
+    benchmark:
+        "results/{run}/benchmarks/plot_sim_month_start-{start}.tsv"
+    message:
+        "Plotting the SoC spread of the month from start {wildcards.start} ({wildcards.run})"
+
+
+rule compare_controllers:
+    input:
+        unpack(comparison_inputs),
+        cases_summary="results/{run}/sim/cases_summary.json",
+        month_summary="results/{run}/sim/month/summary.json",
+        tracking=tracking_parent,
+    output:
+        table="results/{run}/sim/controller_comparison.csv",
+        markdown="results/{run}/sim/controller_comparison.md",
+        figure=report(
+            "results/{run}/figures/fig_controller_comparison.png",
+            caption="../report/fig_controller_comparison.rst",
+            category="Closed loop",
+        ),
+    log:
+        "results/{run}/logs/compare_controllers.log",
+    benchmark:
+        "results/{run}/benchmarks/compare_controllers.tsv"
+    params:
+        models=simulation_section("controllers", "models"),
+        metrics=simulation_section("metrics"),
+        month=simulation_section("month"),
+    message:
+        "Comparing every controller on the same cases ({wildcards.run})"
+    script:
+        "../scripts/compare_controllers.py"

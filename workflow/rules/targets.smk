@@ -10,6 +10,12 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/dataset.parquet",
             f"results/{run}/opf/K{steps}/summary.json",
         ]
+    for steps in imbalance_counts(run):
+        outputs += [
+            f"results/{run}/opf/K{steps}/imbalance_summary.json",
+            f"results/{run}/opf/K{steps}/rebalancing.json",
+            f"results/{run}/figures/fig_opf_rebalancing_K{steps}.png",
+        ]
         if uses_envelope(run):
             outputs.append(f"results/{run}/opf/K{steps}/envelope_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
@@ -40,7 +46,7 @@ def stage_outputs_learning(run):
     outputs = [
         variant_path(run, formulation, steps, hidden, seed, name)
         for steps in band_counts(run)
-        for formulation in learning["formulations"]
+        for formulation in formulations_at(run, steps)
         for hidden in LEARNING_HIDDEN
         for seed in LEARNING_SEEDS
         for name in ("model.pt", "metrics.json", "model_card.md")
@@ -51,7 +57,7 @@ def stage_outputs_learning(run):
         f"results/{run}/figures/fig_ablation_K.png",
         f"results/{run}/figures/fig_ablation_hidden.png",
     ]
-    if any(f.startswith("decentral") for f in learning["formulations"]):
+    if any(f in ("decentral", "decentral-pset") for f in learning["formulations"]):
         outputs += [
             f"results/{run}/models/best_decentral/model.pt",
             f"results/{run}/models/best_decentral/model_card.md",
@@ -71,6 +77,15 @@ def stage_outputs_simulation(run):
         f"results/{run}/sim/month/summary.json",
         f"results/{run}/sim/month/summary.md",
         f"results/{run}/figures/fig_sim_month_soc_spread.png",
+    ]
+    for start in sim["month"]["starts"]:
+        outputs += [
+            f"results/{run}/sim/month/start-{start}/summary.json",
+            f"results/{run}/figures/fig_sim_month_soc_spread_{start}.png",
+        ]
+    outputs += [
+        f"results/{run}/sim/controller_comparison.csv",
+        f"results/{run}/figures/fig_controller_comparison.png",
     ]
     return outputs
 

@@ -28,6 +28,19 @@ $defs:
     oneOf:
       - {type: number, exclusiveMinimum: 0}
       - {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
+  controller_name:
+    description: "A controller of nnems.closed_loop.registry: fixed_droop (constant f_n),
+      nn_central (the paper's network), nn_decentral, nn_decentral_best, nn_central_soc and
+      nn_central_load (central networks with SoC-deviation inputs; the second sees the load
+      instead of f), nn_decentral_soc (local networks with the SoC deviation from a broadcast
+      mean), soc_adaptive_droop (communication-free), opf (the MILP step OPF, the reference).
+      tests/test_registry.py holds this list equal to the registry."
+    enum: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
+           nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
+  ems_name:
+    description: "A controller drawn against fixed droop: any controller_name but fixed_droop."
+    enum: [nn_central, nn_decentral, nn_decentral_best, nn_central_soc, nn_central_load,
+           nn_decentral_soc, soc_adaptive_droop, opf]
   per_dg_soc:
     description: "One state of charge in [0, 100] [%] for every DG, or a list of one per DG
       (network.dg_buses, in that order)."
@@ -426,8 +439,8 @@ properties:
         $ref: "#/$defs/per_dg_positive"
       soc_initial_pct:
         description: "State of charge of each battery at the start of the period [%]; one value or
-          one per DG, within [soc_min_pct, soc_max_pct] and spread by at most dsoc_max_pct. The
-          paper does not state it."
+          one per DG, within [soc_min_pct, soc_max_pct]; a spread beyond dsoc_max_pct is allowed
+          (the OPF's pairwise limit is soft and flagged). The paper does not state it."
         $ref: "#/$defs/per_dg_soc"
       soc_min_pct:
         description: "Lower SoC limit of every battery [%], common to all DGs."
@@ -689,6 +702,75 @@ properties:
             type: number
             minimum: 0
             maximum: 100
+      imbalance:
+        description: "Labels with imbalance for the SoC-aware formulations, and how fast the OPF
+          rebalances (nnems.opf.imbalance): the month's first days from unequal starts, an
+          envelope with SoC-deviation dimensions, and a study of the rebalancing time against the
+          voltage ceiling and unequal capacities."
+        type: object
+        additionalProperties: false
+        required: [steps, starts, days, rebalancing_threshold_pp, envelope, study]
+        properties:
+          steps:
+            description: "Band counts K whose labels with imbalance are built; each must be in
+              opf.fn_band.steps. The SoC-aware formulations are trained at these K only; empty:
+              none."
+            type: array
+            uniqueItems: true
+            items: {type: integer, minimum: 1}
+          starts:
+            description: "Starting SoC of each perturbed run of the month's first days, one list
+              of one value per DG [%] (network.dg_buses, in that order)."
+            type: array
+            minItems: 1
+            items: {type: array, minItems: 1, items: {type: number, minimum: 0, maximum: 100}}
+          days:
+            description: "Days of the month solved from each start [-]; the spread must fall
+              below the threshold within them for a rebalancing time to be reported."
+            type: integer
+            minimum: 1
+          rebalancing_threshold_pp:
+            description: "SoC spread that counts as rebalanced [percentage points]."
+            type: number
+            exclusiveMinimum: 0
+          envelope:
+            description: "The SoC-deviation envelope: opf.envelope's box (load, irradiance, gains,
+              mean SoC) with each DG's SoC deviation from the mean drawn as well."
+            type: object
+            additionalProperties: false
+            required: [samples, seed, soc_deviation_pp]
+            properties:
+              samples:
+                description: "Points per K [-]; 0: none."
+                type: integer
+                minimum: 0
+              seed:
+                description: "Seed of its Latin hypercube."
+                type: integer
+                minimum: 0
+              soc_deviation_pp:
+                description: "Largest draw of each DG's deviation from the mean SoC [percentage
+                  points]; pairwise differences reach twice this, beyond the pairwise limit
+                  battery.dsoc_max_pct."
+                type: number
+                exclusiveMinimum: 0
+          study:
+            description: "Rebalancing of the first start under other physics (not training data):
+              every voltage ceiling, and every capacity set at the scenario's own ceiling."
+            type: object
+            additionalProperties: false
+            required: [v_max_pu, capacity_ah]
+            properties:
+              v_max_pu:
+                description: "Voltage ceilings to compare [p.u.]; the scenario's own opf.v_max_pu
+                  is the perturbed run itself."
+                type: array
+                uniqueItems: true
+                items: {type: number, minimum: 0.9, maximum: 1.2}
+              capacity_ah:
+                description: "Battery capacity sets to compare, one list of one value per DG [Ah]."
+                type: array
+                items: {type: array, minItems: 1, items: {type: number, exclusiveMinimum: 0}}
   figures:
     description: "Which OPF figures are drawn."
     type: object
@@ -715,11 +797,15 @@ properties:
       formulations:
         description: "Formulations trained for every K of opf.fn_band.steps: central (one network,
           all P_pv and f to all f_n), decentral (one network per DG, (P_pv_i, f) to f_n_i), and
-          their -pset forms, which learn the droop power set-point (f_n - f) / m_p [kW]."
+          their -pset forms, which learn the droop power set-point (f_n - f) / m_p [kW]. The
+          SoC-aware ones, trained at the K of opf.imbalance.steps only, on the labels with
+          imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i, P_load,
+          SoC_dev_i; loop-conditioned), decentral-soc (per DG P_pv_i, f, SoC_dev_i)."
         type: array
         minItems: 1
         uniqueItems: true
-        items: {enum: [central, decentral, central-pset, decentral-pset]}
+        items: {enum: [central, decentral, central-pset, decentral-pset, central-soc,
+                       central-load, decentral-soc]}
       hidden:
         description: "Hidden tanh neurons per network, the ablation grid; the same in all scenarios
           (it names the rules' outputs)."
@@ -823,11 +909,18 @@ properties:
             minimum: 0
       fixed_point:
         description: "The paper variant's EMS loop f -> NN -> f_n -> f iterated to its fixed point
-          at every month test row of its split."
+          at every month test row of its split, from the band centre, the neighbouring band and
+          every case's fixed f_n; the same for the central variants of the formulations listed."
         type: object
         additionalProperties: false
-        required: [tol_pu, max_iter, fd_step_pu]
+        required: [tol_pu, max_iter, fd_step_pu, formulations]
         properties:
+          formulations:
+            description: "Further central formulations studied at the paper variant's K, hidden
+              size and seed (each must be in learning.formulations)."
+            type: array
+            uniqueItems: true
+            items: {enum: [central-pset, central-soc, central-load]}
           tol_pu:
             description: "Converged when successive frequencies differ by at most this [p.u.]."
             $ref: "#/$defs/positive"
@@ -1008,13 +1101,12 @@ properties:
               type: array
               minItems: 1
               uniqueItems: true
-              items: {enum: [fixed_droop, nn_central, nn_decentral, nn_decentral_best,
-                             soc_adaptive_droop, opf]}
+              items: {$ref: "#/$defs/controller_name"}
             ems:
               description: "The controller drawn against fixed droop in the case's figure; one of
                 the case's controllers: nn_central, nn_decentral, nn_decentral_best,
                 soc_adaptive_droop or opf."
-              enum: [nn_central, nn_decentral, nn_decentral_best, soc_adaptive_droop, opf]
+              $ref: "#/$defs/ems_name"
       controllers:
         description: "Settings of the controllers that the cases and the month run."
         type: object
@@ -1049,7 +1141,8 @@ properties:
               results/{run}/models/{variant}/model.pt."
             type: object
             additionalProperties: false
-            required: [nn_central, nn_decentral, nn_decentral_best]
+            required: [nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
+                       nn_central_load, nn_decentral_soc]
             properties:
               nn_central:
                 description: "Variant run as nn_central; central_K20_h10_s0 is the paper's network."
@@ -1063,6 +1156,21 @@ properties:
               nn_decentral_best:
                 description: "Variant run as nn_decentral_best; best_decentral is the learning
                   stage's choice (learning.best_decentral_K)."
+                type: string
+                minLength: 1
+              nn_central_soc:
+                description: "Variant run as nn_central_soc, a central-soc network
+                  (P_pv_i, f, SoC_dev_i -> f_n_i)."
+                type: string
+                minLength: 1
+              nn_central_load:
+                description: "Variant run as nn_central_load, a central-load network
+                  (P_pv_i, P_load, SoC_dev_i -> f_n_i), loop-conditioned."
+                type: string
+                minLength: 1
+              nn_decentral_soc:
+                description: "Variant run as nn_decentral_soc, a decentral-soc network
+                  (per DG P_pv_i, f, SoC_dev_i -> f_n_i, the mean SoC broadcast)."
                 type: string
                 minLength: 1
           soc_adaptive_droop:
@@ -1154,7 +1262,7 @@ properties:
         type: object
         additionalProperties: false
         required: [step_minutes, controllers, fixed_droop_f_n_pu, soc_ref_pct, opf_steps,
-                   fixed_point, drift_target_pp]
+                   fixed_point, drift_target_pp, starts, rebalancing_threshold_pp]
         properties:
           step_minutes:
             description: "Step of the month [min]: 5 (the default profiles' step) or 1 (the
@@ -1166,8 +1274,7 @@ properties:
             type: array
             minItems: 1
             uniqueItems: true
-            items: {enum: [fixed_droop, nn_central, nn_decentral, nn_decentral_best,
-                           soc_adaptive_droop, opf]}
+            items: {$ref: "#/$defs/controller_name"}
           fixed_droop_f_n_pu:
             description: "Fixed droop set-point of the month [p.u.], also every controller's
               initial f_n and the SoC droop's f_n0."
@@ -1209,3 +1316,18 @@ properties:
               step [percentage points]; issue 5 sets it for the central NN-EMS."
             type: number
             minimum: 0
+          starts:
+            description: "Further months from other starting SoCs: name (lower-case letters and
+              digits) to one SoC per DG [%] (network.dg_buses, in that order). Every controller of
+              the month drives each; results/{run}/sim/month/start-{name}/."
+            type: object
+            propertyNames: {pattern: "^[a-z0-9]+$"}
+            additionalProperties:
+              type: array
+              minItems: 1
+              items: {type: number, minimum: 0, maximum: 100}
+          rebalancing_threshold_pp:
+            description: "SoC spread that counts as rebalanced in the month's summary [percentage
+              points]."
+            type: number
+            exclusiveMinimum: 0

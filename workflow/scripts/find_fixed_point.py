@@ -5,12 +5,15 @@ if __name__ == "__main__":
     find_fixed_point(
         dataset=snakemake.input.dataset,
         envelope=snakemake.input.get("envelope"),
+        imbalance=list(snakemake.input.get("imbalance", [])),
         network=snakemake.input.network,
-        model_file=snakemake.input.model,
+        model_files=list(snakemake.input.models),
         steps=int(snakemake.wildcards.steps),
-        variant=snakemake.params.variant,
+        variants=list(snakemake.params.variants),
         learning=snakemake.params.learning,
         model=snakemake.params.model,
+        ems=snakemake.params.ems,
+        cases=snakemake.params.cases,
         out=snakemake.output.fixed_point,
         job=Job.from_snakemake(snakemake),
     )

@@ -4,6 +4,7 @@ from nnems.stages.simulation import simulate_month
 if __name__ == "__main__":
     simulate_month(
         controller=snakemake.wildcards.controller,
+        start=snakemake.wildcards.get("start"),
         profiles=snakemake.input.profiles,
         month=snakemake.params.month,
         controllers=snakemake.params.controllers,

@@ -5,6 +5,7 @@ if __name__ == "__main__":
     train_models(
         dataset=snakemake.input.dataset,
         envelope=snakemake.input.get("envelope"),
+        imbalance=list(snakemake.input.get("imbalance", [])),
         network=snakemake.input.network,
         formulation=snakemake.wildcards.formulation,
         steps=int(snakemake.wildcards.steps),

@@ -36,6 +36,7 @@ __all__ = [
     "FixedDroop",
     "LocalFromJoint",
     "Measurement",
+    "NamedInputPolicy",
     "OpfInTheLoop",
     "Policy",
     "PolicyFromCallable",
@@ -69,6 +70,10 @@ class Measurement:
     load_pu : float, optional
         Total nominal load over the total rated load [-], what a central EMS with a load
         measurement or forecast knows (the OPF in the loop needs it); None if unknown.
+    p_load_kw : float, optional
+        Total load demand [kW] at nominal voltage and frequency (the OPF datasets'
+        ``P_load``; with the default constant-power loads what a meter reads); None if
+        unknown.
     """
 
     f: float
@@ -78,6 +83,7 @@ class Measurement:
     soc_pct: np.ndarray
     f_n: np.ndarray
     load_pu: float | None = None
+    p_load_kw: float | None = None
 
 
 #: A stateless set-point policy: measurement -> f_n [p.u.], shape (n_dg,).
@@ -168,6 +174,72 @@ class PolicyFromCallable:
                 for i, policy in enumerate(self.fn)
             ]
         f_n = np.asarray(values, dtype=float).reshape(-1)
+        if f_n.shape != (n_dg,):
+            raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
+        return f_n
+
+    def reset(self, n_dg: int) -> None:
+        """Nothing to reset: the policy is stateless."""
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The policy's set-points at every call [p.u.]."""
+        return self(measurement)
+
+
+class NamedInputPolicy:
+    """A learned controller fed by the names of its inputs.
+
+    The exported network lists its inputs by name (``P_pv_i``, ``f``, ``SoC_dev_i``,
+    ``SoC_i``, ``P_inv_i``, ``P_load``; :mod:`nnems.learning.formulations`); this policy
+    builds that vector from a :class:`Measurement`. Run centrally it uses the common
+    frequency ``f``. Run locally (a decentralised network), DG ``i`` evaluates the joint
+    model with its own frequency ``f_i`` and keeps output ``i``; since output ``i`` depends
+    on DG ``i``'s local inputs only, the other DGs' entries of the row do not matter.
+
+    Parameters
+    ----------
+    joint : callable
+        ``(n_inputs,) -> (n_dg,)`` and ``(n, n_inputs) -> (n, n_dg)`` (a loaded controller).
+    input_names : sequence of str
+        The network's inputs in order.
+    local : bool
+        Evaluate per DG with its own frequency (decentralised operation).
+    """
+
+    def __init__(
+        self, joint: Callable[[np.ndarray], object], input_names: Sequence[str], *, local: bool
+    ) -> None:
+        from nnems.learning.formulations import split_name
+
+        for name in input_names:
+            split_name(name)  # every name must be in the vocabulary
+        self.joint = joint
+        self.input_names = list(input_names)
+        self.local = local
+
+    def _vector(self, measurement: Measurement, f: float) -> np.ndarray:
+        from nnems.learning.formulations import local_values
+
+        return local_values(
+            self.input_names,
+            p_pv_kw=np.asarray(measurement.p_pv_kw, dtype=float),
+            f=f,
+            soc_pct=np.asarray(measurement.soc_pct, dtype=float),
+            p_inv_kw=np.asarray(measurement.p_inv_kw, dtype=float),
+            p_load_kw=measurement.p_load_kw,
+        )
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """Set-points [p.u.] from the measurement."""
+        n_dg = np.size(measurement.p_pv_kw)
+        if not self.local:
+            f_n = np.asarray(self.joint(self._vector(measurement, measurement.f)), dtype=float)
+        else:
+            f_local = np.asarray(measurement.f_local, dtype=float)
+            rows = np.stack([self._vector(measurement, float(f_local[i])) for i in range(n_dg)])
+            out = np.asarray(self.joint(rows), dtype=float).reshape(n_dg, n_dg)
+            f_n = np.diag(out).copy()
+        f_n = f_n.reshape(-1)
         if f_n.shape != (n_dg,):
             raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
         return f_n

@@ -781,6 +781,7 @@ def simulate(
                 soc_pct=x[4].copy(),
                 f_n=f_n.copy(),
                 load_pu=float(inputs.p0.sum() / rated_p_total),
+                p_load_kw=float(inputs.p0.sum() * s_base),
             )
             new_f_n = np.asarray(controller.setpoints(t, measurement), dtype=float)
             if new_f_n.shape != (n_dg,):

@@ -2,22 +2,34 @@
 
 For every row of a set of operating points (the month's test rows of the network's own split)
 the loop ``f -> controller -> f_n -> exact power flow -> f`` is iterated to its fixed point
-(:func:`nnems.closed_loop.loop.iterate_fixed_point`) from fixed droop: every f_n at the
-centre of the row's band, ``f0`` the exact power flow's frequency there. Reported: the share
-converged within the iteration budget, the iterations, the loop gain at the fixed point, the
-iterations a contraction of that gain needs, and how far the fixed point lies from the label
-(f, and P_bat through the physics) (docs/stages/learning.md).
+(:func:`nnems.closed_loop.loop.iterate_fixed_point`) from a disturbance, every other input
+held at the row's values:
+
+- ``band_centre``: every f_n at the centre of the row's band (fixed droop at the band the
+  row's load selects). The band-centre tie-break puts the label's mean f_n there, so this
+  start measures the drift from the label to the network's fixed point rather than a
+  recovery;
+- ``neighbouring_band``: every f_n at the centre of the next band up (down at the top band),
+  the set-points an EMS would hold after a load step across a band boundary;
+- ``fixed_<f_n>``: every f_n at each closed-loop case's fixed droop set-point.
+
+Reported per start: the share converged within the iteration budget, the iterations, the
+loop gain at the fixed point and the EMS samples a contraction of that gain needs, with and
+without the communication delay (:func:`nnems.closed_loop.loop.samples_to_settle`), and how
+far the fixed point lies from the label (f, and P_bat through the physics). The loop gain
+is also measured at every given row's label (two power flows a row), which covers the whole
+envelope cheaply (docs/stages/learning.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from nnems.closed_loop.loop import iterate_fixed_point, loop_map
+from nnems.closed_loop.loop import iterate_fixed_point, loop_gain, loop_map, samples_to_settle
 from nnems.grid.microgrid import Microgrid
 from nnems.grid.powerflow import DroopSolution, PowerFlowDidNotConverge
 from nnems.learning.physics import (
@@ -27,7 +39,7 @@ from nnems.learning.physics import (
     served_load_scale,
 )
 
-__all__ = ["fixed_point_study", "row_plant"]
+__all__ = ["fixed_point_study", "gain_at_labels", "row_controller", "row_plant", "start_set_points"]
 
 
 def row_plant(microgrid: Microgrid, load_scale: float) -> Callable[[np.ndarray], float]:
@@ -54,6 +66,76 @@ def _stat(values: np.ndarray, how: str, *args: Any) -> float | None:
     return float(getattr(np, how)(values, *args))
 
 
+def row_controller(
+    controller: Callable[[np.ndarray], np.ndarray], input_names: Sequence[str], row: pd.Series
+) -> Callable[[np.ndarray], np.ndarray]:
+    """The controller at one row as :func:`nnems.closed_loop.loop.loop_map` calls it:
+    ``[P_pv_1..N, f] -> f_n``, every input but ``f`` (and ``P_pv_i``, which the loop passes)
+    held at the row's value. A network without an ``f`` input ignores the loop's ``f``."""
+    names = list(input_names)
+    base = row[names].to_numpy(dtype=float)
+    f_at = names.index("f") if "f" in names else None
+    pv_at = [k for k, name in enumerate(names) if name.startswith("P_pv_")]
+
+    def call(x: np.ndarray) -> np.ndarray:
+        values = base.copy()
+        values[pv_at] = x[:-1]
+        if f_at is not None:
+            values[f_at] = x[-1]
+        return np.asarray(controller(values), dtype=np.float64)
+
+    return call
+
+
+def start_set_points(row: pd.Series, start: str, n_dg: int, top_pu: float) -> np.ndarray:
+    """The set-points a start holds before the loop: ``band_centre``, ``neighbouring_band``
+    or ``fixed_<f_n>`` (module docstring) [p.u.]; ``top_pu`` is the highest band's upper
+    bound."""
+    lower, upper = float(row["fn_lower"]), float(row["fn_upper"])
+    centre, width = 0.5 * (lower + upper), upper - lower
+    if start == "band_centre":
+        return np.full(n_dg, centre)
+    if start == "neighbouring_band":
+        # The next band up; from the top band the next one down.
+        shifted = centre + width if upper + width <= top_pu + 1e-12 else centre - width
+        return np.full(n_dg, shifted)
+    if start.startswith("fixed_"):
+        return np.full(n_dg, float(start.removeprefix("fixed_")))
+    raise ValueError(f"unknown fixed-point start {start!r}")
+
+
+def gain_at_labels(
+    rows: pd.DataFrame,
+    controller: Callable[[np.ndarray], np.ndarray],
+    input_names: Sequence[str],
+    microgrid: Microgrid,
+    *,
+    fd_step_pu: float,
+) -> np.ndarray:
+    """The loop gain ``|g'(f)|`` at every row's label frequency [-] (two power flows a row):
+    the gain near the fixed point, where a well-fitted network settles."""
+    n_dg = microgrid.n_dg
+    p_pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+    gains = np.empty(len(rows))
+    for k, ((_, row), scale) in enumerate(
+        zip(rows.iterrows(), served_load_scale(rows), strict=True)
+    ):
+        plant = row_plant(microgrid, float(scale))
+        g = loop_map(
+            row_controller(controller, input_names, row), plant, row[p_pv_cols].to_numpy(float)
+        )
+        gains[k] = loop_gain(g, float(row["f"]), fd_step_pu)
+    return gains
+
+
+def _summary(values: np.ndarray) -> dict[str, float | None]:
+    return {
+        "median": _stat(values, "nanmedian"),
+        "p99": _stat(values, "nanquantile", 0.99),
+        "max": _stat(values, "nanmax"),
+    }
+
+
 def fixed_point_study(
     rows: pd.DataFrame,
     controller: Callable[[np.ndarray], np.ndarray],
@@ -63,42 +145,96 @@ def fixed_point_study(
     tol_pu: float,
     max_iter: int,
     fd_step_pu: float,
+    input_names: Sequence[str] | None = None,
+    starts: Sequence[str] = ("band_centre",),
+    delay_samples: int = 0,
 ) -> dict[str, Any]:
-    """Iterate the closed loop at every row and summarise where and how fast it settles.
+    """Iterate the closed loop at every row from every start and summarise where and how
+    fast it settles.
 
     Parameters
     ----------
     rows : pandas.DataFrame
-        Operating points of an OPF dataset: ``P_pv_i`` [kW], ``load_pu``, ``fn_lower``,
-        ``fn_upper``, the labels ``f``, ``f_n_i`` [p.u.] (and ``shed_kW``, ``P_load``).
+        Operating points of an OPF dataset: the controller's inputs, ``load_pu``,
+        ``fn_lower``, ``fn_upper``, the labels ``f``, ``f_n_i`` [p.u.] (and ``shed_kW``,
+        ``P_load``).
     controller : callable
-        ``(N+1,)`` raw inputs ``(P_pv [kW], f [p.u.])`` -> ``(N,)`` f_n [p.u.].
+        The controller on its full input vector (``input_names``' order) -> ``(N,)`` f_n.
     microgrid : Microgrid
         The plant.
     limits : PhysicsLimits
         For the physics at the fixed points against the labels'.
     tol_pu, max_iter, fd_step_pu
         As :func:`nnems.closed_loop.loop.iterate_fixed_point`.
+    input_names : sequence of str, optional
+        The controller's inputs; default the paper's ``P_pv_1..N, f``.
+    starts : sequence of str
+        The disturbances the loop starts from (module docstring); the first one is also
+        reported at the top level of the result.
+    delay_samples : int
+        The EMS's communication delay in samples, for the delay-aware settling count.
 
     Returns
     -------
     dict
-        ``n_test``, ``fraction_converged``, ``iterations``, ``loop_gain``, ``first_step_pu``,
-        ``iterations_needed_at_loop_gain``, ``f_star_minus_label_pu``,
-        ``f_n_star_minus_label_pu``, ``physics_at_fixed_point``, and the settings.
+        For the first start at the top level, and per start under ``starts``:
+        ``fraction_converged``, ``iterations``, ``loop_gain``, ``first_step_pu``,
+        ``iterations_needed_at_loop_gain``, ``samples_to_settle`` (``no_delay``,
+        ``with_delay``), ``f_star_minus_label_pu``, ``f_n_star_minus_label_pu``,
+        ``physics_at_fixed_point``; plus ``n_test``, ``delay_samples`` and the settings.
     """
     n_dg = microgrid.n_dg
+    names = (
+        list(input_names)
+        if input_names is not None
+        else ([f"P_pv_{i}" for i in range(1, n_dg + 1)] + ["f"])
+    )
+    per_start = {
+        start: _study_from(
+            rows, controller, microgrid, names, start,
+            limits=limits, tol_pu=tol_pu, max_iter=max_iter, fd_step_pu=fd_step_pu,
+            delay_samples=delay_samples,
+        )
+        for start in starts
+    }  # fmt: skip
+    first = per_start[starts[0]]
+    return {
+        **first,
+        "n_test": len(rows),
+        "inputs": names,
+        "tol_pu": tol_pu,
+        "max_iter": max_iter,
+        "delay_samples": delay_samples,
+        "starts": per_start,
+    }
+
+
+def _study_from(
+    rows: pd.DataFrame,
+    controller: Callable[[np.ndarray], np.ndarray],
+    microgrid: Microgrid,
+    names: list[str],
+    start: str,
+    *,
+    limits: PhysicsLimits,
+    tol_pu: float,
+    max_iter: int,
+    fd_step_pu: float,
+    delay_samples: int,
+) -> dict[str, Any]:
+    n_dg = microgrid.n_dg
     p_pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+    top_pu = float(rows["fn_upper"].max())
     records = []
     for (_, row), scale in zip(rows.iterrows(), served_load_scale(rows), strict=True):
         plant = row_plant(microgrid, float(scale))
-        centre = 0.5 * (row["fn_lower"] + row["fn_upper"])
-        f0 = plant(np.full(n_dg, centre))
+        f0 = plant(start_set_points(row, start, n_dg, top_pu))
         p_pv = row[p_pv_cols].to_numpy(float)
+        at_row = row_controller(controller, names, row)
         # The first step of the loop: with the gain, the iterations a contraction needs.
-        step0 = abs(loop_map(controller, plant, p_pv)(f0) - f0)
+        step0 = abs(loop_map(at_row, plant, p_pv)(f0) - f0)
         result = iterate_fixed_point(
-            controller, plant, p_pv, f0, tol=tol_pu, max_iter=max_iter, fd_step=fd_step_pu
+            at_row, plant, p_pv, f0, tol=tol_pu, max_iter=max_iter, fd_step=fd_step_pu
         )
         records.append(
             {
@@ -128,16 +264,21 @@ def fixed_point_study(
         needed = np.where(
             (gain < 1.0) & (step0 > tol_pu), np.log(tol_pu / step0) / np.log(gain), 0.0
         )
+    error0 = np.abs(table["f0"].to_numpy(float) - table["f_star"].to_numpy(float))
+    settle = {
+        key: np.array(
+            [samples_to_settle(q, e, tol_pu, d) for q, e in zip(gain, error0, strict=True)]
+        )
+        for key, d in (("no_delay", 0), ("with_delay", delay_samples))
+    }
     return {
+        "start": start,
         "first_step_pu": {"median": _stat(step0, "median"), "max": _stat(step0, "max")},
         "iterations_needed_at_loop_gain": {
             "median": _stat(needed, "nanmedian"),
             "max": _stat(needed, "nanmax"),
         },
-        "n_test": len(table),
-        "start": "fixed droop: every f_n at the centre of the row's band",
-        "tol_pu": tol_pu,
-        "max_iter": max_iter,
+        "samples_to_settle": {key: _summary(values) for key, values in settle.items()},
         "fraction_converged": float(conv.mean()),
         "iterations": {
             "mean": _stat(iters, "mean"),
@@ -145,9 +286,7 @@ def fixed_point_study(
             "max": _stat(iters, "max"),
         },
         "loop_gain": {
-            "median": _stat(gain, "nanmedian"),
-            "p99": _stat(gain, "nanquantile", 0.99),
-            "max": _stat(gain, "nanmax"),
+            **_summary(gain),
             "fraction_below_1": float(np.mean(gain < 1.0)),
         },
         "f_star_minus_label_pu": {

@@ -17,6 +17,7 @@ import numpy as np
 
 __all__ = [
     "FixedPoint",
+    "iterate_delayed",
     "iterate_fixed_point",
     "loop_gain",
     "loop_map",
@@ -176,12 +177,69 @@ def steffensen(
     return f0, False
 
 
-def samples_to_settle(gain: float, error0: float, tol: float) -> float:
-    """Iterations a contraction of gain ``gain`` needs from an error ``error0`` down to
-    ``tol``: ``ceil(log(tol / error0) / log(gain))``; 1 when already within ``tol``, NaN when
-    ``gain >= 1`` (no contraction)."""
-    if not gain < 1.0:
+def samples_to_settle(gain: float, error0: float, tol: float, delay: int = 0) -> float:
+    """EMS samples a contraction of gain ``gain`` needs from an error ``error0`` down to
+    ``tol``, with set-points that arrive ``delay`` samples after they were computed.
+
+    Without delay the error is ``e_k = g^k e_0``, so ``n_0 = ceil(log(tol / e_0) / log g)``
+    samples. With a delay of ``d`` samples the sampled loop is ``e_{k+1} = g e_{k-d}``; from
+    the history the inverters held before (``e_{-d} .. e_0 = e_0``) its error is
+    ``e_k = g^ceil(k / (d + 1)) e_0``: every factor ``g`` takes ``d + 1`` samples, so
+    ``(d + 1)(n_0 - 1) + 1`` samples (the rate per sample is ``g^(1/(d+1))``; all ``d + 1``
+    roots of ``z^(d+1) = g`` have that modulus, so the loop still converges exactly where
+    ``|g| < 1``). 1 when already within ``tol``; NaN when ``|g| >= 1`` (no contraction).
+    """
+    if not abs(gain) < 1.0 or delay < 0:
         return float("nan")
     if error0 <= tol:
         return 1.0
-    return float(np.ceil(np.log(tol / error0) / np.log(gain)))
+    n0 = float(np.ceil(np.log(tol / error0) / np.log(abs(gain)))) if gain != 0.0 else 1.0
+    return (delay + 1) * (n0 - 1.0) + 1.0
+
+
+def iterate_delayed(
+    g_of_setpoints: Callable[[np.ndarray], float],
+    policy: Callable[[float], np.ndarray],
+    f0: float,
+    held: np.ndarray,
+    samples: int,
+    delay: int,
+) -> tuple[np.ndarray, float, bool]:
+    """Run the sampled loop with delay: the set-points computed at sample ``k`` from the
+    frequency then are applied from sample ``k + delay`` on.
+
+    Parameters
+    ----------
+    g_of_setpoints : callable
+        ``f_n (N,) -> f`` [p.u.], the plant at the applied set-points (NaN: no solution).
+    policy : callable
+        ``f [p.u.] -> f_n (N,)`` [p.u.], the controller at the measured frequency.
+    f0 : float
+        The frequency at the first sample [p.u.].
+    held : numpy.ndarray
+        The set-points the inverters apply before the first computed one arrives [p.u.].
+    samples : int
+        Samples to run.
+    delay : int
+        Delay in samples (0: applied at once).
+
+    Returns
+    -------
+    applied : numpy.ndarray
+        The set-points in force after the last sample with an operating point [p.u.]
+        (``held`` if the first one failed).
+    f : float
+        Their frequency [p.u.] (``f0`` if the first one failed).
+    failed : bool
+        The plant had no operating point at some sample; the loop stopped there.
+    """
+    pending: list[np.ndarray] = [np.asarray(held, dtype=float)] * delay
+    f, applied = float(f0), np.asarray(held, dtype=float)
+    for _ in range(samples):
+        pending.append(np.asarray(policy(f), dtype=float))
+        trial = pending.pop(0)
+        f_trial = float(g_of_setpoints(trial))
+        if not np.isfinite(f_trial):
+            return applied, f, True
+        applied, f = trial, f_trial
+    return applied, f, False

@@ -3,6 +3,7 @@ and SoC drift (docs/stages/closed_loop.md)."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -11,6 +12,7 @@ import pandas as pd
 
 from nnems.grid.battery import Battery
 from nnems.grid.microgrid import sharing_error_pct
+from nnems.opf.summary import soc_rebalancing
 
 __all__ = ["month_metrics", "month_summary", "month_table", "soc_spread"]
 
@@ -21,7 +23,7 @@ def _cols(prefix: str, n_dg: int) -> list[str]:
 
 def soc_spread(frame: pd.DataFrame) -> np.ndarray:
     """``max_i SoC_i - min_i SoC_i`` per step [percentage points]."""
-    soc = frame[[c for c in frame.columns if c.startswith("SoC_") and c[4:].isdigit()]]
+    soc = frame[[c for c in frame.columns if re.fullmatch(r"SoC_\d+", str(c))]]
     values = soc.to_numpy(dtype=float)
     return values.max(axis=1) - values.min(axis=1)
 
@@ -38,6 +40,8 @@ def month_metrics(
     rating_kva: Sequence[float] | None = None,
     limit_tol_pct: float = 1e-3,
     violation_eps: float = 1e-6,
+    sharing_max_pct: float | None = None,
+    rebalancing_threshold_pp: float = 1.0,
 ) -> dict[str, Any]:
     """Figures of merit of one month in closed loop, and its regret against a reference.
 
@@ -62,6 +66,10 @@ def month_metrics(
         A SoC within this of a limit counts as at the limit [%].
     violation_eps : float
         Band violations are counted above this [p.u.].
+    sharing_max_pct : float, optional
+        The power-sharing limit epsilon [%]: steps beyond it are counted.
+    rebalancing_threshold_pp : float
+        The SoC spread that counts as rebalanced [pp] (``rebalancing``).
 
     Returns
     -------
@@ -145,6 +153,20 @@ def month_metrics(
             "steps_gain_not_finite": int((~np.isfinite(gain)).sum()),
         },
         "objective_mean": float(objective.mean()),
+        "rebalancing": soc_rebalancing(spread, dt_h, rebalancing_threshold_pp),
+        "limits": {
+            "v_excess_max_pu": max(0.0, float(frame["V_max"].max()) - v_band[1]),
+            "sharing_beyond_limit_steps": (
+                int((sharing > sharing_max_pct + limit_tol_pct).sum())
+                if sharing_max_pct is not None
+                else None
+            ),
+            "sharing_excess_max_pct": (
+                max(0.0, float(sharing.max()) - sharing_max_pct)
+                if sharing_max_pct is not None and sharing.size
+                else None
+            ),
+        },
     }
     if reference is not None:
         if len(reference) != len(frame):
@@ -158,6 +180,23 @@ def month_metrics(
             + penalties[1] * reference["shed_kW"].to_numpy()
         )
         excess = spread - ref_spread
+        ref_rebalanced = soc_rebalancing(ref_spread, dt_h, rebalancing_threshold_pp)["time_h"]
+        own_rebalanced = metrics["rebalancing"]["time_h"]
+        after = int(round(ref_rebalanced / dt_h)) - 1 if ref_rebalanced is not None else None
+        metrics["rebalancing_vs_reference"] = {
+            "reference_time_h": ref_rebalanced,
+            "time_ratio": (
+                own_rebalanced / ref_rebalanced
+                if own_rebalanced is not None and ref_rebalanced
+                else None
+            ),
+            # Once both have rebalanced: the largest |spread - spread_ref|.
+            "max_abs_diff_after_pp": (
+                float(np.abs(excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :]).max())
+                if after is not None and own_rebalanced is not None
+                else None
+            ),
+        }
         metrics["regret"] = {
             "soc_spread_mean_pp": float(spread.mean() - ref_spread.mean()),
             "soc_spread_max_excess_pp": float(excess.max()),
@@ -179,6 +218,7 @@ def month_summary(
     rating_kva: Sequence[float],
     opf: Mapping[str, Any],
     drift_target_pp: float,
+    rebalancing_threshold_pp: float = 1.0,
 ) -> dict[str, Any]:
     """The month's metrics per controller, the regret against the OPF, stability, drift.
 
@@ -195,6 +235,8 @@ def month_summary(
         The ``opf`` section: the f and V bands and the penalties of the objective.
     drift_target_pp : float
         The largest SoC spread above the OPF's that meets the target [pp].
+    rebalancing_threshold_pp : float
+        The SoC spread that counts as rebalanced [pp].
     """
     opf_cfg = opf
     reference = frames.get("opf")
@@ -211,6 +253,8 @@ def month_summary(
             ),
             reference=reference if name != "opf" else None,
             rating_kva=rating_kva,
+            sharing_max_pct=opf_cfg["sharing_error_max_pct"],
+            rebalancing_threshold_pp=rebalancing_threshold_pp,
         )
         if "wall_s" in frame.attrs:
             metrics["wall_s"] = float(frame.attrs["wall_s"])

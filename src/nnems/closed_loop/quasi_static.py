@@ -56,7 +56,13 @@ import numpy as np
 import pandas as pd
 
 from nnems.closed_loop.controllers import Controller, Measurement
-from nnems.closed_loop.loop import loop_gain, loop_map, samples_to_settle, steffensen
+from nnems.closed_loop.loop import (
+    iterate_delayed,
+    loop_gain,
+    loop_map,
+    samples_to_settle,
+    steffensen,
+)
 from nnems.grid.battery import Battery
 from nnems.grid.microgrid import Microgrid
 from nnems.grid.powerflow import DroopSolution, PowerFlowDidNotConverge
@@ -90,6 +96,10 @@ class LoopSettings:
         Measure the loop gain (two power flows) where the samples are iterated directly;
         at a Steffensen fixed point it is always measured, since the settling estimate
         needs it.
+    delay_samples : int
+        Samples between computing a set-point and its arrival at the inverters (the central
+        EMS's communication delay over ``T_s``; 0 for a local controller): the sampled loop
+        is ``f_{k+1} = g(f_{k-d})``, which settles ``d + 1`` times slower.
     """
 
     sample_period_s: float = 0.1
@@ -97,6 +107,11 @@ class LoopSettings:
     max_iter: int = 50
     fd_step_pu: float = 1e-6
     loop_gain: bool = True
+    delay_samples: int = 0
+
+    def __post_init__(self) -> None:
+        if self.delay_samples < 0:
+            raise ValueError(f"delay_samples must be >= 0, got {self.delay_samples}")
 
 
 class MonthPlant:
@@ -385,11 +400,13 @@ def closed_loop_month(
     """
     n_dg = plant.net.n_dg
     s_base = plant.net.s_base_kva
+    p_load_rated_kw = float(plant.net.p_load_rated_pu.sum()) * s_base
     controller.reset(n_dg)
     f_n_initial_array = np.broadcast_to(np.asarray(f_n_initial, dtype=float), (n_dg,)).copy()
     time_index = pd.DatetimeIndex(profiles["time"])
     step_s = float((time_index[1] - time_index[0]) / pd.Timedelta(seconds=1))
     n_samples = max(1, int(np.floor(step_s / loop.sample_period_s + 1e-9)))
+    delay = int(loop.delay_samples)
     applied_f_n = {"value": f_n_initial_array}
 
     def decide(
@@ -403,12 +420,14 @@ def closed_loop_month(
         t = k * dt_h * 3600.0
         held = applied_f_n["value"]
         p_inv_prev = previous.p_inv * s_base
+        p_load_kw = load * p_load_rated_kw
         power_flows = 0
 
         def policy(x: np.ndarray) -> np.ndarray:
             m = Measurement(
                 f=float(x[-1]), f_local=np.full(n_dg, float(x[-1])), p_pv_kw=x[:-1],
                 p_inv_kw=p_inv_prev, soc_pct=soc, f_n=held, load_pu=load,
+                p_load_kw=p_load_kw,
             )  # fmt: skip
             return np.asarray(controller.setpoints(t, m), dtype=float)
 
@@ -444,15 +463,17 @@ def closed_loop_month(
                              extra={"pf_failed": True, "loop_samples": np.nan})  # fmt: skip
         f_n2 = policy(np.append(p_pv, first.f))
         if np.array_equal(f_n2, f_n1):
+            # The controller does not read f: its first set-points arrive after the delay.
             applied_f_n["value"] = f_n1
             return _Decision(f_n1, first, iterations=power_flows, converged=True,
-                             extra={"pf_failed": False, "loop_samples": 1.0})  # fmt: skip
+                             extra={"pf_failed": False,
+                                    "loop_samples": 1.0 + delay})  # fmt: skip
         f_star, converged = steffensen(g, f0, loop.tol_pu)
         gain = float("nan")
         samples = float("nan")
         if converged:
             gain = loop_gain(g, f_star, loop.fd_step_pu)
-            samples = samples_to_settle(gain, abs(f0 - f_star), loop.tol_pu)
+            samples = samples_to_settle(gain, abs(f0 - f_star), loop.tol_pu, delay)
             converged = bool(gain < 1.0 and samples <= n_samples)
         if converged:
             f_n = policy(np.append(p_pv, f_star))
@@ -460,15 +481,21 @@ def closed_loop_month(
             if solution is None:
                 converged = False
         if not converged:
-            # Iterate the samples themselves; the last one is the operating point.
-            f_n, solution, failed = f_n1, first, False
-            for _ in range(min(loop.max_iter, n_samples) - 1):
-                trial_f_n = policy(np.append(p_pv, solution.f))
-                trial = solve(trial_f_n)
-                if trial is None:
-                    failed = True
-                    break
-                f_n, solution = trial_f_n, trial
+            # Iterate the samples themselves, with the delay; the last one is the operating
+            # point. Without delay the first sample is the one taken above.
+            budget = min(loop.max_iter, n_samples)
+
+            def policy_f(f: float) -> np.ndarray:
+                return policy(np.append(p_pv, f))
+
+            if delay == 0:
+                f_n, _, failed = iterate_delayed(
+                    plant_f, policy_f, float(first.f), f_n1, budget - 1, 0
+                )
+            else:
+                f_n, _, failed = iterate_delayed(plant_f, policy_f, f0, held, budget, delay)
+            # Its operating point was solved in the loop (recalled, not counted again).
+            solution = solved.get(np.asarray(f_n, dtype=float).tobytes()) or first
             if loop.loop_gain and not np.isfinite(gain) and not failed:
                 gain = loop_gain(g, float(solution.f), loop.fd_step_pu)
             applied_f_n["value"] = f_n

@@ -17,7 +17,8 @@ Adding a controller is one class (in :mod:`nnems.closed_loop.controllers`, imple
         build_month=lambda ctx: policy_month(ctx, MyPolicy(...)),
     )
 
-plus its name in the three enums of ``workflow/schemas/config.schema.yaml``.
+plus its name in the ``controller_name`` list (and ``ems_name``) of
+``workflow/schemas/config.schema.yaml``.
 """
 
 from __future__ import annotations
@@ -32,9 +33,8 @@ import pandas as pd
 from nnems.closed_loop.controllers import (
     Controller,
     FixedDroop,
-    LocalFromJoint,
+    NamedInputPolicy,
     OpfInTheLoop,
-    PolicyFromCallable,
     SampledController,
     SocAdaptiveDroop,
 )
@@ -149,7 +149,8 @@ class ControllerEntry:
 # -- shared pieces of the builders ------------------------------------------------------------
 
 
-def _nn_policy(model_file: str | None, name: str, *, local: bool) -> PolicyFromCallable:
+def _nn_policy(model_file: str | None, name: str, *, local: bool) -> NamedInputPolicy:
+    """The exported network of ``name``, fed by the input names its file lists."""
     from nnems.learning.export import load_controller
 
     if model_file is None:
@@ -157,23 +158,40 @@ def _nn_policy(model_file: str | None, name: str, *, local: bool) -> PolicyFromC
             f"controller {name} needs an exported model (simulation.controllers.models)"
         )
     joint = load_controller(model_file, backend="numpy")
-    if local:
-        return PolicyFromCallable(LocalFromJoint(joint), inputs="decentral")
-    return PolicyFromCallable(joint, inputs="central")
+    if local and joint.local_index is None:
+        raise ValueError(f"controller {name} runs locally, but {model_file} is a central network")
+    return NamedInputPolicy(joint, joint.input_names, local=local)
 
 
-def policy_month(ctx: MonthContext, controller: Controller, *, loop_gain: bool) -> MonthDriver:
+def policy_month(
+    ctx: MonthContext, controller: Controller, *, loop_gain: bool, local: bool = False
+) -> MonthDriver:
     """The month driven by a set-point controller (:func:`nnems.closed_loop.quasi_static.
-    closed_loop_month`); ``loop_gain``: measure the EMS loop's gain at every step."""
+    closed_loop_month`); ``loop_gain``: measure the EMS loop's gain at every step.
+
+    A central controller samples as the central EMS does (``ems.sample_period_s``) and its
+    set-points arrive ``ems.delay_s`` later; a ``local`` one samples at
+    ``ems.decentral_sample_period_s`` without delay, as in the 40 s cases.
+    """
     from nnems.closed_loop.quasi_static import LoopSettings, MonthPlant, closed_loop_month
 
     fixed_point = ctx.month["fixed_point"]
+    ems = ctx.controllers["ems"]
+    period = ems["decentral_sample_period_s"] if local else ems["sample_period_s"]
+    delay_s = 0.0 if local else ems["delay_s"]
+    delay = round(delay_s / period)
+    if abs(delay * period - delay_s) > 1e-9:
+        raise ValueError(
+            f"simulation.controllers.ems.delay_s ({delay_s} s) is not a whole number of "
+            f"sample periods ({period} s)"
+        )
     loop = LoopSettings(
-        sample_period_s=ctx.controllers["ems"]["sample_period_s"],
+        sample_period_s=period,
         tol_pu=fixed_point["tol_pu"],
         max_iter=fixed_point["max_iter"],
         fd_step_pu=fixed_point["fd_step_pu"],
         loop_gain=loop_gain,
+        delay_samples=delay,
     )
 
     def drive(profiles: pd.DataFrame, *, label: str = "month", progress_every: int = 0):
@@ -284,7 +302,7 @@ REGISTRY: dict[str, ControllerEntry] = {
         description="the paper's decentralised NN, (P_pv_i, f_i) -> f_n_i on each DG, no link",
         build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral"),
         build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_decentral", local=True), loop_gain=True
+            ctx, _nn_policy(ctx.model_file, "nn_decentral", local=True), loop_gain=True, local=True
         ),
         needs_model=True,
     ),
@@ -293,7 +311,43 @@ REGISTRY: dict[str, ControllerEntry] = {
         description="the learning stage's best decentralised variant, local like nn_decentral",
         build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral_best"),
         build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_decentral_best", local=True), loop_gain=True
+            ctx,
+            _nn_policy(ctx.model_file, "nn_decentral_best", local=True),
+            loop_gain=True,
+            local=True,
+        ),
+        needs_model=True,
+    ),
+    "nn_central_soc": ControllerEntry(
+        name="nn_central_soc",
+        description="a central-soc network (P_pv_i, f, SoC_dev_i) -> f_n_i, sampled every T_s "
+        "with the communication delay: the paper's EMS that also sees the SoC balance",
+        build_case=lambda ctx: _nn_central_case(ctx, "nn_central_soc"),
+        build_month=lambda ctx: policy_month(
+            ctx, _nn_policy(ctx.model_file, "nn_central_soc", local=False), loop_gain=True
+        ),
+        needs_model=True,
+    ),
+    "nn_central_load": ControllerEntry(
+        name="nn_central_load",
+        description="a central-load network (P_pv_i, P_load, SoC_dev_i) -> f_n_i, sampled "
+        "every T_s with the communication delay: the measured load in place of f",
+        build_case=lambda ctx: _nn_central_case(ctx, "nn_central_load"),
+        build_month=lambda ctx: policy_month(
+            ctx, _nn_policy(ctx.model_file, "nn_central_load", local=False), loop_gain=True
+        ),
+        needs_model=True,
+    ),
+    "nn_decentral_soc": ControllerEntry(
+        name="nn_decentral_soc",
+        description="a decentral-soc network on each DG, (P_pv_i, f_i, SoC_i - mean SoC) -> "
+        "f_n_i; the mean SoC is the one broadcast value",
+        build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral_soc"),
+        build_month=lambda ctx: policy_month(
+            ctx,
+            _nn_policy(ctx.model_file, "nn_decentral_soc", local=True),
+            loop_gain=True,
+            local=True,
         ),
         needs_model=True,
     ),

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
 
 def _n_dg(frame: pd.DataFrame) -> int:
-    return sum(1 for c in frame.columns if c.startswith("SoC_"))
+    return sum(1 for c in frame.columns if re.fullmatch(r"SoC_\d+", str(c)))
 
 
 def _days(frame: pd.DataFrame) -> np.ndarray:
@@ -195,4 +196,32 @@ def plot_envelope_coverage(
     ax.set_title(f"Where the K = {steps} labels lie, and where the cases operate", fontsize=10)
     ax.legend(fontsize=8, markerscale=1.0, loc="upper right")
     ax.grid(alpha=0.3)
+    savefig_atomic(figure, out)
+
+
+def plot_rebalancing(spread: pd.DataFrame, *, threshold_pp: float, out: str | Path) -> None:
+    """The SoC spread of the OPF from an unequal start, one line per physics (beyond the
+    paper): how fast the batteries can be rebalanced under each voltage ceiling and with
+    unequal capacities.
+
+    Parameters
+    ----------
+    spread : pandas.DataFrame
+        ``run`` (label), ``hours`` (end of each step) [h], ``spread_pp`` [pp].
+    threshold_pp : float
+        The spread that counts as rebalanced [pp], drawn as a line.
+    out : str or pathlib.Path
+        PNG file.
+    """
+    figure = Figure(figsize=(9.0, 4.5), layout="constrained")
+    axes = figure.subplots()
+    for k, (run, rows) in enumerate(spread.groupby("run", sort=False)):
+        axes.plot(rows["hours"], rows["spread_pp"], color=COLOURS[k % len(COLOURS)], lw=1.2,
+                  label=str(run))  # fmt: skip
+    axes.axhline(threshold_pp, color="0.4", ls="--", lw=0.8, label=f"{threshold_pp:g} pp")
+    axes.set_xlabel("time from the unequal start [h]")
+    axes.set_ylabel("SoC spread max - min [pp]")
+    axes.set_title("The OPF rebalancing from an unequal start", loc="left", fontsize=10)
+    axes.legend(fontsize=8)
+    axes.grid(alpha=0.3)
     savefig_atomic(figure, out)

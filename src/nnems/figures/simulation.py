@@ -4,11 +4,14 @@
   "Battery discharging scenario", the decentralised one): NN-EMS dotted against fixed
   droop solid, panels (a) irradiation and P_pv, (b) f_n, (c) P_bat, (d) f, (e) P_inv,
   (f) SoC_dif, (g) SoC_avg;
-- :func:`plot_month_soc_spread`: SoC spread over the month, one line per controller.
+- :func:`plot_month_soc_spread`: SoC spread over the month, one line per controller;
+- :func:`plot_controller_comparison` (beyond the paper): every controller on the same
+  cases, the month from an unequal start, the loop gain and its certified bound.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -18,7 +21,10 @@ from matplotlib.figure import Figure
 
 from nnems.pipeline.outputs import savefig_atomic
 
-COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+COLOURS = (
+    "tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
+    "tab:gray", "tab:olive", "tab:cyan",
+)  # fmt: skip
 
 
 def _n_dg(frame: pd.DataFrame) -> int:
@@ -115,7 +121,7 @@ def plot_month_soc_spread(
         days = np.asarray((time - time[0]).total_seconds() / 86400.0)
         colour = COLOURS[k % len(COLOURS)]
         top.plot(days, soc_spread(frame), color=colour, lw=0.8, label=name)
-        soc = frame[[c for c in frame.columns if c.startswith("SoC_")]].mean(axis=1)
+        soc = frame[[c for c in frame.columns if re.fullmatch(r"SoC_\d+", str(c))]].mean(axis=1)
         bottom.plot(days, soc, color=colour, lw=0.8, label=name)
     top.set_yscale("symlog", linthresh=1e-3)
     top.set_ylabel("SoC spread [pp]")
@@ -128,4 +134,87 @@ def plot_month_soc_spread(
     top.legend(loc="best", fontsize=8, ncol=3)
     if title:
         figure.suptitle(title)
+    savefig_atomic(figure, out)
+
+
+def plot_controller_comparison(
+    table: pd.DataFrame,
+    imbalanced: Mapping[str, pd.DataFrame],
+    *,
+    target_pct: float,
+    threshold_pp: float,
+    out: str | Path,
+    hours: float = 72.0,
+) -> None:
+    """Every controller in one figure: (a) the P_bat spread cut of the 40 s cases against
+    fixed droop, (b) the SoC spread of the month from the unequal start over its first
+    ``hours``, (c) the loop gain over the month and its certified bound over the whole box.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        :func:`nnems.closed_loop.comparison.controller_comparison`.
+    imbalanced : mapping
+        Controller -> its month from the unequal start.
+    target_pct : float
+        The cases' target cut [%], drawn as a line.
+    threshold_pp : float
+        The spread that counts as rebalanced [pp], drawn as a line.
+    out : str or pathlib.Path
+        PNG file.
+    hours : float
+        Hours of the unequal start shown.
+    """
+    from nnems.closed_loop.month import soc_spread
+
+    figure = Figure(figsize=(13.0, 9.0), layout="constrained")
+    grid = figure.subplot_mosaic([["cuts", "gain"], ["spread", "spread"]])
+    names = table["controller"].tolist()
+    x = np.arange(len(names))
+    width = 0.27
+    cuts = grid["cuts"]
+    for k, (column, label) in enumerate(
+        (
+            ("charging_cut_pct", "charging"),
+            ("discharging_cut_pct", "discharging"),
+            ("discharging_after_step_cut_pct", "after the load step"),
+        )
+    ):
+        values = table[column].to_numpy(float)
+        cuts.bar(x + (k - 1) * width, np.nan_to_num(values, nan=0.0), width, label=label,
+                 color=COLOURS[k])  # fmt: skip
+    cuts.axhline(target_pct, color="0.3", ls="--", lw=0.8, label=f"target {target_pct:g} %")
+    cuts.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+    cuts.set_ylim(-50, 105)
+    cuts.set_ylabel("P_bat spread cut vs fixed droop [%]")
+    cuts.set_title("(a) the 40 s cases", loc="left", fontsize=10)
+    cuts.legend(fontsize=7)
+    gain = grid["gain"]
+    gain.bar(x - 0.2, np.nan_to_num(table["month_gain_max"].to_numpy(float)), 0.4,
+             label="month, measured max", color=COLOURS[0])  # fmt: skip
+    bound = table["certified_gain_bound"].to_numpy(float)
+    gain.bar(x + 0.2, np.nan_to_num(bound), 0.4, label="whole box, certified bound",
+             color=COLOURS[3])  # fmt: skip
+    gain.axhline(1.0, color="0.3", ls="--", lw=0.8, label="1 (contraction)")
+    gain.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+    gain.set_yscale("symlog", linthresh=0.1)
+    gain.set_ylabel("loop gain |dg/df| [-]")
+    gain.set_title("(c) the loop f -> controller -> f_n -> f", loc="left", fontsize=10)
+    gain.legend(fontsize=7)
+    spread = grid["spread"]
+    for k, (name, frame) in enumerate(imbalanced.items()):
+        time = pd.DatetimeIndex(frame["time"])
+        elapsed = np.asarray((time - time[0]).total_seconds() / 3600.0) + (
+            (time[1] - time[0]).total_seconds() / 3600.0
+        )
+        keep = elapsed <= hours
+        style = "-" if name == "opf" else "--" if name.startswith("nn_") else ":"
+        spread.plot(elapsed[keep], soc_spread(frame)[keep], style, lw=1.2,
+                    color=COLOURS[k % len(COLOURS)], label=name)  # fmt: skip
+    spread.axhline(threshold_pp, color="0.3", ls="--", lw=0.8)
+    spread.set_xlabel("hours from the unequal start")
+    spread.set_ylabel("SoC spread [pp]")
+    spread.set_title("(b) the month from the unequal start", loc="left", fontsize=10)
+    spread.legend(fontsize=8, ncol=3)
+    spread.grid(alpha=0.3)
     savefig_atomic(figure, out)

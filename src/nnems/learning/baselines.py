@@ -18,6 +18,7 @@ from sklearn.neighbors import KNeighborsRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import MinMaxScaler
 
+from nnems.learning.formulations import local_positions
 from nnems.learning.metrics import evaluate_predictor
 from nnems.learning.training import TrainedModel, dg_count, input_columns, output_columns
 
@@ -46,23 +47,37 @@ class Baseline:
         One (central) or one per DG (decentral).
     kind : {"central", "decentral"}
     n_dg : int
+    local : list of list of int, optional
+        Decentral: per DG, the positions of its inputs in the full vector; default
+        ``[i, N]`` (``P_pv_i`` and ``f``).
     """
 
-    def __init__(self, models: list[RegressorMixin], kind: str, n_dg: int) -> None:
+    def __init__(
+        self,
+        models: list[RegressorMixin],
+        kind: str,
+        n_dg: int,
+        local: list[list[int]] | None = None,
+    ) -> None:
         self.models, self.kind, self.n_dg = models, kind, n_dg
+        self.local = local if local is not None else [[i, n_dg] for i in range(n_dg)]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        """``f_n`` [p.u.], shape (n, N), from ``(P_pv_1..N [kW], f [p.u.])``, shape (n, N+1)."""
+        """``f_n`` [p.u.], shape (n, N), from the full input vector, shape (n, inputs)."""
         x = np.asarray(x, dtype=np.float64)
         if self.kind == "central":
             return self.models[0].predict(x).reshape(len(x), self.n_dg)
         return np.column_stack(
-            [m.predict(x[:, [i, self.n_dg]]).reshape(-1) for i, m in enumerate(self.models)]
+            [m.predict(x[:, self.local[i]]).reshape(-1) for i, m in enumerate(self.models)]
         )
 
 
 def fit_baseline(
-    name: str, frame: pd.DataFrame, train: np.ndarray, kind: str = "central"
+    name: str,
+    frame: pd.DataFrame,
+    train: np.ndarray,
+    kind: str = "central",
+    inputs: Sequence[str] | None = None,
 ) -> Baseline:
     """Fit one baseline on the training rows.
 
@@ -74,6 +89,8 @@ def fit_baseline(
     train : numpy.ndarray
         ``iloc`` positions of the training rows.
     kind : {"central", "decentral"}
+    inputs : sequence of str, optional
+        Input columns, as the network's; default ``P_pv_1..N, f``.
 
     Returns
     -------
@@ -82,13 +99,15 @@ def fit_baseline(
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; known: {sorted(BASELINES)}")
     n_dg = dg_count(frame)
-    x = frame[input_columns(n_dg)].to_numpy(dtype=np.float64)[train]
+    inputs = list(inputs) if inputs is not None else input_columns(n_dg)
+    x = frame[inputs].to_numpy(dtype=np.float64)[train]
     y = frame[output_columns(n_dg)].to_numpy(dtype=np.float64)[train]
     if kind == "central":
         return Baseline([clone(BASELINES[name]).fit(x, y)], kind, n_dg)
     if kind == "decentral":
-        models = [clone(BASELINES[name]).fit(x[:, [i, n_dg]], y[:, i]) for i in range(n_dg)]
-        return Baseline(models, kind, n_dg)
+        local = local_positions(inputs, n_dg)
+        models = [clone(BASELINES[name]).fit(x[:, local[i]], y[:, i]) for i in range(n_dg)]
+        return Baseline(models, kind, n_dg, local)
     raise ValueError(f"kind must be 'central' or 'decentral', got {kind!r}")
 
 
@@ -115,7 +134,7 @@ def evaluate_baselines(
     """
     tables = [
         evaluate_predictor(
-            fit_baseline(name, frame, trained.split["train"], trained.kind),
+            fit_baseline(name, frame, trained.split["train"], trained.kind, trained.inputs),
             frame,
             trained.split,
             trained.inputs,

@@ -2,10 +2,11 @@
 are named (docs/stages/learning.md).
 
 A variant is ``{formulation}_K{K}_h{hidden}_s{seed}``, the formulation one of
-:data:`FORMULATIONS` (``central`` and ``decentral`` learn f_n, the paper's formulation;
-``-pset`` learns the droop power set-point ``(f_n - f) / m_p * S_base`` [kW] and converts
-back). Rows with load shedding or PV curtailment are left out of training and evaluation by
-default (``learning.exclude``): there the droop relation between ``(P_pv, f)`` and f_n
+:data:`nnems.learning.formulations.FORMULATIONS` (``central`` and ``decentral`` learn f_n,
+the paper's formulation; ``-pset`` learns the droop power set-point
+``(f_n - f) / m_p * S_base`` [kW] and converts back; ``-soc`` and ``central-load`` see the
+SoC deviations). Rows with load shedding or PV curtailment are left out of training and
+evaluation by default (``learning.exclude``): there the droop relation between ``(P_pv, f)`` and f_n
 includes the unserved load or the unused PV, which are not inputs of the network.
 """
 
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from nnems.learning.formulations import FORMULATIONS
 from nnems.learning.training import TrainingConfig, split_positions
 
 __all__ = [
@@ -26,14 +28,6 @@ __all__ = [
     "variant_name",
     "variant_split",
 ]
-
-# formulation -> (kind, target) of nnems.learning.train_model
-FORMULATIONS: dict[str, tuple[str, str]] = {
-    "central": ("central", "f_n"),
-    "decentral": ("decentral", "f_n"),
-    "central-pset": ("central", "power_setpoint"),
-    "decentral-pset": ("decentral", "power_setpoint"),
-}
 
 
 def variant_name(formulation: str, steps: int, hidden: int, seed: int) -> str:

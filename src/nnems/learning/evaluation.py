@@ -21,6 +21,7 @@ import pandas as pd
 from nnems.grid.microgrid import Microgrid
 from nnems.learning.baselines import fit_baseline
 from nnems.learning.export import write_model_card
+from nnems.learning.formulations import input_units
 from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
 from nnems.learning.physics import PhysicsLimits, compare_with_labels, evaluate_set_points
 from nnems.learning.training import TrainedModel
@@ -37,6 +38,14 @@ __all__ = [
     "seed_reference",
     "variant_metrics",
     "write_variant_card",
+]
+
+#: Columns of the best-decentral ranking: the validation criterion, then the test score.
+RANKING_COLUMNS = [
+    "variant",
+    "val_phys_p_bat_abs_err_mean_kW",
+    "val_mse_pu2",
+    "phys_p_bat_abs_err_mean_kW",
 ]
 
 #: Columns of the best-decentral selection's comparison of the formulations.
@@ -71,6 +80,7 @@ class SeedReference:
 
     label_physics: pd.DataFrame
     baselines: dict[str, dict[str, Any]]
+    label_physics_val: pd.DataFrame | None = None
 
 
 def seed_reference(
@@ -89,9 +99,11 @@ def seed_reference(
     y_all = kept[list(outputs)].to_numpy(float)
     test_rows = kept.iloc[split["test"]]
     label_physics = evaluate_set_points(microgrid, y_all[split["test"]], test_rows)
+    # The validation rows' labels too: the best decentralised variant is chosen there.
+    label_physics_val = evaluate_set_points(microgrid, y_all[split["val"]], kept.iloc[split["val"]])
     results = {}
     for base in baselines:
-        predictor = fit_baseline(base, kept, split["train"], kind)
+        predictor = fit_baseline(base, kept, split["train"], kind, inputs)
         y_hat = predictor(x_all[split["test"]])
         results[base] = {
             "test": fit_summary(regression_metrics(y_all[split["test"]], y_hat, list(outputs))),
@@ -99,7 +111,7 @@ def seed_reference(
                 evaluate_set_points(microgrid, y_hat, test_rows), label_physics, limits
             ),
         }
-    return SeedReference(label_physics, results)
+    return SeedReference(label_physics, results, label_physics_val)
 
 
 @dataclass
@@ -110,6 +122,7 @@ class VariantEvaluation:
     table: pd.DataFrame
     y_test_hat: np.ndarray
     physics: dict[str, Any]
+    physics_val: dict[str, Any] | None = None
 
 
 def evaluate_variant(
@@ -122,9 +135,10 @@ def evaluate_variant(
 ) -> VariantEvaluation:
     """Fits per split (and per source of the test rows), and the test rows' physics.
 
-    The test fit is also reported for the month's and the envelope's rows apart
-    (``test_month``, ``test_envelope``), which keeps the month's numbers comparable with a
-    network trained on the month alone.
+    The test fit is also reported for each source of rows apart (``test_month``,
+    ``test_envelope`` and, for the SoC-aware formulations, ``test_envelope_soc`` and
+    ``test_perturbed``), which keeps the month's numbers comparable with a network trained
+    on the month alone.
     """
     split = trained.split
     inputs, outputs = trained.inputs, trained.outputs
@@ -134,7 +148,7 @@ def evaluate_variant(
     fits = {s: fit_summary(table[table["split"] == s]) for s in ("train", "val", "test")}
     y_hat = module_predictor(trained.module)(x_test)
     source = kept["source"].to_numpy()[split["test"]]
-    for part in ("month", "envelope"):
+    for part in ("month", "envelope", "envelope_soc", "perturbed"):
         mask = source == part
         if mask.any():
             fits[f"test_{part}"] = fit_summary(
@@ -146,7 +160,17 @@ def evaluate_variant(
         reference.label_physics,
         limits,
     )
-    return VariantEvaluation(fits, table, y_hat, physics)
+    physics_val = None
+    if reference.label_physics_val is not None:
+        x_val = kept[inputs].to_numpy(float)[split["val"]]
+        physics_val = compare_with_labels(
+            evaluate_set_points(
+                microgrid, module_predictor(trained.module)(x_val), kept.iloc[split["val"]]
+            ),
+            reference.label_physics_val,
+            limits,
+        )
+    return VariantEvaluation(fits, table, y_hat, physics, physics_val)
 
 
 def variant_metrics(
@@ -183,11 +207,12 @@ def write_variant_card(
     )
     return write_model_card(
         path,
-        inputs=[(c, "kW" if c.startswith("P_pv") else "p.u.") for c in inputs],
+        inputs=input_units(inputs),
         outputs=[(c, "p.u.") for c in outputs],
         metrics=test_table,
         title=f"NN-EMS controller {name}",
-        **{k: v for k, v in facts.items() if k != "rows"},
+        # The interface is the card's first section; the rows are summarised below.
+        **{k: v for k, v in facts.items() if k not in ("rows", "inputs", "outputs")},
         rows_total=counts["rows_total"],
         rows_excluded=(
             f"{counts['excluded_total']} (load shedding in {counts['rows_shedding']}"
@@ -252,11 +277,16 @@ def ablation_row(
         **{f"test_{k}": v for k, v in fits["test"].items()},
         **{
             f"test_{part}_{k}": v
-            for part in ("month", "envelope")
+            for part in ("month", "envelope", "envelope_soc", "perturbed")
             if f"test_{part}" in fits
             for k, v in fits[f"test_{part}"].items()
         },
         "val_mse_pu2": fits["val"]["mse_pu2"],
+        "val_phys_p_bat_abs_err_mean_kW": (
+            evaluation.physics_val["p_bat_abs_err_kW"]["mean"]
+            if evaluation.physics_val is not None
+            else float("nan")
+        ),
     }
     row.update({f"test_mse_{c}": v for c, v in zip(outputs, test_table["mse_pu2"], strict=True)})
     row.update({f"test_r_{c}": v for c, v in zip(outputs, test_table["r"], strict=True)})
@@ -274,13 +304,16 @@ def _plain(value: Any) -> Any:
 
 
 def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """The decentralised variants at K = ``steps`` ranked by their balancing through the
-    physics, and the selection's record.
+    """The paper's decentralised variants at K = ``steps`` ranked by their balancing through
+    the physics on the validation split, and the selection's record.
 
-    The criterion is the mean ``|P_bat - P_bat_label|`` [kW] on the test split through the
-    exact power flow (``phys_p_bat_abs_err_mean_kW``), ties broken by test MSE. The record
-    also compares the formulations (median over hidden sizes and seeds) with the centralised
-    model, the paper's decentralised hypothesis.
+    The criterion is the mean ``|P_bat - P_bat_label|`` [kW] on the validation split through
+    the exact power flow (``val_phys_p_bat_abs_err_mean_kW``), ties broken by validation
+    MSE: the test split, on which the chosen variant is then reported, plays no part in the
+    choice. The candidates are the decentralised formulations without SoC inputs
+    (``decentral``, ``decentral-pset``); ``decentral-soc`` is a controller of its own. The
+    record also compares the formulations (median over hidden sizes and seeds) with the
+    centralised model, the paper's decentralised hypothesis.
 
     Raises
     ------
@@ -288,8 +321,9 @@ def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[
         No decentralised variant at that K.
     """
     at_k = table[table["K"] == steps]
-    candidates = at_k[at_k["kind"] == "decentral"].sort_values(
-        ["phys_p_bat_abs_err_mean_kW", "test_mse_pu2"]
+    paper_structure = (at_k["kind"] == "decentral") & ~at_k["formulation"].str.endswith("-soc")
+    candidates = at_k[paper_structure].sort_values(
+        ["val_phys_p_bat_abs_err_mean_kW", "val_mse_pu2"]
     )
     if candidates.empty:
         raise ValueError(f"no decentralised variant at K={steps} in the ablation")
@@ -299,12 +333,20 @@ def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[
     selection = {
         "K": steps,
         "chosen": best["variant"],
-        "criterion": "phys_p_bat_abs_err_mean_kW (test split, exact power flow), then test MSE",
+        "criterion": "val_phys_p_bat_abs_err_mean_kW (validation split, exact power flow), "
+        "then validation MSE",
         "chosen_metrics": {c: _plain(best[c]) for c in columns},
         "formulations_median": {
             f: {c: _plain(v) for c, v in row.items()} for f, row in formulations.iterrows()
         },
-        "ranking": candidates[["variant", "phys_p_bat_abs_err_mean_kW", "test_mse_pu2"]]
+        "ranking": candidates[
+            [
+                "variant",
+                "val_phys_p_bat_abs_err_mean_kW",
+                "val_mse_pu2",
+                "phys_p_bat_abs_err_mean_kW",
+            ]
+        ]
         .head(10)
         .to_dict(orient="records"),
     }
@@ -318,7 +360,8 @@ def best_decentral_card(
     return (
         f"# Best decentralised NN-EMS (K = {steps}): `{best['variant']}`\n\n"
         f"Chosen among {n_candidates} decentralised variants by the mean "
-        "|P_bat - P_bat_label| through the exact droop power flow on the test split "
-        f"({best['phys_p_bat_abs_err_mean_kW']:.4g} kW), ties by test MSE. "
+        "|P_bat - P_bat_label| through the exact droop power flow on the validation split "
+        f"({best['val_phys_p_bat_abs_err_mean_kW']:.4g} kW), ties by validation MSE; on the "
+        f"test split it is {best['phys_p_bat_abs_err_mean_kW']:.4g} kW. "
         f"`model.pt` is a byte copy of `{source}`.\n\n" + source_card.split("\n", 1)[1]
     )

@@ -1,12 +1,16 @@
 """Export a trained controller (TorchScript), load it back as a numpy callable, model card.
 
 The exported file holds the weights and the mapminmax buffers, so a loaded controller
-takes raw ``(P_pv_1..N [kW], f [p.u.])`` and returns raw ``f_n_1..N`` [p.u.], with no
-pre- or post-processing outside it.
+takes its raw inputs (the paper's ``P_pv_1..N [kW], f [p.u.]``, or the names of its
+formulation, :mod:`nnems.learning.formulations`) and returns raw ``f_n_1..N`` [p.u.], with
+no pre- or post-processing outside it. The file also carries its interface, the input and
+output names in order, as the extra file ``interface.json``; a file without one is the
+paper's interface.
 """
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -18,17 +22,48 @@ import torch
 
 from nnems.learning.models import DecentralisedEMS, NumpyMLP, ScaledMLP
 
-__all__ = ["Controller", "export_torchscript", "load_controller", "write_model_card"]
+__all__ = [
+    "INTERFACE_FILE",
+    "Controller",
+    "export_torchscript",
+    "load_controller",
+    "paper_interface",
+    "write_model_card",
+]
 
 
-def export_torchscript(module: ScaledMLP | DecentralisedEMS, path: str | Path) -> Path:
-    """Script a controller module and save it.
+INTERFACE_FILE = "interface.json"
+
+
+def paper_interface(n_dg: int) -> dict[str, list[str]]:
+    """The paper's interface for ``n_dg`` DGs: ``P_pv_1..N, f -> f_n_1..N``."""
+    return {
+        "inputs": [f"P_pv_{i}" for i in range(1, n_dg + 1)] + ["f"],
+        "outputs": [f"f_n_{i}" for i in range(1, n_dg + 1)],
+    }
+
+
+def export_torchscript(
+    module: ScaledMLP | DecentralisedEMS,
+    path: str | Path,
+    *,
+    inputs: Sequence[str] | None = None,
+    outputs: Sequence[str] | None = None,
+) -> Path:
+    """Script a controller module and save it, with its interface.
 
     Parameters
     ----------
     module : ScaledMLP or DecentralisedEMS
     path : str or pathlib.Path
         Output file (conventionally ``.pt``); parent folders are created.
+    inputs, outputs : sequence of str, optional
+        The input and output names in the module's order; default the paper's.
+
+    Raises
+    ------
+    ValueError
+        The names do not match the module's input or output count.
 
     Returns
     -------
@@ -37,13 +72,25 @@ def export_torchscript(module: ScaledMLP | DecentralisedEMS, path: str | Path) -
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    interface = paper_interface(int(module.n_outputs))
+    if inputs is not None:
+        interface["inputs"] = list(inputs)
+    if outputs is not None:
+        interface["outputs"] = list(outputs)
+    if len(interface["inputs"]) != module.n_inputs or len(interface["outputs"]) != (
+        module.n_outputs
+    ):
+        raise ValueError(
+            f"interface {interface} does not fit a module of {module.n_inputs} inputs and "
+            f"{module.n_outputs} outputs"
+        )
     module.eval()
     with warnings.catch_warnings():
         # torch 2.x deprecates TorchScript in favour of torch.export, but scripting still
         # works and gives a file that plain torch.jit.load reads without our package.
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)
-        torch.jit.save(scripted, str(path))
+        torch.jit.save(scripted, str(path), _extra_files={INTERFACE_FILE: json.dumps(interface)})
     return path
 
 
@@ -61,7 +108,10 @@ class Controller:
     """
 
     def __init__(
-        self, scripted: torch.jit.ScriptModule, backend: Literal["numpy", "torchscript"] = "numpy"
+        self,
+        scripted: torch.jit.ScriptModule,
+        backend: Literal["numpy", "torchscript"] = "numpy",
+        interface: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         if backend not in ("numpy", "torchscript"):
             raise ValueError(f"backend must be 'numpy' or 'torchscript', got {backend!r}")
@@ -69,6 +119,14 @@ class Controller:
         self.backend = backend
         self.numpy = NumpyMLP.from_module(scripted)
         self.n_inputs = self.numpy.n_inputs
+        interface = interface or paper_interface(self.numpy.n_outputs)
+        #: Input and output names in order (:mod:`nnems.learning.formulations`).
+        self.input_names: list[str] = list(interface["inputs"])
+        self.output_names: list[str] = list(interface["outputs"])
+        #: The decentralised structure: which inputs each DG's network sees (None: central).
+        self.local_index: list[list[int]] | None = (
+            scripted.local_index.cpu().numpy().tolist() if hasattr(scripted, "nets") else None
+        )
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``f_n`` [p.u.]: (N+1,) -> (N,) or (n, N+1) -> (n, N)."""
@@ -99,11 +157,13 @@ def load_controller(
         ``controller(x)`` with ``x`` of shape (N+1,) or (n, N+1): ``P_pv_1..N`` [kW],
         then ``f`` [p.u.]; returns ``f_n`` [p.u.] of shape (N,) or (n, N).
     """
+    extra = {INTERFACE_FILE: ""}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # as in export_torchscript
-        scripted = torch.jit.load(str(path), map_location="cpu")
+        scripted = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     scripted.eval()
-    return Controller(scripted, backend)
+    interface = json.loads(extra[INTERFACE_FILE]) if extra[INTERFACE_FILE] else None
+    return Controller(scripted, backend, interface)
 
 
 def _markdown_table(table: pd.DataFrame) -> str:

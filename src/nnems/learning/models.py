@@ -214,33 +214,60 @@ class ScaledMLP(nn.Module):
 
 
 class DecentralisedEMS(nn.Module):
-    """One :class:`ScaledMLP` per DG; DG ``i`` sees only ``(P_pv_i, f)``.
+    """One :class:`ScaledMLP` per DG; DG ``i`` sees only its local inputs.
 
-    Takes the same (n, N_DG + 1) input as the centralised model and returns the same
-    (n, N_DG) output, so both export to one controller interface.
+    Takes the same full input vector as a centralised model and returns the same (n, N_DG)
+    output, so both export to one controller interface. By default DG ``i`` sees
+    ``(P_pv_i, f)`` of the paper's input ``(P_pv_1..N, f)``.
 
     Parameters
     ----------
     nets : sequence of ScaledMLP
-        Net ``i`` has 2 inputs ``(P_pv_i [kW], f [p.u.])`` and 1 output ``f_n_i`` [p.u.].
+        Net ``i`` has the inputs ``local_index[i]`` of the full vector and 1 output
+        ``f_n_i`` [p.u.].
+    local_index : sequence of sequence of int, optional
+        Per DG, the positions of its inputs in the full vector
+        (:func:`nnems.learning.formulations.local_positions`); every DG the same number.
+        Default: ``[i, N]`` (``P_pv_i`` and the last input ``f``).
+    n_inputs : int, optional
+        Length of the full input vector; default ``N + 1``.
     """
 
-    def __init__(self, nets: list[ScaledMLP]) -> None:
+    def __init__(
+        self,
+        nets: list[ScaledMLP],
+        local_index: Sequence[Sequence[int]] | None = None,
+        n_inputs: int | None = None,
+    ) -> None:
         super().__init__()
-        for net in nets:
-            if net.n_inputs != 2 or net.n_outputs != 1:
-                raise ValueError("each decentralised net maps (P_pv_i, f) -> f_n_i")
+        n_dg = len(nets)
+        n_inputs = n_dg + 1 if n_inputs is None else int(n_inputs)
+        if local_index is None:
+            local_index = [[i, n_inputs - 1] for i in range(n_dg)]
+        index = torch.as_tensor([list(map(int, row)) for row in local_index], dtype=torch.long)
+        if index.shape[0] != n_dg or int(index.min()) < 0 or int(index.max()) >= n_inputs:
+            raise ValueError(
+                f"local_index must give {n_dg} rows of positions in 0..{n_inputs - 1}, "
+                f"got {local_index}"
+            )
+        for i, net in enumerate(nets):
+            if net.n_inputs != index.shape[1] or net.n_outputs != 1:
+                raise ValueError(
+                    f"decentralised net {i + 1} must map its {index.shape[1]} local inputs "
+                    f"to f_n_{i + 1}, got {net.n_inputs} inputs and {net.n_outputs} outputs"
+                )
         self.nets = nn.ModuleList(nets)
-        self.n_dg = len(nets)
-        self.n_inputs = len(nets) + 1
-        self.n_outputs = len(nets)
+        self.register_buffer("local_index", index)
+        self.n_dg = n_dg
+        self.n_inputs = n_inputs
+        self.n_outputs = n_dg
 
     def local_inputs(self, x: torch.Tensor, i: int) -> torch.Tensor:
-        """DG ``i``'s own measurements ``(P_pv_i, f)`` from the full input, shape (n, 2)."""
-        return torch.stack((x[:, i], x[:, -1]), dim=1)
+        """DG ``i``'s own measurements from the full input, shape (n, local inputs)."""
+        return x.index_select(1, self.local_index[i])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``f_n`` [p.u.], shape (n, N_DG), from ``(P_pv_1..N [kW], f [p.u.])``, shape (n, N+1)."""
+        """``f_n`` [p.u.], shape (n, N_DG), from the full input vector, shape (n, inputs)."""
         outputs: list[torch.Tensor] = []
         for i, net in enumerate(self.nets):
             outputs.append(net(self.local_inputs(x, i)))
@@ -322,12 +349,13 @@ class NumpyMLP:
             n_in = int(module.n_inputs)
             # children(): a loaded TorchScript ModuleList cannot be iterated directly.
             parts = [cls._fold(net) for net in module.nets.children()]
+            local = module.local_index.detach().cpu().numpy()
             hidden = [p[0].shape[0] for p in parts]
             w1 = np.zeros((sum(hidden), n_in))
             w2 = np.zeros((len(parts), sum(hidden)))
             start = 0
             for i, (part, h) in enumerate(zip(parts, hidden, strict=True)):
-                w1[start : start + h, [i, n_in - 1]] = part[0]  # (P_pv_i, f) only
+                w1[start : start + h, local[i]] = part[0]  # DG i's local inputs only
                 w2[i, start : start + h] = part[2][0]
                 start += h
             b1 = np.concatenate([p[1] for p in parts])

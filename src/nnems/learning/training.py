@@ -59,6 +59,7 @@ __all__ = [
     "nguyen_widrow_",
     "output_columns",
     "select_optimal",
+    "day_blocked_indices",
     "split_indices",
     "train_model",
 ]
@@ -105,6 +106,11 @@ class TrainingConfig:
         Torch intra-op threads during training (restored afterwards); should equal the
         Snakemake rule's ``threads``. At these sizes (a 7000 x 83 Jacobian) one thread is
         as fast as two on an idle machine and several times faster on a busy one.
+    split_scheme : {"random", "day_blocked"}
+        ``random``: rows drawn at random (the paper). ``day_blocked``: whole UTC days of the
+        rows with a time drawn at random, so that no test row has a training row five
+        minutes away (:func:`split_positions`); rows without a time (the envelope's) are
+        drawn at random.
     """
 
     hidden: int = 10
@@ -120,8 +126,13 @@ class TrainingConfig:
     min_grad: float = 1e-10
     log_every: int = 20
     threads: int = 1
+    split_scheme: Literal["random", "day_blocked"] = "random"
 
     def __post_init__(self) -> None:
+        if self.split_scheme not in ("random", "day_blocked"):
+            raise ValueError(
+                f"split_scheme must be 'random' or 'day_blocked', got {self.split_scheme!r}"
+            )
         if self.optimiser not in ("lm", "adam"):
             raise ValueError(f"optimiser must be 'lm' or 'adam', got {self.optimiser!r}")
         if len(self.split) != 3 or min(self.split) < 0 or not math.isclose(sum(self.split), 1):
@@ -226,15 +237,60 @@ def split_positions(
     split: Sequence[float],
     seed: int,
     statuses: Sequence[str] = OPTIMAL_STATUSES,
+    scheme: str = "random",
 ) -> tuple[dict[str, np.ndarray], int]:
     """The train / val / test ``iloc`` positions of the optimal rows, and the rows left out.
 
     Depends on the rows and the seed only (not on the hidden size or the formulation), so
-    every variant of one seed, and its baselines, share one split.
+    every variant of one seed, and its baselines, share one split. ``scheme="day_blocked"``
+    draws whole days (:func:`day_blocked_indices`).
     """
     kept, n_excluded = select_optimal(frame, statuses)
-    train, val, test = split_indices(kept.size, tuple(split), seed)
+    if scheme == "day_blocked":
+        train, val, test = day_blocked_indices(frame["time"].iloc[kept], tuple(split), seed)
+    elif scheme == "random":
+        train, val, test = split_indices(kept.size, tuple(split), seed)
+    else:
+        raise ValueError(f"unknown split scheme {scheme!r}")
     return {"train": kept[train], "val": kept[val], "test": kept[test]}, n_excluded
+
+
+def day_blocked_indices(
+    times: pd.Series, split: tuple[float, float, float], seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Train / validation / test positions drawn by whole UTC days.
+
+    The days of the rows with a time are permuted (seeded) and split by the fractions (the
+    validation and test day counts rounded); rows without a time (``NaT``: envelope points)
+    are split at random with :func:`split_indices`. Positions refer to ``times``.
+
+    Raises
+    ------
+    ValueError
+        Fewer than three days (no day left for one of the parts).
+    """
+    stamps = pd.DatetimeIndex(pd.to_datetime(times.to_numpy()))
+    timed = ~stamps.isna()
+    days = np.asarray(stamps[timed].tz_convert("UTC").strftime("%Y-%m-%d")) if timed.any() else []
+    unique = np.array(sorted(set(days)))
+    if unique.size < 3:
+        raise ValueError(f"a day-blocked split needs at least 3 days, the rows span {unique.size}")
+    order = np.random.default_rng(seed).permutation(unique.size)
+    n_val = max(1, round(split[1] * unique.size))
+    n_test = max(1, round(split[2] * unique.size))
+    n_train = unique.size - n_val - n_test
+    part_of_day = {}
+    for rank, index in enumerate(order):
+        part_of_day[unique[index]] = 0 if rank < n_train else (1 if rank < n_train + n_val else 2)
+    positions = np.arange(len(times))
+    timed_positions = positions[timed]
+    parts = np.array([part_of_day[d] for d in days], dtype=int)
+    untimed = positions[~timed]
+    u_train, u_val, u_test = split_indices(untimed.size, split, seed)
+    return tuple(
+        np.sort(np.concatenate([timed_positions[parts == k], untimed[u]]))
+        for k, u in ((0, u_train), (1, u_val), (2, u_test))
+    )  # type: ignore[return-value]
 
 
 def split_indices(
@@ -455,6 +511,7 @@ def train_model(
     statuses: Sequence[str] = OPTIMAL_STATUSES,
     m_p: float | Sequence[float] = M_P_PU,
     s_base_kva: float = S_BASE_KVA,
+    inputs: Sequence[str] | None = None,
 ) -> TrainedModel:
     """Train a centralised or decentralised NN-EMS on an OPF dataset.
 
@@ -476,17 +533,35 @@ def train_model(
         (the microgrid's).
     s_base_kva : float
         Power base [kVA] of the power-setpoint target.
+    inputs : sequence of str, optional
+        Input columns in the module's order (names of
+        :mod:`nnems.learning.formulations`); default the paper's ``P_pv_1..N, f``. A
+        decentralised network of DG ``i`` sees its own per-DG inputs and the network-wide
+        ones (:func:`nnems.learning.formulations.local_positions`).
 
     Returns
     -------
     TrainedModel
     """
+    from nnems.learning.formulations import local_positions
+
     config = config or TrainingConfig()
     if kind not in ("central", "decentral"):
         raise ValueError(f"kind must be 'central' or 'decentral', got {kind!r}")
     n_dg = dg_count(frame)
-    inputs, outputs = input_columns(n_dg), output_columns(n_dg)
-    split, n_excluded = split_positions(frame, config.split, config.seed, statuses)
+    inputs = list(inputs) if inputs is not None else input_columns(n_dg)
+    outputs = output_columns(n_dg)
+    if target == "power_setpoint" and inputs[-1] != "f":
+        raise ValueError(
+            f"the power-setpoint target converts back with f, which must be the last input; "
+            f"inputs are {inputs}"
+        )
+    missing = [c for c in inputs + outputs if c not in frame.columns]
+    if missing:
+        raise ValueError(f"the training rows lack the columns {missing}")
+    split, n_excluded = split_positions(
+        frame, config.split, config.seed, statuses, config.split_scheme
+    )
     if n_excluded:
         logger.warning(
             "excluded %d of %d rows whose status is not in %s",
@@ -502,18 +577,24 @@ def train_model(
     with _deterministic(config.seed, config.threads):
         if kind == "central":
             module: ScaledMLP | DecentralisedEMS = ScaledMLP(
-                n_dg + 1, n_dg, config.hidden, target=target, m_p=m_p, s_base_kva=s_base_kva
+                len(inputs), n_dg, config.hidden, target=target, m_p=m_p, s_base_kva=s_base_kva
             )
             fits = [_fit_network(module, x, fn, fit_split, config, config.seed, "central")]
         else:
             m_p_dg = np.broadcast_to(np.asarray(m_p, dtype=float), (n_dg,))
+            local = local_positions(inputs, n_dg)
             nets = [
                 ScaledMLP(
-                    2, 1, config.hidden, target=target, m_p=float(m_p_dg[i]), s_base_kva=s_base_kva
+                    len(local[i]),
+                    1,
+                    config.hidden,
+                    target=target,
+                    m_p=float(m_p_dg[i]),
+                    s_base_kva=s_base_kva,
                 )
                 for i in range(n_dg)
             ]
-            module = DecentralisedEMS(nets)
+            module = DecentralisedEMS(nets, local, len(inputs))
             fits = [
                 _fit_network(
                     net,

@@ -21,6 +21,7 @@ not at the previous day's last label, so that a day's result depends on its star
 from __future__ import annotations
 
 import logging
+import re
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -184,6 +185,8 @@ def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict
         ("Q_inv", result.q_inv),
         ("P_bat", result.p_bat),
         ("SoC", result.soc),
+        # The SoC the step started from, what a controller measures when it decides.
+        ("SoC_prev", inputs.soc_prev),
     ):
         for i in range(n_dg):
             row[f"{name}_{i + 1}"] = float(values[i])
@@ -209,8 +212,10 @@ def step_row(time_k, irr_k: np.ndarray, inputs: StepInputs, result, net) -> dict
     return row
 
 
-def soc_columns(frame: pd.DataFrame) -> list[str]:
-    return [c for c in frame.columns if c.startswith("SoC_")]
+def soc_columns(frame: pd.DataFrame, prefix: str = "SoC") -> list[str]:
+    """The per-DG columns ``{prefix}_1..N`` in DG order: ``SoC`` after each step (the
+    default), ``SoC_prev`` before it."""
+    return [c for c in frame.columns if re.fullmatch(rf"{prefix}_\d+", str(c))]
 
 
 def shift_if_valid(
@@ -235,6 +240,8 @@ def shift_if_valid(
             return None
     shifted = frame.copy()
     shifted[columns] = soc + offset
+    previous = soc_columns(frame, "SoC_prev")
+    shifted[previous] = frame[previous].to_numpy() + offset
     return shifted
 
 

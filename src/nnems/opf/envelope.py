@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +57,14 @@ class EnvelopeSpec:
         Largest common irradiance [W/m2]; None: the month's largest per-DG irradiance over
         the gains' upper bound, so that no DG sees more than the month's peak.
     soc_pct : float
-        The equal starting SoC of every point [%].
+        The mean starting SoC of every point [%].
+    soc_deviation_pp : float
+        Largest draw of each DG's SoC deviation from the mean [percentage points]; 0 (the
+        default, the balanced envelope) starts every point from equal SoC. Above 0 each
+        point draws ``u_i`` in ``[-soc_deviation_pp, soc_deviation_pp]`` per DG and starts
+        from ``soc_pct + u_i - mean(u)``: the mean stays ``soc_pct`` and the pairwise
+        differences reach ``2 soc_deviation_pp`` (beyond the pairwise SoC limit, which the
+        OPF then exceeds through its flagged slack).
     """
 
     samples: int
@@ -65,6 +72,7 @@ class EnvelopeSpec:
     load_pu: tuple[float, float]
     irradiance_max_w_m2: float | None
     soc_pct: float
+    soc_deviation_pp: float = 0.0
 
     def __post_init__(self) -> None:
         if self.samples < 0:
@@ -79,6 +87,8 @@ class EnvelopeSpec:
                 "opf.envelope.irradiance_max_w_m2 must be > 0 or null, got "
                 f"{self.irradiance_max_w_m2}"
             )
+        if self.soc_deviation_pp < 0.0:
+            raise ValueError(f"the SoC deviation must be >= 0 pp, got {self.soc_deviation_pp}")
 
     @classmethod
     def from_config(cls, envelope: Mapping[str, object]) -> EnvelopeSpec:
@@ -102,12 +112,14 @@ def sample_envelope(
     n_panels: int,
     month_irradiance_max_w_m2: float,
 ) -> pd.DataFrame:
-    """The envelope's operating points: ``irr_i`` [W/m2], ``P_pv_i`` [kW], ``load_pu`` [-].
+    """The envelope's operating points: ``irr_i`` [W/m2], ``P_pv_i`` [kW], ``load_pu`` [-],
+    ``SoC_prev_i`` [%].
 
     A Latin hypercube in ``1 + n_dg + 1`` dimensions: the common irradiance
     ``G in [0, G_max]``, the gains ``g_i in [low, high]`` (``irr_i = G g_i``, as the profiles
-    draw them) and the load. ``P_pv_i`` is the fitted panel line times ``n_panels``, as in
-    the profiles.
+    draw them) and the load; with ``spec.soc_deviation_pp > 0``, ``n_dg`` more for the SoC
+    deviations (:class:`EnvelopeSpec`). ``P_pv_i`` is the fitted panel line times
+    ``n_panels``, as in the profiles.
     """
     low, high = float(gains["low"]), float(gains["high"])
     g_max = (
@@ -115,14 +127,23 @@ def sample_envelope(
         if spec.irradiance_max_w_m2 is not None
         else month_irradiance_max_w_m2 / high
     )
-    unit = qmc.LatinHypercube(d=n_dg + 2, seed=spec.seed).random(spec.samples)
+    imbalanced = spec.soc_deviation_pp > 0.0
+    # The balanced envelope keeps its n_dg + 2 dimensions, so its points stay as they were.
+    dims = n_dg + 2 + (n_dg if imbalanced else 0)
+    unit = qmc.LatinHypercube(d=dims, seed=spec.seed).random(spec.samples)
     common = unit[:, :1] * g_max
     irr = common * (low + unit[:, 1 : 1 + n_dg] * (high - low))
-    load = spec.load_pu[0] + unit[:, -1] * (spec.load_pu[1] - spec.load_pu[0])
+    load = spec.load_pu[0] + unit[:, 1 + n_dg] * (spec.load_pu[1] - spec.load_pu[0])
+    soc = np.full((spec.samples, n_dg), spec.soc_pct)
+    if imbalanced:
+        draw = (2.0 * unit[:, 2 + n_dg :] - 1.0) * spec.soc_deviation_pp
+        soc = soc + draw - draw.mean(axis=1, keepdims=True)
     frame = {f"irr_{i + 1}": irr[:, i] for i in range(n_dg)}
     for i in range(n_dg):
         frame[f"P_pv_{i + 1}"] = np.asarray(array_power_kw(irr[:, i], c1, c2, n_panels))
     frame["load_pu"] = load
+    for i in range(n_dg):
+        frame[f"SoC_prev_{i + 1}"] = soc[:, i]
     return pd.DataFrame(frame)
 
 
@@ -133,25 +154,22 @@ def solve_envelope(
     steps: int,
     band: Mapping[str, float | bool],
     load_norm_pu: float,
-    soc_pct: float,
     progress_every: int = 1024,
 ) -> pd.DataFrame:
-    """One independent step OPF per point, from equal SoC; the month dataset's columns.
+    """One independent step OPF per point, from its SoC; the month dataset's columns.
 
     Parameters
     ----------
     solver : StepSolver
         The month's step OPF (its step length and capacity).
     points : pandas.DataFrame
-        From :func:`sample_envelope`.
+        From :func:`sample_envelope` (``SoC_prev_i``: each point's starting SoC [%]).
     steps : int
         K, the band count.
     band : mapping
         ``opf.fn_band`` (``low_pu``, ``high_pu``, ``higher_load_lower_band``).
     load_norm_pu : float
         The month's peak load: the band's load normalisation [p.u.].
-    soc_pct : float
-        Starting SoC of every battery [%].
 
     Raises
     ------
@@ -164,14 +182,14 @@ def solve_envelope(
     lower, upper = step_bands(load, steps, band, load_norm_pu)
     p_pv = points[[f"P_pv_{i + 1}" for i in range(n_dg)]].to_numpy(float) / s_base
     irr = points[[f"irr_{i + 1}" for i in range(n_dg)]].to_numpy(float)
-    soc = np.full(n_dg, float(soc_pct))
+    soc = points[[f"SoC_prev_{i + 1}" for i in range(n_dg)]].to_numpy(float)
     rows = []
     started = time.perf_counter()
     for k in range(len(points)):
         inputs = StepInputs(
             p_pv_avail=p_pv[k],
             load_pu=float(load[k]),
-            soc_prev=soc,
+            soc_prev=soc[k],
             fn_lower=float(lower[k]),
             fn_upper=float(upper[k]),
         )
@@ -181,7 +199,8 @@ def solve_envelope(
         except (OpfInfeasible, OpfSolverFailure) as error:
             raise EnvelopeSampleFailed(
                 f"envelope point {k} (irradiance {np.round(irr[k], 1)} W/m2, load "
-                f"{load[k]:.3f} p.u.): {type(error).__name__}: {error}"
+                f"{load[k]:.3f} p.u., SoC {np.round(soc[k], 3)} %): "
+                f"{type(error).__name__}: {error}"
             ) from None
         rows.append(step_row(pd.NaT, irr[k], inputs, result, net))
         if progress_every and (k + 1) % progress_every == 0:
@@ -254,16 +273,30 @@ def label_envelope(
         steps=steps,
         band=band,
         load_norm_pu=float(month["load_pu"].max()),
-        soc_pct=spec.soc_pct,
     )
 
 
-def combine_training_data(month: pd.DataFrame, envelope: pd.DataFrame | None) -> pd.DataFrame:
-    """The month's rows (``source = "month"``) followed by the envelope's, same columns."""
+def combine_training_data(
+    month: pd.DataFrame,
+    envelope: pd.DataFrame | None,
+    extra: Sequence[pd.DataFrame] = (),
+) -> pd.DataFrame:
+    """The month's rows (``source = "month"``), then the envelope's, then each of ``extra``
+    (labels with imbalance, :mod:`nnems.opf.imbalance`), with the month's columns.
+
+    Raises
+    ------
+    ValueError
+        A frame lacks one of the month's columns or has no ``source``, named.
+    """
     month = month.assign(source="month")
-    if envelope is None or envelope.empty:
-        return month
-    missing = sorted(set(month.columns) - set(envelope.columns))
-    if missing:
-        raise ValueError(f"the envelope dataset lacks the month dataset's columns {missing}")
-    return pd.concat([month, envelope[month.columns]], ignore_index=True)
+    frames = [month]
+    for frame in ([envelope] if envelope is not None else []) + list(extra):
+        if frame.empty:
+            continue
+        missing = sorted(set(month.columns) - set(frame.columns))
+        if missing:
+            name = frame["source"].iloc[0] if "source" in frame else "an extra"
+            raise ValueError(f"the {name} dataset lacks the month dataset's columns {missing}")
+        frames.append(frame[month.columns])
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else month

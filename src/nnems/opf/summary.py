@@ -201,4 +201,3 @@ def soc_rebalancing(
         "time_h": None if first is None else float((first + 1) * step_hours),
         "spread_max_after_pp": None if first is None else float(spread[first:].max()),
     }
-

@@ -85,6 +85,10 @@ _STAGE_NEEDS = {"opf": ["inputs"], "learning": ["opf"], "simulation": ["learning
 # Each rule: (key named in the error, predicate on the config, explanation).
 _CrossCheck = tuple[str, Callable[[Mapping[str, Any]], bool], str]
 
+# The formulations that see the SoC (nnems.learning.formulations; not imported here, so that
+# reading a configuration does not load torch).
+SOC_AWARE_FORMULATIONS = ("central-soc", "central-load", "decentral-soc")
+
 _CROSS_CHECKS: list[_CrossCheck] = [
     (
         "profiles.gains",
@@ -231,6 +235,14 @@ _CROSS_CHECKS: list[_CrossCheck] = [
         "the period must end after it starts",
     ),
     (
+        "opf.imbalance.days",
+        lambda c: (
+            _period_days(c["period"]) is None
+            or c["opf"]["imbalance"]["days"] <= _period_days(c["period"])
+        ),
+        "more days from the perturbed starts than the period has",
+    ),
+    (
         "profiles.irradiance.timezone",
         lambda c: _known_zone(c["profiles"]["irradiance"]["timezone"], "profiles.irradiance"),
         "",
@@ -270,6 +282,16 @@ def _period_is_ordered(period: Mapping[str, Any]) -> bool:
     except ConfigError:
         return True
     return start < end
+
+
+def _period_days(period: Mapping[str, Any]) -> float | None:
+    """The period's length [days]; None when it does not parse (its own check names it)."""
+    try:
+        start = _timestamp(period["start"], "period.start")
+        end = _timestamp(period["end"], "period.end")
+    except ConfigError:
+        return None
+    return (end - start).total_seconds() / 86400.0
 
 
 def _known_zone(zone: str | None, key: str) -> bool:
@@ -336,6 +358,45 @@ def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
                 failures.append(f"network.loads[{k}].bus: {load['bus']!r} is not a bus (1..18)")
         if network["loads"] is None:
             failures.append("network.loads: the CIGRE feeder needs its rated loads (the paper's)")
+    imbalance = config["opf"]["imbalance"]
+    battery = config["battery"]
+    for k, start in enumerate(imbalance["starts"]):
+        key = f"opf.imbalance.starts[{k}]"
+        if len(start) != n_dg:
+            failures.append(f"{key}: {len(start)} SoC values for {n_dg} DGs (network.dg_buses)")
+        if not all(battery["soc_min_pct"] <= s <= battery["soc_max_pct"] for s in start):
+            failures.append(
+                f"{key}: {start} leaves [battery.soc_min_pct, battery.soc_max_pct] = "
+                f"[{battery['soc_min_pct']}, {battery['soc_max_pct']}]"
+            )
+    for k, capacities in enumerate(imbalance["study"]["capacity_ah"]):
+        if len(capacities) != n_dg:
+            failures.append(
+                f"opf.imbalance.study.capacity_ah[{k}]: {len(capacities)} values for {n_dg} DGs"
+            )
+    missing_k = sorted(set(imbalance["steps"]) - set(config["opf"]["fn_band"]["steps"]))
+    if missing_k:
+        failures.append(
+            f"opf.imbalance.steps: K {missing_k} not in opf.fn_band.steps (no month labels there)"
+        )
+    soc_aware = [f for f in config["learning"]["formulations"] if f in SOC_AWARE_FORMULATIONS]
+    if soc_aware and not imbalance["steps"]:
+        failures.append(
+            f"learning.formulations: {soc_aware} need labels with imbalance, but "
+            "opf.imbalance.steps is empty"
+        )
+    studied = config["learning"]["fixed_point"]["formulations"]
+    untrained = [f for f in studied if f not in config["learning"]["formulations"]]
+    if untrained:
+        failures.append(
+            f"learning.fixed_point.formulations: {untrained} are not in learning.formulations"
+        )
+    for name, start in config["simulation"]["month"]["starts"].items():
+        key = f"simulation.month.starts.{name}"
+        if len(start) != n_dg:
+            failures.append(f"{key}: {len(start)} SoC values for {n_dg} DGs (network.dg_buses)")
+        if not all(battery["soc_min_pct"] <= s <= battery["soc_max_pct"] for s in start):
+            failures.append(f"{key}: {start} leaves the battery's SoC limits")
     for name, case in config["simulation"]["cases"].items():
         where = f"simulation.cases.{name}"
         for key in ("irr_w_m2", "soc_pct", "capacity_ah"):

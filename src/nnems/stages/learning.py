@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import shutil
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,6 @@ import pandas as pd
 from nnems.grid.microgrid import Microgrid
 from nnems.learning import export_torchscript, load_controller, module_predictor, train_model
 from nnems.learning.dataset import (
-    FORMULATIONS,
     training_config,
     training_rows,
     variant_name,
@@ -37,6 +37,7 @@ from nnems.learning.evaluation import (
     variant_metrics,
     write_variant_card,
 )
+from nnems.learning.formulations import FORMULATIONS, add_input_columns, expand_names
 from nnems.learning.physics import PhysicsLimits
 from nnems.learning.training import TrainedModel
 from nnems.opf.envelope import combine_training_data
@@ -57,13 +58,21 @@ __all__ = [
 
 
 def _training_frame(
-    dataset: str, envelope: str | None, exclude: Mapping[str, Any]
+    dataset: str,
+    envelope: str | None,
+    exclude: Mapping[str, Any],
+    imbalance: Sequence[str] = (),
 ) -> tuple[pd.DataFrame, dict[str, int], pd.DataFrame]:
-    """The kept rows (month then envelope), their counts, and the combined frame."""
+    """The kept rows (month, envelope, then the labels with imbalance), their counts, and
+    the combined frame."""
     frame = combine_training_data(
-        pd.read_parquet(dataset), pd.read_parquet(envelope) if envelope else None
+        pd.read_parquet(dataset),
+        pd.read_parquet(envelope) if envelope else None,
+        [pd.read_parquet(path) for path in imbalance],
     )
     kept, counts = training_rows(frame, exclude)
+    for source in ("envelope", "envelope_soc", "perturbed"):
+        counts[f"rows_{source}"] = int((frame["source"] == source).sum())
     return kept, counts, frame
 
 
@@ -73,7 +82,7 @@ def _export_checked(
     """Export TorchScript atomically; the largest |scripted - module| on the test inputs,
     ``y_test`` being the module's own predictions there."""
     with atomic_path(path) as tmp:
-        export_torchscript(trained.module, tmp)
+        export_torchscript(trained.module, tmp, inputs=trained.inputs, outputs=trained.outputs)
         scripted = load_controller(tmp, backend="torchscript")
         diff = float(np.max(np.abs(scripted(x_test) - y_test)))
     if diff > 1e-12:
@@ -91,6 +100,7 @@ def train_models(
     *,
     dataset: str,
     envelope: str | None = None,
+    imbalance: Sequence[str] = (),
     network: str,
     formulation: str,
     steps: int,
@@ -110,10 +120,13 @@ def train_models(
     envelope : str, optional
         ``results/{run}/opf/K{K}/envelope.parquet`` (``learning.envelope``): its rows join
         the month's before the exclusions and the split (:mod:`nnems.opf.envelope`).
+    imbalance : sequence of str
+        The labels with imbalance (``envelope_soc.parquet``, ``perturbed.parquet`` of
+        :mod:`nnems.opf.imbalance`) for an SoC-aware formulation; they join likewise.
     network : str
         ``network.json`` of the scenario.
     formulation : str
-        One of :data:`nnems.learning.dataset.FORMULATIONS`.
+        One of :data:`nnems.learning.formulations.FORMULATIONS`.
     steps : int
         K, the dataset's band count.
     learning : mapping
@@ -128,26 +141,37 @@ def train_models(
     out_table : str
         CSV with one row per variant (the job's part of ``ablation.csv``).
     """
-    kind, target = FORMULATIONS[formulation]
+    spec = FORMULATIONS[formulation]
+    kind, target = spec.kind, spec.target
+    if spec.soc_aware and not imbalance:
+        raise ValueError(
+            f"formulation {formulation} sees the SoC but has no labels with imbalance "
+            "(opf.imbalance.steps must include this K)"
+        )
     grid = [(int(h), int(s)) for h in learning["hidden"] for s in learning["seeds"]]
     if len(out_models) != len(grid):
         raise ValueError(f"{len(out_models)} model paths for a grid of {len(grid)} variants")
     with job.tracked() as run:
-        kept, counts, frame = _training_frame(dataset, envelope, learning["exclude"])
-        counts["rows_envelope"] = int((frame["source"] == "envelope").sum())
+        kept, counts, frame = _training_frame(
+            dataset, envelope, learning["exclude"], imbalance if spec.soc_aware else ()
+        )
         logger.info(
-            "K=%d %s: %d of %d rows kept (%d of them envelope points; %d with shedding, %d "
-            "with curtailment; excluded %d)",
+            "K=%d %s: %d of %d rows kept (%d envelope, %d SoC-deviation envelope, %d from "
+            "perturbed starts; %d with shedding, %d with curtailment; excluded %d)",
             steps,
             formulation,
             len(kept),
             counts["rows_total"],
             counts["rows_envelope"],
+            counts["rows_envelope_soc"],
+            counts["rows_perturbed"],
             counts["rows_shedding"],
             counts["rows_curtailment"],
             counts["excluded_total"],
         )
         microgrid = Microgrid.from_config(model, network)
+        inputs = expand_names(spec.inputs, microgrid.n_dg)
+        kept = add_input_columns(kept, inputs)
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
         droop = microgrid.droop
         m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg)
@@ -165,6 +189,7 @@ def train_models(
                 config=training_config(learning, hidden, seed, threads),
                 m_p=m_p,
                 s_base_kva=microgrid.s_base_kva,
+                inputs=inputs,
             )
             split = trained.split
             if seed not in references:
@@ -189,6 +214,9 @@ def train_models(
                 "formulation": formulation,
                 "kind": kind,
                 "target": target,
+                "inputs": list(trained.inputs),
+                "outputs": list(trained.outputs),
+                "communication": spec.communication,
                 "K": steps,
                 "hidden": hidden,
                 "seed": seed,
@@ -200,6 +228,7 @@ def train_models(
                 "train_seconds": trained.train_seconds,
                 "data": dataset,
                 "envelope": envelope,
+                "imbalance": list(imbalance) if spec.soc_aware else [],
                 "rows": counts,
                 "exclude": dict(learning["exclude"]),
                 "split": {k: int(v.size) for k, v in split.items()},
@@ -324,46 +353,155 @@ def find_fixed_point(
     *,
     dataset: str,
     envelope: str | None = None,
+    imbalance: Sequence[str] = (),
     network: str,
-    model_file: str,
+    model_files: Sequence[str],
     steps: int,
-    variant: str,
+    variants: Sequence[str],
     learning: Mapping[str, Any],
     model: Mapping[str, Any],
+    ems: Mapping[str, Any],
+    cases: Mapping[str, Any],
     out: str,
     job: Job,
 ) -> dict[str, Any]:
-    """The paper variant's EMS loop at every month test row of its own split
-    (:func:`nnems.closed_loop.fixed_point_study.fixed_point_study`)."""
-    from nnems.closed_loop.fixed_point_study import fixed_point_study
+    """The EMS loop of the paper variant (and of the central variants listed after it) at
+    every month test row of its own split, from three disturbances, and its loop gain at every
+    envelope row (:func:`nnems.closed_loop.fixed_point_study.fixed_point_study`).
+
+    The paper variant's results stay at the top level of the JSON; the others are under
+    ``variants``. ``ems`` gives the delay in samples of the delay-aware settling count;
+    ``cases`` the fixed droop set-points the loop also starts from.
+    """
+    from nnems.closed_loop.fixed_point_study import fixed_point_study, gain_at_labels
 
     with job.tracked() as run:
-        kept, counts, _ = _training_frame(dataset, envelope, learning["exclude"])
-        seed = int(variant.rsplit("_s", 1)[1])
-        test = kept.iloc[variant_split(kept, learning["split"], seed)["test"]]
+        microgrid = Microgrid.from_config(model, network)
+        limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
         fp_cfg = learning["fixed_point"]
-        study = fixed_point_study(
-            test[test["source"] == "month"],
-            load_controller(model_file, backend="numpy"),
-            Microgrid.from_config(model, network),
-            limits=PhysicsLimits.from_config(model["opf"], learning["physics"]),
-            tol_pu=fp_cfg["tol_pu"],
-            max_iter=fp_cfg["max_iter"],
-            fd_step_pu=fp_cfg["fd_step_pu"],
+        delay = round(float(ems["delay_s"]) / float(ems["sample_period_s"]))
+        fixed = sorted({float(case["f_n_pu"]) for case in cases.values()})
+        starts = ["band_centre", "neighbouring_band"] + [f"fixed_{f:g}" for f in fixed]
+        studies = {}
+        for variant, model_file in zip(variants, model_files, strict=True):
+            formulation = variant.split("_K")[0]
+            spec = FORMULATIONS[formulation]
+            kept, counts, _ = _training_frame(
+                dataset, envelope, learning["exclude"], imbalance if spec.soc_aware else ()
+            )
+            controller = load_controller(model_file, backend="numpy")
+            kept = add_input_columns(kept, controller.input_names)
+            seed = int(variant.rsplit("_s", 1)[1])
+            test = kept.iloc[variant_split(kept, learning["split"], seed)["test"]]
+            study = fixed_point_study(
+                test[test["source"] == "month"],
+                controller,
+                microgrid,
+                limits=limits,
+                tol_pu=fp_cfg["tol_pu"],
+                max_iter=fp_cfg["max_iter"],
+                fd_step_pu=fp_cfg["fd_step_pu"],
+                input_names=controller.input_names,
+                starts=starts,
+                delay_samples=delay,
+            )
+            # The gain near the fixed point at every envelope row (train, val and test).
+            envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc"])]
+            gains = gain_at_labels(
+                envelope_rows,
+                controller,
+                controller.input_names,
+                microgrid,
+                fd_step_pu=fp_cfg["fd_step_pu"],
+            )
+            study["loop_gain_at_envelope_labels"] = {
+                "rows": int(len(envelope_rows)),
+                "median": float(np.median(gains)) if gains.size else None,
+                "max": float(np.max(gains)) if gains.size else None,
+                "fraction_below_1": float(np.mean(gains < 1.0)) if gains.size else None,
+            }
+            studies[variant] = {"variant": variant, "K": steps, "rows": counts, **study}
+            logger.info(
+                "%s closed loop: %.1f %% converged from the band centre, loop gain median %s "
+                "max %s; envelope labels: gain max %s; samples to settle with %d delay: max %s",
+                variant,
+                100 * study["fraction_converged"],
+                study["loop_gain"]["median"],
+                study["loop_gain"]["max"],
+                study["loop_gain_at_envelope_labels"]["max"],
+                delay,
+                max(
+                    (s["samples_to_settle"]["with_delay"]["max"] or 0.0)
+                    for s in study["starts"].values()
+                ),
+            )
+        paper = studies[variants[0]]
+        summary = {**paper, "variants": {v: s for v, s in studies.items() if v != variants[0]}}
+        summary["split_comparison"] = _split_comparison(
+            variants[0], model_files[0], dataset, envelope, learning, microgrid
         )
-        summary = {"variant": variant, "K": steps, "rows": counts, **study}
         write_json_atomic(summary, out)
-        run.log_metrics(flatten_metrics(summary))
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
         run.log_artifact(out)
-        logger.info(
-            "%s closed loop: %.1f %% converged, iterations median %s, loop gain median %s max %s",
-            variant,
-            100 * summary["fraction_converged"],
-            summary["iterations"]["median"],
-            summary["loop_gain"]["median"],
-            summary["loop_gain"]["max"],
-        )
     return summary
+
+
+def _split_comparison(
+    variant: str,
+    model_file: str,
+    dataset: str,
+    envelope: str | None,
+    learning: Mapping[str, Any],
+    microgrid: Microgrid,
+) -> dict[str, Any]:
+    """The paper variant's month test score under its random split (the paper's, the
+    default) beside the same network trained on a day-blocked split.
+
+    The random split leaves most month test rows five minutes from a training row (the
+    profiles are hourly, interpolated), so its test MSE is largely an interpolation score;
+    whole test days are not.
+    """
+    from nnems.learning.metrics import regression_metrics
+
+    spec = FORMULATIONS[variant.split("_K")[0]]
+    hidden = int(variant.split("_h")[1].split("_s")[0])
+    seed = int(variant.rsplit("_s", 1)[1])
+    kept, _, _ = _training_frame(dataset, envelope, learning["exclude"])
+    inputs = expand_names(spec.inputs, microgrid.n_dg)
+    kept = add_input_columns(kept, inputs)
+    outputs = [f"f_n_{i}" for i in range(1, microgrid.n_dg + 1)]
+    month = (kept["source"] == "month").to_numpy()
+    result = {}
+    for scheme in ("random", "day_blocked"):
+        config = replace(training_config(learning, hidden, seed, 1), split_scheme=scheme)
+        if scheme == "random":
+            predictor = load_controller(model_file, backend="numpy")
+            split = variant_split(kept, learning["split"], seed)
+        else:
+            droop = microgrid.droop
+            trained = train_model(
+                kept,
+                kind=spec.kind,
+                target=spec.target,
+                config=config,
+                m_p=droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg),
+                s_base_kva=microgrid.s_base_kva,
+                inputs=inputs,
+            )
+            predictor, split = module_predictor(trained.module), trained.split
+        test = split["test"][month[split["test"]]]
+        x = kept[inputs].to_numpy(float)[test]
+        y = kept[outputs].to_numpy(float)[test]
+        table = regression_metrics(y, predictor(x), outputs)
+        days = pd.DatetimeIndex(kept["time"].iloc[test]).strftime("%Y-%m-%d")
+        result[scheme] = {
+            "test_month_rows": int(test.size),
+            "test_days": int(len(set(days))),
+            "test_month_mse_pu2": float(table["mse_pu2"].mean()),
+            "test_month_rmse_mHz": float(table["rmse_mHz"].mean()),
+            "test_month_r_min": float(table["r"].min()),
+        }
+    return result
 
 
 def plot_ablation_k(*, ablation: str, hidden: int, out: str, job: Job) -> None:

@@ -202,3 +202,196 @@ def summarise_opf(
             100 * summary["label_check"]["share_within_both"],
         )
     return summary
+
+
+def solve_opf_imbalance(
+    *,
+    profiles: str,
+    pv_fit: str,
+    network: str,
+    steps: int,
+    model: Mapping[str, Any],
+    imbalance: Mapping[str, Any],
+    out_envelope: str,
+    out_perturbed: str,
+    out_summary: str,
+    job: Job,
+) -> dict[str, Any]:
+    """Labels with imbalance for one K (:mod:`nnems.opf.imbalance`): the month's first days
+    from each perturbed start, and the SoC-deviation envelope.
+
+    ``imbalance`` holds ``opf.imbalance`` plus ``base_envelope`` (``opf.envelope``, whose
+    box it shares), ``gains`` and ``n_panels``.
+    """
+    from nnems.opf.days import day_problems
+    from nnems.opf.envelope import EnvelopeSpec, label_envelope
+    from nnems.opf.imbalance import ImbalanceSpec, first_days, rebalancing_table, solve_from_starts
+    from nnems.opf.step import StepSolver
+    from nnems.opf.summary import envelope_summary
+
+    with job.tracked() as run:
+        spec = ImbalanceSpec.from_config(imbalance)
+        microgrid = Microgrid.from_config(model, network)
+        solver = StepSolver.from_config(model, microgrid)
+        month = pd.read_parquet(profiles)
+        problems = first_days(day_problems(month, steps, model["opf"]["fn_band"]), spec.days)
+        perturbed = solve_from_starts(solver, problems, spec.starts)
+        perturbed.insert(1, "K", steps)
+        step_hours = model["period"]["step_minutes"] / 60.0
+        base = imbalance["base_envelope"]
+        envelope_spec = EnvelopeSpec(
+            samples=int(imbalance["envelope"]["samples"]),
+            seed=int(imbalance["envelope"]["seed"]),
+            load_pu=tuple(float(x) for x in base["load_pu"]),  # type: ignore[arg-type]
+            irradiance_max_w_m2=base["irradiance_max_w_m2"],
+            soc_pct=float(base["soc_pct"]),
+            soc_deviation_pp=float(imbalance["envelope"]["soc_deviation_pp"]),
+        )
+        if envelope_spec.samples > 0:
+            envelope = label_envelope(
+                envelope_spec,
+                solver,
+                month=month,
+                pv_line=json.loads(Path(pv_fit).read_text()),
+                gains=imbalance["gains"],
+                n_panels=int(imbalance["n_panels"]),
+                steps=steps,
+                band=model["opf"]["fn_band"],
+            )
+            envelope["source"] = "envelope_soc"
+        else:
+            envelope = perturbed.iloc[:0].drop(columns=["start"]).assign(source="envelope_soc")
+        check = model["opf"]["label_check"]
+        summary = {
+            "K": steps,
+            "perturbed": {
+                "days": spec.days,
+                "starts": [list(s) for s in spec.starts],
+                "labels": envelope_summary(perturbed, check),
+                "rebalancing": rebalancing_table(
+                    perturbed,
+                    step_hours=step_hours,
+                    threshold_pp=spec.threshold_pp,
+                    v_max_pu=float(model["opf"]["v_max_pu"]),
+                ),
+            },
+            "envelope_soc": {
+                "soc_deviation_pp": envelope_spec.soc_deviation_pp,
+                "labels": envelope_summary(envelope, check) if len(envelope) else {"points": 0},
+                "dsoc_excess_rows": int((envelope["dsoc_excess_pct"] > 1e-9).sum()),
+            },
+        }
+        write_parquet_atomic(perturbed, out_perturbed)
+        write_parquet_atomic(envelope, out_envelope)
+        write_json_atomic(summary, out_summary)
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
+        run.log_artifact(out_summary)
+        for row in summary["perturbed"]["rebalancing"]:
+            logger.info(
+                "K=%d from start %d: spread %.2f pp, below %.1f pp after %s h; shed %.1f kWh, "
+                "sharing slack %d steps",
+                steps,
+                row["start"],
+                row["spread_initial_pp"],
+                spec.threshold_pp,
+                "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
+                row["shed_kWh"],
+                row["sharing_excess_steps"],
+            )
+    return summary
+
+
+def study_opf_rebalancing(
+    *,
+    profiles: str,
+    network: str,
+    perturbed: str,
+    steps: int,
+    model: Mapping[str, Any],
+    imbalance: Mapping[str, Any],
+    out_summary: str,
+    out_spread: str,
+    out_figure: str,
+    job: Job,
+) -> dict[str, Any]:
+    """How fast the OPF rebalances the first perturbed start against the voltage ceiling
+    and with unequal capacities (``opf.imbalance.study``); not training data.
+
+    The scenario's own physics is the perturbed run (read from ``perturbed``); every other
+    ceiling, and every capacity set at the scenario's ceiling, is solved again.
+    """
+    import copy
+
+    from nnems.figures.opf import plot_rebalancing
+    from nnems.opf.days import day_problems, soc_columns
+    from nnems.opf.imbalance import ImbalanceSpec, first_days, rebalancing_row, solve_from_starts
+    from nnems.opf.step import StepSolver
+
+    with job.tracked() as run:
+        spec = ImbalanceSpec.from_config(imbalance)
+        step_hours = model["period"]["step_minutes"] / 60.0
+        own_v_max = float(model["opf"]["v_max_pu"])
+        problems = first_days(
+            day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"]), spec.days
+        )
+        own = pd.read_parquet(perturbed)
+        variants = [("scenario", {}, own[own["start"] == 0])]
+        for v_max in imbalance["study"]["v_max_pu"]:
+            if abs(float(v_max) - own_v_max) > 1e-12:
+                variants.append(
+                    (f"V_max {v_max:g} p.u.", {"opf": {"v_max_pu": float(v_max)}}, None)
+                )
+        for capacities in imbalance["study"]["capacity_ah"]:
+            label = "capacity " + "/".join(f"{c:g}" for c in capacities) + " Ah"
+            variants.append((label, {"battery": {"capacity_ah": list(capacities)}}, None))
+        rows, spreads = [], []
+        for label, overrides, frame in variants:
+            varied = copy.deepcopy(dict(model))
+            for section, values in overrides.items():
+                varied[section] = {**varied[section], **values}
+            if frame is None:
+                solver = StepSolver.from_config(varied, Microgrid.from_config(varied, network))
+                frame = solve_from_starts(solver, problems, spec.starts[:1], label="study")
+            row = rebalancing_row(
+                frame,
+                step_hours=step_hours,
+                threshold_pp=spec.threshold_pp,
+                v_max_pu=float(varied["opf"]["v_max_pu"]),
+            )
+            rows.append(
+                {
+                    "run": label,
+                    "v_max_pu": float(varied["opf"]["v_max_pu"]),
+                    "capacity_ah": varied["battery"]["capacity_ah"],
+                    **row,
+                }
+            )
+            values = frame[soc_columns(frame)].to_numpy(float)
+            spreads.append(
+                pd.DataFrame(
+                    {
+                        "run": label,
+                        "hours": step_hours * np.arange(1, len(frame) + 1),
+                        "spread_pp": values.max(axis=1) - values.min(axis=1),
+                    }
+                )
+            )
+            logger.info(
+                "%s: below %.1f pp after %s h, V max %.5f p.u., sharing slack %d steps",
+                label,
+                spec.threshold_pp,
+                "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
+                row["v_max_exact_pu"],
+                row["sharing_excess_steps"],
+            )
+        spread = pd.concat(spreads, ignore_index=True)
+        summary = {"K": steps, "start": list(spec.starts[0]), "runs": rows}
+        write_json_atomic(summary, out_summary)
+        write_parquet_atomic(spread, out_spread)
+        plot_rebalancing(spread, threshold_pp=spec.threshold_pp, out=out_figure)
+        run.log_metrics(
+            {f"rebalancing_time_h.{r['run']}": r["time_h"] for r in rows if r["time_h"] is not None}
+        )
+        run.log_artifact(out_summary)
+        run.log_artifact(out_figure)
+    return summary

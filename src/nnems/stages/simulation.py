@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from nnems.grid.battery import initial_soc_pct
@@ -177,6 +178,7 @@ def plot_sim_case(*, case: str, fixed: str, ems: str, ems_label: str, out: str, 
 def simulate_month(
     *,
     controller: str,
+    start: str | None = None,
     profiles: str,
     month: Mapping[str, Any],
     controllers: Mapping[str, Any],
@@ -186,7 +188,8 @@ def simulate_month(
     out: str,
     job: Job,
 ) -> None:
-    """One controller driving the month (``simulation.month``); write its trace."""
+    """One controller driving the month (``simulation.month``) from ``battery.soc_initial_pct``
+    or from the start named ``start`` (``simulation.month.starts``); write its trace."""
     from nnems.closed_loop.quasi_static import resample_profiles
     from nnems.closed_loop.registry import MonthContext, build_month_driver
 
@@ -200,13 +203,17 @@ def simulate_month(
                 month=month,
                 model_file=model_file,
                 config=model,
-                soc_initial=initial_soc_pct(model["battery"], microgrid.n_dg),
+                soc_initial=(
+                    initial_soc_pct(model["battery"], microgrid.n_dg)
+                    if start is None
+                    else np.asarray(month["starts"][start], dtype=float)
+                ),
             ),
         )
         started = time.perf_counter()
         frame = drive(
             resample_profiles(pd.read_parquet(profiles), month["step_minutes"]),
-            label=f"month {controller}",
+            label=f"month {controller}" + (f" from {start}" if start else ""),
             progress_every=1000,
         )
         wall_s = time.perf_counter() - started
@@ -237,6 +244,7 @@ def summarise_sim_month(
             rating_kva=microgrid.rating_kva,
             opf=model["opf"],
             drift_target_pp=month["drift_target_pp"],
+            rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
         )
         write_json_atomic(summary, out_summary)
         with atomic_path(out_table) as tmp:
@@ -266,3 +274,60 @@ def plot_sim_month(*, frames: Sequence[str], out: str, job: Job) -> None:
         loaded = {Path(path).stem: pd.read_parquet(path) for path in frames}
         plot_month_soc_spread(loaded, out=out)
         run.log_artifact(out)
+
+
+def compare_controllers(
+    *,
+    cases_summary: str,
+    month_summary: str,
+    start_summaries: Mapping[str, str],
+    imbalanced_frames: Sequence[str],
+    certificates: str | None,
+    models: Mapping[str, str],
+    target_pct: float,
+    threshold_pp: float,
+    out_csv: str,
+    out_md: str,
+    out_figure: str,
+    job: Job,
+) -> pd.DataFrame:
+    """Every controller on the same cases in one table and one figure
+    (:mod:`nnems.closed_loop.comparison`).
+
+    ``start_summaries`` maps each start of ``simulation.month.starts`` to its summary; the
+    first is the imbalanced start shown, and ``imbalanced_frames`` are its months.
+    ``certificates`` is the loop-gain certificate file of the learning stage (per variant);
+    ``models`` maps the NN controllers to their variants.
+    """
+    from nnems.closed_loop.comparison import comparison_markdown, controller_comparison
+    from nnems.figures.simulation import plot_controller_comparison
+
+    with job.tracked() as run:
+        certified = {}
+        if certificates:
+            per_variant = json.loads(Path(certificates).read_text())["variants"]
+            for controller, variant in models.items():
+                if variant in per_variant:
+                    certified[controller] = per_variant[variant]
+        starts = {name: json.loads(Path(path).read_text()) for name, path in start_summaries.items()}
+        table = controller_comparison(
+            json.loads(Path(cases_summary).read_text()),
+            json.loads(Path(month_summary).read_text()),
+            starts,
+            certificates=certified,
+        )
+        with atomic_path(out_csv) as tmp:
+            table.to_csv(tmp, index=False)
+        with atomic_path(out_md) as tmp:
+            Path(tmp).write_text(comparison_markdown(table))
+        plot_controller_comparison(
+            table,
+            {Path(path).stem: pd.read_parquet(path) for path in imbalanced_frames},
+            target_pct=target_pct,
+            threshold_pp=threshold_pp,
+            out=out_figure,
+        )
+        for artefact in (out_csv, out_md, out_figure):
+            run.log_artifact(artefact)
+        logger.info("compared %d controllers:\n%s", len(table), table.to_string(index=False))
+    return table

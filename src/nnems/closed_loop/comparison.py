@@ -1,0 +1,147 @@
+"""Every controller on the same cases, in one table: the 40 s cases, the month from the
+default start and from each other start, the loop's stability (docs/stages/closed_loop.md).
+
+The rows are controllers; the columns come from the summaries the closed-loop rules write
+(``sim/cases_summary.json``, ``sim/month/summary.json``, ``sim/month/start-*/summary.json``)
+and, where given, the learning stage's fixed-point study and the loop-gain certificates. A
+controller that did not run a case has an empty cell there, never a zero.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["COLUMNS", "comparison_markdown", "controller_comparison"]
+
+#: Column -> what it is, for the Markdown table's legend.
+COLUMNS: dict[str, str] = {
+    "charging_cut_pct": "charging: P_bat spread cut against fixed droop [%]",
+    "discharging_cut_pct": "discharging, before the load step: cut [%]",
+    "discharging_after_step_cut_pct": "discharging, after the load step: cut [%]",
+    "settling_s": "charging: settling time after enable [s]",
+    "imbalanced_soc_dif_slope_pct_per_s": "charging_imbalanced: slope of SoC_dif after enable "
+    "[%/s] (negative: the spread falls)",
+    "month_spread_max_pp": "month from the default start: SoC spread max [pp]",
+    "month_gain_max": "month: loop gain max [-]",
+    "month_v_excess_pu": "month: largest voltage above the ceiling [p.u.]",
+    "month_sharing_beyond_steps": "month: steps beyond the sharing limit",
+    "rebalancing_h": "month from the imbalanced start: hours until the spread < threshold",
+    "rebalancing_vs_opf": "... over the OPF's hours [-]",
+    "after_rebalancing_max_diff_pp": "... then the largest |spread - OPF spread| [pp]",
+    "imbalanced_v_excess_pu": "... largest voltage above the ceiling [p.u.]",
+    "imbalanced_sharing_beyond_steps": "... steps beyond the sharing limit",
+    "imbalanced_gain_max": "... loop gain max [-]",
+    "certified_gain_bound": "sound bound of the loop gain over the whole input box [-]",
+    "certified_contractive_share": "share of the box's cells certified contractive [-]",
+}
+
+
+def _get(data: Mapping[str, Any] | None, *keys: str) -> Any:
+    for key in keys:
+        if not isinstance(data, Mapping) or key not in data:
+            return None
+        data = data[key]
+    return data
+
+
+def _number(value: Any) -> float:
+    return float(value) if isinstance(value, int | float) and value is not None else np.nan
+
+
+def controller_comparison(
+    cases: Mapping[str, Any],
+    month: Mapping[str, Any],
+    starts: Mapping[str, Mapping[str, Any]],
+    *,
+    imbalanced_start: str | None = None,
+    certificates: Mapping[str, Any] | None = None,
+    controllers: list[str] | None = None,
+) -> pd.DataFrame:
+    """One row per controller, the columns of :data:`COLUMNS`.
+
+    Parameters
+    ----------
+    cases : mapping
+        ``sim/cases_summary.json``.
+    month : mapping
+        ``sim/month/summary.json``.
+    starts : mapping
+        Start name -> its ``sim/month/start-{name}/summary.json``.
+    imbalanced_start : str, optional
+        The start whose rebalancing columns are shown (default: the first).
+    certificates : mapping, optional
+        Controller name -> ``{"gain_upper_max": .., "contractive_share": ..}``.
+    controllers : list of str, optional
+        Row order; default every controller seen, in order of appearance.
+    """
+    case_results = cases.get("cases", {})
+    names: list[str] = list(controllers or [])
+    for source in (
+        *(case_results.get(c, {}) for c in case_results),
+        month.get("controllers", {}),
+        *(s.get("controllers", {}) for s in starts.values()),
+    ):
+        names += [n for n in source if n not in names]
+    start_name = imbalanced_start or next(iter(starts), None)
+    imbalanced = starts.get(start_name, {}) if start_name else {}
+    rows = []
+    for name in names:
+        charging = _get(case_results, "charging", name)
+        discharging = _get(case_results, "discharging", name)
+        month_m = _get(month, "controllers", name)
+        imb_m = _get(imbalanced, "controllers", name)
+        cert = (certificates or {}).get(name, {})
+        rows.append(
+            {
+                "controller": name,
+                "charging_cut_pct": _number(_get(charging, "reduction_vs_fixed_pct")),
+                "discharging_cut_pct": _number(_get(discharging, "reduction_vs_fixed_pct")),
+                "discharging_after_step_cut_pct": _number(
+                    _get(discharging, "reduction_vs_fixed_after_load_step_pct")
+                ),
+                "settling_s": _number(_get(charging, "settling_time_s")),
+                "imbalanced_soc_dif_slope_pct_per_s": _number(
+                    _get(case_results, "charging_imbalanced", name, "soc_dif_slope_after_pct_per_s")
+                ),
+                "month_spread_max_pp": _number(_get(month_m, "soc_spread_pct", "max")),
+                "month_gain_max": _number(_get(month_m, "loop", "gain_max")),
+                "month_v_excess_pu": _number(_get(month_m, "limits", "v_excess_max_pu")),
+                "month_sharing_beyond_steps": _number(
+                    _get(month_m, "limits", "sharing_beyond_limit_steps")
+                ),
+                "rebalancing_h": _number(_get(imb_m, "rebalancing", "time_h")),
+                "rebalancing_vs_opf": _number(
+                    _get(imb_m, "rebalancing_vs_reference", "time_ratio")
+                ),
+                "after_rebalancing_max_diff_pp": _number(
+                    _get(imb_m, "rebalancing_vs_reference", "max_abs_diff_after_pp")
+                ),
+                "imbalanced_v_excess_pu": _number(_get(imb_m, "limits", "v_excess_max_pu")),
+                "imbalanced_sharing_beyond_steps": _number(
+                    _get(imb_m, "limits", "sharing_beyond_limit_steps")
+                ),
+                "imbalanced_gain_max": _number(_get(imb_m, "loop", "gain_max")),
+                "certified_gain_bound": _number(cert.get("gain_upper_max")),
+                "certified_contractive_share": _number(cert.get("contractive_share")),
+            }
+        )
+    return pd.DataFrame(rows, columns=["controller", *COLUMNS])
+
+
+def comparison_markdown(table: pd.DataFrame) -> str:
+    """The table as Markdown, empty cells where a controller did not run, and its legend."""
+
+    def cell(value: Any) -> str:
+        if isinstance(value, float):
+            return "" if np.isnan(value) else f"{value:.4g}"
+        return str(value)
+
+    header = "| " + " | ".join(table.columns) + " |"
+    rule = "|" + "|".join("---" for _ in table.columns) + "|"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in table.itertuples(False)]
+    legend = [f"- `{key}`: {text}" for key, text in COLUMNS.items()]
+    return "\n".join([header, rule, *body, "", *legend]) + "\n"

@@ -1,0 +1,284 @@
+"""What a learned controller sees and learns: the input vocabulary and the formulations.
+
+Every exported controller lists its inputs and outputs by name, from one vocabulary
+(docs/model/learned_controller.md, "Inputs by name"):
+
+==============  ==========  ============================================================
+name            unit        what
+==============  ==========  ============================================================
+``P_pv_i``      kW          PV power DG i uses (its MPPT output)
+``f``           p.u.        the measured frequency (a DG's own frequency when run locally)
+``SoC_dev_i``   pp          DG i's state of charge minus the mean over the DGs
+``SoC_i``       %           DG i's state of charge
+``P_inv_i``     kW          DG i's measured inverter active power
+``P_load``      kW          the measured total load
+``f_n_i``       p.u.        output: DG i's no-load frequency set-point
+==============  ==========  ============================================================
+
+A formulation fixes the structure (one central network, or one network per DG on its local
+inputs), what the network learns (``f_n`` or the droop power set-point) and its inputs:
+
+- ``central``, ``decentral``, ``central-pset``, ``decentral-pset``: the paper's
+  ``(P_pv_i, f) -> f_n_i`` and its set-point forms;
+- ``central-soc``: ``(P_pv_1..N, f, SoC_dev_1..N) -> f_n_1..N``, the paper's network with
+  the SoC balance it is asked to restore as an input;
+- ``central-load``: ``(P_pv_1..N, P_load, SoC_dev_1..N) -> f_n_1..N``, loop-conditioned:
+  with the measured load in place of f no input passes back through the network's own
+  output (with constant-power loads exactly, otherwise through the loads' voltage and
+  frequency dependence only), so the loop f -> NN -> f_n -> f has no gain to settle;
+- ``decentral-soc``: per DG ``(P_pv_i, f, SoC_dev_i) -> f_n_i``, local measurements plus
+  one broadcast value, the mean SoC (``SoC_dev_i = SoC_i - mean``).
+
+Training rows come from OPF datasets: ``SoC_dev_i`` is computed from the SoC the step
+started from (``SoC_prev_i``), which is what a controller measures when it decides. The
+datasets' ``SoC_i`` and ``P_inv_i`` columns are the step's results, not measurements taken
+before it, so a formulation with ``SoC_i`` or ``P_inv_i`` inputs is refused for training
+rather than trained on its own answer.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "FORMULATIONS",
+    "VOCABULARY",
+    "Formulation",
+    "add_input_columns",
+    "expand_names",
+    "input_units",
+    "local_positions",
+    "output_names",
+]
+
+#: Input kind -> (unit, meaning). ``_i`` kinds have one value per DG.
+VOCABULARY: dict[str, tuple[str, str]] = {
+    "P_pv_i": ("kW", "PV power used by DG i"),
+    "f": ("p.u.", "measured frequency"),
+    "SoC_dev_i": ("pp", "state of charge of DG i minus the mean over the DGs"),
+    "SoC_i": ("%", "state of charge of DG i"),
+    "P_inv_i": ("kW", "measured inverter active power of DG i"),
+    "P_load": ("kW", "measured total load"),
+}
+OUTPUT_KIND = "f_n_i"
+OUTPUT_UNIT = "p.u."
+
+
+@dataclass(frozen=True)
+class Formulation:
+    """One way to learn the EMS.
+
+    Attributes
+    ----------
+    name : str
+        The configuration's name (``learning.formulations``), the variant's prefix.
+    kind : {"central", "decentral"}
+        One network for all DGs, or one per DG on its local inputs.
+    target : {"f_n", "power_setpoint"}
+        What the network learns (:class:`nnems.learning.models.ScaledMLP`).
+    inputs : tuple of str
+        Input kinds from :data:`VOCABULARY`, in the module's order.
+    communication : str
+        What the controller needs to be sent, for the model card.
+    """
+
+    name: str
+    kind: Literal["central", "decentral"]
+    target: Literal["f_n", "power_setpoint"]
+    inputs: tuple[str, ...]
+    communication: str
+
+    @property
+    def soc_aware(self) -> bool:
+        """The formulation sees the SoC (it trains on labels with imbalance)."""
+        return any(kind.startswith("SoC") for kind in self.inputs)
+
+
+_PAPER_INPUTS = ("P_pv_i", "f")
+_CENTRAL_LINK = "every DG's P_pv and the frequency to the EMS, every f_n back"
+
+FORMULATIONS: dict[str, Formulation] = {
+    f.name: f
+    for f in (
+        Formulation("central", "central", "f_n", _PAPER_INPUTS, _CENTRAL_LINK),
+        Formulation("decentral", "decentral", "f_n", _PAPER_INPUTS, "none (local P_pv and f)"),
+        Formulation("central-pset", "central", "power_setpoint", _PAPER_INPUTS, _CENTRAL_LINK),
+        Formulation(
+            "decentral-pset", "decentral", "power_setpoint", _PAPER_INPUTS,
+            "none (local P_pv and f)",
+        ),
+        Formulation(
+            "central-soc", "central", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
+            "every DG's P_pv and SoC and the frequency to the EMS, every f_n back",
+        ),
+        Formulation(
+            "central-load", "central", "f_n", ("P_pv_i", "P_load", "SoC_dev_i"),
+            "every DG's P_pv and SoC and the total load to the EMS, every f_n back",
+        ),
+        Formulation(
+            "decentral-soc", "decentral", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
+            "one broadcast value, the mean SoC (from each DG's SoC); otherwise local",
+        ),
+    )
+}  # fmt: skip
+
+
+def expand_names(kinds: Sequence[str], n_dg: int) -> list[str]:
+    """Input names in order: ``_i`` kinds expand to ``_1 .. _N``.
+
+    Raises
+    ------
+    ValueError
+        A kind outside :data:`VOCABULARY`.
+    """
+    names: list[str] = []
+    for kind in kinds:
+        if kind not in VOCABULARY:
+            raise ValueError(f"unknown input {kind!r}; the vocabulary is {sorted(VOCABULARY)}")
+        if kind.endswith("_i"):
+            names += [f"{kind[:-2]}_{i}" for i in range(1, n_dg + 1)]
+        else:
+            names.append(kind)
+    return names
+
+
+def output_names(n_dg: int) -> list[str]:
+    """``f_n_1 .. f_n_N``."""
+    return [f"f_n_{i}" for i in range(1, n_dg + 1)]
+
+
+def split_name(name: str) -> tuple[str, int | None]:
+    """``"SoC_dev_2" -> ("SoC_dev_i", 2)``, ``"f" -> ("f", None)``.
+
+    Raises
+    ------
+    ValueError
+        A name that is not in the vocabulary.
+    """
+    match = re.fullmatch(r"(.+)_(\d+)", name)
+    if match and f"{match.group(1)}_i" in VOCABULARY:
+        return f"{match.group(1)}_i", int(match.group(2))
+    if name in VOCABULARY and not name.endswith("_i"):
+        return name, None
+    raise ValueError(f"input {name!r} is not in the vocabulary {sorted(VOCABULARY)}")
+
+
+def input_units(names: Sequence[str]) -> list[tuple[str, str]]:
+    """``(name, unit)`` of every input, for the model card."""
+    return [(name, VOCABULARY[split_name(name)[0]][0]) for name in names]
+
+
+def local_positions(names: Sequence[str], n_dg: int) -> list[list[int]]:
+    """Per DG, the positions of its local inputs in ``names``: its own per-DG inputs and
+    every network-wide one (``f``, ``P_load``), in ``names``' order.
+
+    Raises
+    ------
+    ValueError
+        The DGs would see different numbers of inputs (a per-DG kind not given for all).
+    """
+    positions: list[list[int]] = [[] for _ in range(n_dg)]
+    for k, name in enumerate(names):
+        _, dg = split_name(name)
+        for i in range(n_dg):
+            if dg is None or dg == i + 1:
+                positions[i].append(k)
+    if len({len(p) for p in positions}) != 1:
+        raise ValueError(f"the DGs' local inputs differ in number: {names}")
+    return positions
+
+
+def add_input_columns(frame: pd.DataFrame, names: Sequence[str]) -> pd.DataFrame:
+    """The frame with every input column a formulation needs, computed where derived.
+
+    ``SoC_dev_i`` is computed from ``SoC_prev_i`` (the SoC the step started from); the
+    other names must be columns already.
+
+    Raises
+    ------
+    ValueError
+        ``SoC_i`` or ``P_inv_i`` requested from an OPF dataset (its columns are the step's
+        results, not the measurements the controller decides on), or a missing column,
+        named.
+    """
+    out = frame
+    needs_dev = [n for n in names if split_name(n)[0] == "SoC_dev_i"]
+    if needs_dev:
+        previous = sorted(
+            (c for c in frame.columns if re.fullmatch(r"SoC_prev_\d+", str(c))),
+            key=lambda c: int(str(c).rsplit("_", 1)[1]),
+        )
+        if not previous:
+            raise ValueError(
+                f"inputs {needs_dev} need the SoC each step started from (SoC_prev_i columns); "
+                "the dataset has none (it predates them: rebuild the OPF datasets)"
+            )
+        soc = frame[previous].to_numpy(float)
+        dev = soc - soc.mean(axis=1, keepdims=True)
+        out = frame.assign(**{f"SoC_dev_{i + 1}": dev[:, i] for i in range(len(previous))})
+    for name in names:
+        kind, _ = split_name(name)
+        if kind in ("SoC_i", "P_inv_i"):
+            raise ValueError(
+                f"input {name}: an OPF dataset's {name} column is the step's result, not a "
+                "measurement before the decision; no formulation may train on it"
+            )
+        if name not in out.columns:
+            raise ValueError(f"input {name} is not a column of the training rows")
+    return out
+
+
+def local_values(
+    names: Sequence[str],
+    *,
+    p_pv_kw: np.ndarray,
+    f: float,
+    soc_pct: np.ndarray,
+    p_inv_kw: np.ndarray,
+    p_load_kw: float | None,
+) -> np.ndarray:
+    """The input vector in ``names``' order from measured values.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Input names (:func:`expand_names`).
+    p_pv_kw, soc_pct, p_inv_kw : numpy.ndarray
+        Per DG [kW], [%], [kW].
+    f : float
+        The frequency the controller measures [p.u.].
+    p_load_kw : float or None
+        Measured total load [kW]; None where the controller has no load measurement.
+
+    Raises
+    ------
+    ValueError
+        ``P_load`` requested without a load measurement.
+    """
+    soc = np.asarray(soc_pct, dtype=float)
+    values = np.empty(len(names))
+    mean_soc = float(soc.mean())
+    for k, name in enumerate(names):
+        kind, dg = split_name(name)
+        i = (dg or 1) - 1
+        if kind == "P_pv_i":
+            values[k] = p_pv_kw[i]
+        elif kind == "f":
+            values[k] = f
+        elif kind == "SoC_dev_i":
+            values[k] = soc[i] - mean_soc
+        elif kind == "SoC_i":
+            values[k] = soc[i]
+        elif kind == "P_inv_i":
+            values[k] = p_inv_kw[i]
+        else:  # P_load
+            if p_load_kw is None:
+                raise ValueError("input P_load needs a load measurement; the plant gives none")
+            values[k] = p_load_kw
+    return values

@@ -1,0 +1,200 @@
+"""The OPF from unequal states of charge: labels with imbalance, and how fast it rebalances.
+
+The month's labels start from equal SoC and stay balanced, so a network trained on them
+never sees the OPF restore a balance that was lost. This module builds what it needs
+(``opf.imbalance``, docs/model/opf.md, "From an unequal start"):
+
+- :func:`solve_from_starts`: the month's first days, sequentially, from each of a list of
+  unequal starting SoCs (the month "from perturbed starts"); every row is a label like the
+  month's, with ``start`` naming its start;
+- :func:`rebalancing_table`: per run, how long the OPF takes to bring the SoC spread below a
+  threshold, and what it spent on the way (load shed, PV curtailed, the pairwise-SoC and
+  sharing slacks, the highest voltage of the exact power flow).
+
+The SoC-deviation envelope (each DG's SoC minus the mean as sampled dimensions) is
+:class:`nnems.opf.envelope.EnvelopeSpec` with ``soc_deviation_pp > 0``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from nnems.opf.days import DayProblem, OpfDayFailed, soc_columns, solve_day
+from nnems.opf.step import StepSolver
+from nnems.opf.summary import soc_rebalancing
+
+__all__ = ["ImbalanceSpec", "rebalancing_row", "rebalancing_table", "solve_from_starts"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ImbalanceSpec:
+    """``opf.imbalance``: which K get labels with imbalance, from which starts, how long.
+
+    Attributes
+    ----------
+    steps : tuple of int
+        Band counts K whose imbalance labels are built (the SoC-aware formulations train at
+        these K only).
+    starts : tuple of tuple of float
+        Starting SoC per DG of each perturbed run [%].
+    days : int
+        Days of the month solved from each start (rebalancing happens within them; the rest
+        of the month is the balanced month's).
+    threshold_pp : float
+        SoC spread that counts as rebalanced [percentage points].
+    """
+
+    steps: tuple[int, ...]
+    starts: tuple[tuple[float, ...], ...]
+    days: int
+    threshold_pp: float
+
+    @classmethod
+    def from_config(cls, imbalance: Mapping[str, Any]) -> ImbalanceSpec:
+        return cls(
+            steps=tuple(int(k) for k in imbalance["steps"]),
+            starts=tuple(tuple(float(s) for s in start) for start in imbalance["starts"]),
+            days=int(imbalance["days"]),
+            threshold_pp=float(imbalance["rebalancing_threshold_pp"]),
+        )
+
+
+def first_days(problems: Mapping[str, DayProblem], days: int) -> dict[str, DayProblem]:
+    """The first ``days`` days of the horizon, in order.
+
+    Raises
+    ------
+    ValueError
+        The horizon has fewer days.
+    """
+    if days > len(problems):
+        raise ValueError(f"opf.imbalance.days is {days}, but the period has {len(problems)} days")
+    return dict(list(problems.items())[:days])
+
+
+def solve_from_starts(
+    solver: StepSolver,
+    problems: Mapping[str, DayProblem],
+    starts: Sequence[Sequence[float]],
+    *,
+    label: str = "perturbed",
+) -> pd.DataFrame:
+    """Solve the given days in order from each start; the rows of all runs, stacked.
+
+    Parameters
+    ----------
+    solver : StepSolver
+        The month's step OPF.
+    problems : mapping of day to DayProblem
+        The days to solve, in order (:func:`first_days`).
+    starts : sequence of sequence of float
+        Starting SoC per DG of each run [%].
+    label : str
+        The rows' ``source``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The month dataset's columns plus ``start`` (index into ``starts``) and ``source``.
+
+    Raises
+    ------
+    OpfDayFailed
+        Naming the start, the day and the step.
+    """
+    frames = []
+    n_dg = solver.net.n_dg
+    for index, start in enumerate(starts):
+        soc = np.asarray(start, dtype=float)
+        if soc.shape != (n_dg,):
+            raise ValueError(f"start {index} has {soc.size} SoC values for {n_dg} DGs: {start}")
+        for problem in problems.values():
+            try:
+                frame = solve_day(solver, problem, soc, progress_every=0)
+            except OpfDayFailed as error:
+                raise OpfDayFailed(f"from start {index} {list(start)} %: {error}") from None
+            frame.insert(1, "start", index)
+            frames.append(frame)
+            soc = frame[soc_columns(frame)].to_numpy()[-1]
+        logger.info(
+            "%s run from %s %%: %d days, final SoC %s %%",
+            label,
+            np.round(np.asarray(start), 3).tolist(),
+            len(problems),
+            np.round(soc, 3).tolist(),
+        )
+    out = pd.concat(frames, ignore_index=True)
+    out["source"] = label
+    return out
+
+
+def rebalancing_row(
+    frame: pd.DataFrame, *, step_hours: float, threshold_pp: float, v_max_pu: float
+) -> dict[str, Any]:
+    """How one run rebalances and what it spends.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        One run's rows (one ``start``), in time order.
+    step_hours : float
+        Step length [h].
+    threshold_pp : float
+        Spread that counts as rebalanced [pp].
+    v_max_pu : float
+        The run's voltage ceiling [p.u.], to report the exact power flow's excess.
+
+    Returns
+    -------
+    dict
+        ``spread_initial_pp`` (before the first step), the fields of
+        :func:`nnems.opf.summary.soc_rebalancing` (``time_h`` None if never rebalanced),
+        ``shed_kWh``, ``shed_steps``, ``curtail_kWh``, ``dsoc_excess_steps``,
+        ``dsoc_excess_max_pp``, ``sharing_excess_steps``, ``sharing_excess_kWh``,
+        ``v_max_exact_pu`` and ``v_excess_max_pu`` (above ``v_max_pu``, 0 if none).
+    """
+    soc = frame[soc_columns(frame)].to_numpy(float)
+    soc_start = frame[soc_columns(frame, "SoC_prev")].to_numpy(float)[0]
+    spread = soc.max(axis=1) - soc.min(axis=1)
+    shed = frame["shed_kW"].to_numpy(float)
+    curtail = frame["curtail_kW"].to_numpy(float)
+    dsoc = frame["dsoc_excess_pct"].to_numpy(float)
+    sharing = frame["sharing_excess_kW"].to_numpy(float)
+    v_top = float(frame["V_max_exact"].max())
+    return {
+        "spread_initial_pp": float(soc_start.max() - soc_start.min()),
+        **soc_rebalancing(spread, step_hours, threshold_pp),
+        "shed_kWh": float(shed.sum() * step_hours),
+        "shed_steps": int((shed > 1e-6).sum()),
+        "curtail_kWh": float(curtail.sum() * step_hours),
+        "dsoc_excess_steps": int((dsoc > 1e-9).sum()),
+        "dsoc_excess_max_pp": float(dsoc.max()) if dsoc.size else 0.0,
+        "sharing_excess_steps": int((sharing > 1e-6).sum()),
+        "sharing_excess_kWh": float(sharing.sum() * step_hours),
+        "v_max_exact_pu": v_top,
+        "v_excess_max_pu": max(0.0, v_top - v_max_pu),
+        "soc_final_pct": soc[-1].tolist(),
+    }
+
+
+def rebalancing_table(
+    frame: pd.DataFrame, *, step_hours: float, threshold_pp: float, v_max_pu: float
+) -> list[dict[str, Any]]:
+    """:func:`rebalancing_row` of every run (``start``) of :func:`solve_from_starts`."""
+    return [
+        {
+            "start": int(start),
+            **rebalancing_row(
+                rows, step_hours=step_hours, threshold_pp=threshold_pp, v_max_pu=v_max_pu
+            ),
+        }  # fmt: skip
+        for start, rows in frame.groupby("start", sort=True)
+    ]

@@ -1,0 +1,22 @@
+from nnems.pipeline.job import Job
+from nnems.stages.simulation import compare_controllers
+
+if __name__ == "__main__":
+    starts = list(snakemake.params.month["starts"])
+    compare_controllers(
+        cases_summary=snakemake.input.cases_summary,
+        month_summary=snakemake.input.month_summary,
+        start_summaries={
+            name: path
+            for name, path in zip(starts, snakemake.input.start_summaries, strict=True)
+        },
+        imbalanced_frames=list(snakemake.input.get("imbalanced_frames", [])),
+        certificates=snakemake.input.get("certificates"),
+        models=snakemake.params.models,
+        target_pct=snakemake.params.metrics["target_reduction_pct"],
+        threshold_pp=snakemake.params.month["rebalancing_threshold_pp"],
+        out_csv=snakemake.output.table,
+        out_md=snakemake.output.markdown,
+        out_figure=snakemake.output.figure,
+        job=Job.from_snakemake(snakemake),
+    )
