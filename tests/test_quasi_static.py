@@ -244,3 +244,73 @@ def test_an_unsettled_delayed_loop_iterates_its_samples(network: Network) -> Non
         f = solve_droop_power_flow(network, pending.pop(0), droop=DROOP).f
     assert not frame["loop_converged"].iloc[0]
     assert frame["f"].iloc[0] == pytest.approx(f, abs=1e-11)
+
+
+def test_month_rebalancing_and_limits_against_the_reference() -> None:
+    # The OPF's spread 6, 3, 0.5, 0.4, 0.3 pp: below 1 pp after step 3. The controller's
+    # 6, 4, 2, 0.9, 0.8: after step 4, 4/3 of the OPF's time, then at most 0.5 pp from it.
+    time = pd.date_range("2020-05-01", periods=5, freq="5min", tz="UTC")
+
+    def month(spread, v_max, p_inv) -> pd.DataFrame:
+        frame = pd.DataFrame({"time": time, "f": 1.0, "V_min": 0.97, "V_max": v_max})
+        frame["SoC_1"] = 50.0 + np.asarray(spread)
+        frame["SoC_2"] = 50.0
+        frame["SoC_3"] = 50.0 + 0.5 * np.asarray(spread)
+        for i in (1, 2, 3):
+            frame[f"P_inv_{i}"] = p_inv[i - 1]
+            frame[f"P_bat_{i}"] = 0.0
+        frame["curtail_kW"] = frame["shed_kW"] = frame["unbalanced_kW"] = 0.0
+        frame["loop_converged"], frame["loop_iterations"], frame["loop_gain"] = True, 1, 0.5
+        frame.attrs["step_hours"] = 5.0 / 60.0
+        return frame
+
+    reference = month([6, 3, 0.5, 0.4, 0.3], 1.0, (10.0, 10.0, 10.0))
+    # DG 1 carries 17 kW against a mean of 10: 70 % sharing error, beyond epsilon = 60 %.
+    frame = month([6, 4, 2, 0.9, 0.8], [1.0, 1.0003, 1.0, 1.0, 1.0], (17.0, 6.5, 6.5))
+    m = month_metrics(frame, battery=paper_battery(), f_band=(0.98, 1.02), v_band=(0.95, 1.0),
+                      penalties=(1.0, 100.0), reference=reference, sharing_max_pct=60.0)  # fmt: skip
+    assert m["rebalancing"]["time_h"] == pytest.approx(4 * 5 / 60)
+    assert m["rebalancing_vs_reference"]["reference_time_h"] == pytest.approx(3 * 5 / 60)
+    assert m["rebalancing_vs_reference"]["time_ratio"] == pytest.approx(4 / 3)
+    assert m["rebalancing_vs_reference"]["max_abs_diff_after_pp"] == pytest.approx(0.5)
+    assert m["limits"]["v_excess_max_pu"] == pytest.approx(3e-4)
+    assert m["limits"]["sharing_beyond_limit_steps"] == 5
+    assert m["limits"]["sharing_excess_max_pct"] == pytest.approx(10.0)
+
+
+def test_the_comparison_has_one_row_per_controller_and_empty_cells_where_none_ran() -> None:
+    from nnems.closed_loop.comparison import comparison_markdown, controller_comparison
+
+    cases = {
+        "cases": {
+            "charging": {"fixed_droop": {"reduction_vs_fixed_pct": 0.0, "settling_time_s": 0.0},
+                         "nn_central": {"reduction_vs_fixed_pct": 96.1, "settling_time_s": 1.2}},
+            "discharging": {"nn_central": {"reduction_vs_fixed_pct": 87.8,
+                                           "reduction_vs_fixed_after_load_step_pct": 80.0}},
+            "charging_imbalanced": {"nn_central_soc": {"soc_dif_slope_after_pct_per_s": -0.05}},
+        }
+    }  # fmt: skip
+    month = {"controllers": {"nn_central": {"soc_spread_pct": {"max": 0.3},
+                                            "loop": {"gain_max": 0.99}}}}  # fmt: skip
+    starts = {
+        "imbalanced": {
+            "controllers": {
+                "nn_central_soc": {
+                    "rebalancing": {"time_h": 20.0},
+                    "rebalancing_vs_reference": {"time_ratio": 1.1, "max_abs_diff_after_pp": 0.2},
+                }
+            }
+        }
+    }
+    table = controller_comparison(
+        cases, month, starts, certificates={"nn_central": {"gain_upper_max": 1.07}}
+    )
+    assert table["controller"].tolist() == ["fixed_droop", "nn_central", "nn_central_soc"]
+    row = table.set_index("controller")
+    assert row.loc["nn_central", "discharging_after_step_cut_pct"] == 80.0
+    assert row.loc["nn_central", "certified_gain_bound"] == 1.07
+    assert row.loc["nn_central_soc", "rebalancing_vs_opf"] == 1.1
+    assert row.loc["nn_central_soc", "imbalanced_soc_dif_slope_pct_per_s"] == -0.05
+    assert np.isnan(row.loc["fixed_droop", "month_spread_max_pp"])  # it did not run: empty
+    text = comparison_markdown(table)
+    assert "| nn_central_soc |" in text and "| nan" not in text

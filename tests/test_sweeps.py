@@ -329,7 +329,10 @@ def test_the_job_estimate_counts_an_opf_only_scenario(default_config):
             "figures": {"opf_steps": [20]},
         },
     )
-    # tracking, link, PV figure; plan; 31 days + assemble + summarise; 3 OPF figures.
+    # tracking, link, PV figure; plan; 31 days + assemble + summarise; 3 OPF figures; the
+    # labels with imbalance and the rebalancing study at K = 20.
+    assert estimate_jobs(config, n_days=31) == 3 + 1 + 33 + 3 + 2
+    config["opf"]["imbalance"]["steps"] = []
     assert estimate_jobs(config, n_days=31) == 3 + 1 + 33 + 3
 
 

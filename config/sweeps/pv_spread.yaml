@@ -3,7 +3,7 @@
 name: pv_spread
 base:
   stages: [inputs, opf]
-  opf: {fn_band: {steps: [20]}}
+  opf: {fn_band: {steps: [20]}, imbalance: {steps: []}}
   figures: {opf_steps: [20]}
 grid:
   profiles.gains:

@@ -3,7 +3,7 @@
 name: sharing_capacity
 base:
   stages: [inputs, opf]
-  opf: {fn_band: {steps: [20]}}
+  opf: {fn_band: {steps: [20]}, imbalance: {steps: []}}
   figures: {opf_steps: [20]}
 grid:
   opf.sharing_error_max_pct: [20, 60]

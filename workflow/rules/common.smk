@@ -380,6 +380,9 @@ def comparison_inputs(wildcards):
     starts = list(month["starts"])
     folder = f"results/{wildcards.run}/sim/month"
     files = {"start_summaries": [f"{folder}/start-{s}/summary.json" for s in starts]}
+    if "learning" in scenario(wildcards.run)["stages"]:
+        paper_k = scenario(wildcards.run)["learning"]["paper_variant"]["K"]
+        files["certificates"] = f"results/{wildcards.run}/models/loop_certificates_K{paper_k}.json"
     if starts:
         files["imbalanced_frames"] = [
             f"{folder}/start-{starts[0]}/{c}.parquet" for c in month["controllers"]

@@ -130,3 +130,32 @@ rule plot_ablation_hidden:
         "results/{run}/benchmarks/plot_ablation_hidden.tsv"
     script:
         "../scripts/plot_ablation_hidden.py"
+
+
+rule certify_loop_gain:
+    message:
+        "Bounding the loop gain of the central networks over their whole input box, K={wildcards.steps} ({wildcards.run})"
+    params:
+        variants=fixed_point_variants,
+        learning=config_section("learning"),
+        model=learning_model_params,
+        soc_deviation_pp=config_section("opf", "imbalance", "envelope", "soc_deviation_pp"),
+        load_pu=config_section("opf", "envelope", "load_pu"),
+    input:
+        unpack(fixed_point_inputs),
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        summary="results/{run}/models/loop_certificates_K{steps}.json",
+        cells="results/{run}/models/loop_certificates_K{steps}.parquet",
+        figure=report(
+            "results/{run}/figures/fig_loop_certificate_K{steps}.png",
+            caption="../report/fig_loop_certificate.rst",
+            category="Learned EMS",
+        ),
+    log:
+        "results/{run}/logs/certify_loop_gain/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/certify_loop_gain/K{steps}.tsv"
+    script:
+        "../scripts/certify_loop_gain.py"

@@ -54,6 +54,8 @@ def stage_outputs_learning(run):
     outputs += [
         f"results/{run}/models/ablation.csv",
         f"results/{run}/models/fixed_point_K{learning['paper_variant']['K']}.json",
+        f"results/{run}/models/loop_certificates_K{learning['paper_variant']['K']}.json",
+        f"results/{run}/figures/fig_loop_certificate_K{learning['paper_variant']['K']}.png",
         f"results/{run}/figures/fig_ablation_K.png",
         f"results/{run}/figures/fig_ablation_hidden.png",
     ]

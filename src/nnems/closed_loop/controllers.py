@@ -103,6 +103,20 @@ class Controller(Protocol):
         ...
 
 
+class StatelessPolicy:
+    """A policy that is also a controller: no state, its set-points at every call."""
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def reset(self, n_dg: int) -> None:
+        """Nothing to reset: the policy is stateless."""
+
+    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
+        """The policy's set-points at every call [p.u.]."""
+        return self(measurement)
+
+
 class FixedDroop:
     """Conventional droop: constant set-points.
 
@@ -128,7 +142,7 @@ class FixedDroop:
         return self._f_n.copy()
 
 
-class PolicyFromCallable:
+class PolicyFromCallable(StatelessPolicy):
     """Adapt a function of the NN-EMS inputs to a policy and a controller.
 
     Parameters
@@ -178,15 +192,8 @@ class PolicyFromCallable:
             raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
         return f_n
 
-    def reset(self, n_dg: int) -> None:
-        """Nothing to reset: the policy is stateless."""
 
-    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
-        """The policy's set-points at every call [p.u.]."""
-        return self(measurement)
-
-
-class NamedInputPolicy:
+class NamedInputPolicy(StatelessPolicy):
     """A learned controller fed by the names of its inputs.
 
     The exported network lists its inputs by name (``P_pv_i``, ``f``, ``SoC_dev_i``,
@@ -243,13 +250,6 @@ class NamedInputPolicy:
         if f_n.shape != (n_dg,):
             raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
         return f_n
-
-    def reset(self, n_dg: int) -> None:
-        """Nothing to reset: the policy is stateless."""
-
-    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
-        """The policy's set-points at every call [p.u.]."""
-        return self(measurement)
 
 
 class SampledController:
@@ -328,7 +328,7 @@ class SampledController:
         return self._held.copy()
 
 
-class SocAdaptiveDroop:
+class SocAdaptiveDroop(StatelessPolicy):
     """Communication-free SoC-based droop: each DG shifts its f_n with its own SoC.
 
     ``f_n_i = f_n0 + k_soc (SoC_i - SoC_ref)``, clipped to ``[f_n_min, f_n_max]``.
@@ -388,13 +388,6 @@ class SocAdaptiveDroop:
         f_n0 = per_dg(self.f_n0, soc.size, "f_n0", copy=True)
         f_n = f_n0 + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
         return np.clip(f_n, self.f_n_min, self.f_n_max)
-
-    def reset(self, n_dg: int) -> None:
-        """Nothing to reset: the law is static."""
-
-    def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
-        """The law's set-points at every call [p.u.]."""
-        return self(measurement)
 
 
 class LocalFromJoint:

@@ -267,15 +267,26 @@ def _soc_droop(f_n0: float, soc_ref_pct: float, settings: Mapping[str, Any]) -> 
     )
 
 
-def _nn_central_case(ctx: CaseContext, name: str) -> Controller:
-    policy = _nn_policy(ctx.model_file, name, local=False)
+def _nn_case(ctx: CaseContext, name: str, *, local: bool) -> Controller:
+    policy = _nn_policy(ctx.model_file, name, local=local)
+    if local:
+        # Local: each DG samples its own frequency, no communication delay (config.yaml).
+        return SampledController(policy, ctx.ems["decentral_sample_period_s"], 0.0, ctx.enable_t_s)
     return SampledController(policy, ctx.ems["sample_period_s"], ctx.ems["delay_s"], ctx.enable_t_s)
 
 
-def _nn_local_case(ctx: CaseContext, name: str) -> Controller:
-    # Local: each DG samples its own frequency, no communication delay (see config.yaml).
-    policy = _nn_policy(ctx.model_file, name, local=True)
-    return SampledController(policy, ctx.ems["decentral_sample_period_s"], 0.0, ctx.enable_t_s)
+def _nn_entry(name: str, description: str, *, local: bool) -> ControllerEntry:
+    """A learned controller: its exported network run centrally (sampled every T_s, with
+    the communication delay) or locally on each DG."""
+    return ControllerEntry(
+        name=name,
+        description=description,
+        build_case=lambda ctx: _nn_case(ctx, name, local=local),
+        build_month=lambda ctx: policy_month(
+            ctx, _nn_policy(ctx.model_file, name, local=local), loop_gain=True, local=local
+        ),
+        needs_model=True,
+    )
 
 
 REGISTRY: dict[str, ControllerEntry] = {
@@ -287,69 +298,39 @@ REGISTRY: dict[str, ControllerEntry] = {
             ctx, FixedDroop(ctx.month["fixed_droop_f_n_pu"]), loop_gain=False
         ),
     ),
-    "nn_central": ControllerEntry(
-        name="nn_central",
-        description="the centralised NN-EMS (P_pv_i, f) -> f_n_i, sampled every T_s with the "
+    "nn_central": _nn_entry(
+        "nn_central",
+        "the centralised NN-EMS (P_pv_i, f) -> f_n_i, sampled every T_s with the "
         "communication delay",
-        build_case=lambda ctx: _nn_central_case(ctx, "nn_central"),
-        build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_central", local=False), loop_gain=True
-        ),
-        needs_model=True,
+        local=False,
     ),
-    "nn_decentral": ControllerEntry(
-        name="nn_decentral",
-        description="the paper's decentralised NN, (P_pv_i, f_i) -> f_n_i on each DG, no link",
-        build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral"),
-        build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_decentral", local=True), loop_gain=True, local=True
-        ),
-        needs_model=True,
+    "nn_decentral": _nn_entry(
+        "nn_decentral",
+        "the paper's decentralised NN, (P_pv_i, f_i) -> f_n_i on each DG, no link",
+        local=True,
     ),
-    "nn_decentral_best": ControllerEntry(
-        name="nn_decentral_best",
-        description="the learning stage's best decentralised variant, local like nn_decentral",
-        build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral_best"),
-        build_month=lambda ctx: policy_month(
-            ctx,
-            _nn_policy(ctx.model_file, "nn_decentral_best", local=True),
-            loop_gain=True,
-            local=True,
-        ),
-        needs_model=True,
+    "nn_decentral_best": _nn_entry(
+        "nn_decentral_best",
+        "the learning stage's best decentralised variant, local like nn_decentral",
+        local=True,
     ),
-    "nn_central_soc": ControllerEntry(
-        name="nn_central_soc",
-        description="a central-soc network (P_pv_i, f, SoC_dev_i) -> f_n_i, sampled every T_s "
+    "nn_central_soc": _nn_entry(
+        "nn_central_soc",
+        "a central-soc network (P_pv_i, f, SoC_dev_i) -> f_n_i, sampled every T_s "
         "with the communication delay: the paper's EMS that also sees the SoC balance",
-        build_case=lambda ctx: _nn_central_case(ctx, "nn_central_soc"),
-        build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_central_soc", local=False), loop_gain=True
-        ),
-        needs_model=True,
+        local=False,
     ),
-    "nn_central_load": ControllerEntry(
-        name="nn_central_load",
-        description="a central-load network (P_pv_i, P_load, SoC_dev_i) -> f_n_i, sampled "
+    "nn_central_load": _nn_entry(
+        "nn_central_load",
+        "a central-load network (P_pv_i, P_load, SoC_dev_i) -> f_n_i, sampled "
         "every T_s with the communication delay: the measured load in place of f",
-        build_case=lambda ctx: _nn_central_case(ctx, "nn_central_load"),
-        build_month=lambda ctx: policy_month(
-            ctx, _nn_policy(ctx.model_file, "nn_central_load", local=False), loop_gain=True
-        ),
-        needs_model=True,
+        local=False,
     ),
-    "nn_decentral_soc": ControllerEntry(
-        name="nn_decentral_soc",
-        description="a decentral-soc network on each DG, (P_pv_i, f_i, SoC_i - mean SoC) -> "
+    "nn_decentral_soc": _nn_entry(
+        "nn_decentral_soc",
+        "a decentral-soc network on each DG, (P_pv_i, f_i, SoC_i - mean SoC) -> "
         "f_n_i; the mean SoC is the one broadcast value",
-        build_case=lambda ctx: _nn_local_case(ctx, "nn_decentral_soc"),
-        build_month=lambda ctx: policy_month(
-            ctx,
-            _nn_policy(ctx.model_file, "nn_decentral_soc", local=True),
-            loop_gain=True,
-            local=True,
-        ),
-        needs_model=True,
+        local=True,
     ),
     "soc_adaptive_droop": ControllerEntry(
         name="soc_adaptive_droop",

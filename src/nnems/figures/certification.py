@@ -10,8 +10,9 @@ edges (:func:`certified_region_grid`).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -139,7 +140,72 @@ def plot_certified_region(
         ``out``.
     """
     out = Path(out)
-    units = dict(units or {})
+    figure = Figure(figsize=(6.5, 5.2), layout="constrained")
+    _draw_region(figure, figure.subplots(), cells, x_column, y_column, dict(units or {}), title)
+    _legend(figure)
+    savefig_atomic(figure, out)
+    return out
+
+
+def plot_certified_regions(
+    panels: Sequence[tuple[str, pd.DataFrame, str, str]],
+    *,
+    out: str | Path,
+    units: Mapping[str, str] | None = None,
+) -> Path:
+    """:func:`plot_certified_region` for several networks side by side, one panel each.
+
+    Parameters
+    ----------
+    panels : sequence of (title, cells, x_column, y_column)
+        One :func:`~nnems.learning.certification.certify_box` table per panel and the two
+        inputs it is drawn over.
+    out : str or pathlib.Path
+        The PNG file.
+    units : mapping of str to str, optional
+        Units for the axis labels.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out``.
+    """
+    out = Path(out)
+    if not panels:
+        raise ValueError("no certificate to draw")
+    figure = Figure(figsize=(6.0 * len(panels), 5.4), layout="constrained")
+    axes = np.atleast_1d(figure.subplots(1, len(panels)))
+    for ax, (title, cells, x_column, y_column) in zip(axes, panels, strict=True):
+        _draw_region(figure, ax, cells, x_column, y_column, dict(units or {}), None, title)
+    _legend(figure)
+    savefig_atomic(figure, out)
+    return out
+
+
+def _legend(figure: Figure) -> None:
+    figure.legend(  # below the axes, so that it hides no cell
+        handles=[
+            Patch(color=CONTRACTIVE_COLOUR, label="certified contractive (sound bound < 1)"),
+            Patch(color=NOT_CERTIFIED_COLOUR, label="not certified (sound bound >= 1)"),
+            Line2D([], [], color="k", lw=1.5, label="bound = 1"),
+        ],
+        loc="outside lower center",
+        ncol=3,
+        fontsize="small",
+    )
+
+
+def _draw_region(
+    figure: Figure,
+    ax: Any,
+    cells: pd.DataFrame,
+    x_column: str,
+    y_column: str,
+    units: Mapping[str, str],
+    title: str | None,
+    name: str | None = None,
+) -> None:
+    """One panel: the worst certified bound over (x, y), the boundary at 1, the share."""
     x_edges, y_edges, worst = certified_region_grid(cells, x_column=x_column, y_column=y_column)
     contractive = worst < 1.0
     finite = worst[np.isfinite(worst)]
@@ -149,9 +215,6 @@ def plot_certified_region(
     )
     volume = cells["volume_fraction"].to_numpy(float)
     share = float(volume[cells["contractive"].to_numpy(bool)].sum() / volume.sum())
-
-    figure = Figure(figsize=(6.5, 5.2), layout="constrained")
-    ax = figure.subplots()
     mesh = ax.pcolormesh(x_edges, y_edges, worst, cmap=GAIN_CMAP, norm=norm)
     ax.add_collection(
         LineCollection(_boundary_segments(x_edges, y_edges, contractive), colors="k", lw=1.5)
@@ -161,21 +224,10 @@ def plot_certified_region(
     ax.set_ylim(y_edges[0], y_edges[-1])
     ax.set_xlabel(f"{x_column} [{units[x_column]}]" if x_column in units else x_column)
     ax.set_ylabel(f"{y_column} [{units[y_column]}]" if y_column in units else y_column)
-    figure.legend(  # below the axes, so that it hides no cell
-        handles=[
-            Patch(color=CONTRACTIVE_COLOUR, label="certified contractive (sound bound < 1)"),
-            Patch(color=NOT_CERTIFIED_COLOUR, label="not certified (sound bound >= 1)"),
-            Line2D([], [], color="k", lw=1.5, label="bound = 1"),
-        ],
-        loc="outside lower center",
-        ncol=2,
-        fontsize="small",
+    default = (
+        f"{name}: worst over the other inputs\ncertified contractive: {share:.1%} of the box"
+        if name
+        else f"Loop gain over {x_column}, {y_column} (worst over the other inputs)\n"
+        f"certified contractive (sound bound < 1): {share:.1%} of the box by volume"
     )
-    ax.set_title(
-        title
-        or f"Loop gain over {x_column}, {y_column} (worst over the other inputs)\n"
-        f"certified contractive (sound bound < 1): {share:.1%} of the box by volume",
-        fontsize="medium",
-    )
-    savefig_atomic(figure, out)
-    return out
+    ax.set_title(title or default, fontsize="medium")

@@ -380,7 +380,7 @@ def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
             f"opf.imbalance.steps: K {missing_k} not in opf.fn_band.steps (no month labels there)"
         )
     soc_aware = [f for f in config["learning"]["formulations"] if f in SOC_AWARE_FORMULATIONS]
-    if soc_aware and not imbalance["steps"]:
+    if soc_aware and not imbalance["steps"] and "learning" in config["stages"]:
         failures.append(
             f"learning.formulations: {soc_aware} need labels with imbalance, but "
             "opf.imbalance.steps is empty"

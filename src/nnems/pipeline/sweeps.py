@@ -340,21 +340,30 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
     n_days : int
         The UTC days of its period [-] (one OPF job per day and K).
     """
+    from nnems.pipeline.config import SOC_AWARE_FORMULATIONS
+
     stages = config["stages"]
     steps = config["opf"]["fn_band"]["steps"]
+    imbalance_steps = config["opf"]["imbalance"]["steps"]
     learning = config["learning"]
     envelope = "learning" in stages and bool(learning["envelope"])
     jobs = 3  # start_tracking, link_shared_inputs, plot_pv_fit
     if "opf" in stages:
         jobs += 1 + len(steps) * (n_days + 2 + envelope)  # plan, days, assemble, summarise
         jobs += len(config["figures"]["opf_steps"]) * (3 + envelope)
+        jobs += 2 * len(imbalance_steps)  # the labels with imbalance and the study
     if "learning" in stages:
-        jobs += len(steps) * len(learning["formulations"]) + 4  # ablation, fixed point, 2 plots
-        jobs += any(f.startswith("decentral") for f in learning["formulations"])
+        formulations = learning["formulations"]
+        soc_aware = sum(f in SOC_AWARE_FORMULATIONS for f in formulations)
+        jobs += len(steps) * (len(formulations) - soc_aware) + len(imbalance_steps) * soc_aware
+        jobs += 5  # ablation, fixed point, certificates, 2 plots
+        jobs += any(f in ("decentral", "decentral-pset") for f in formulations)
     if "simulation" in stages:
         cases = config["simulation"]["cases"]
+        month = config["simulation"]["month"]
         jobs += sum(len(spec["controllers"]) for spec in cases.values()) + 1 + len(cases)
-        jobs += len(config["simulation"]["month"]["controllers"]) + 2
+        jobs += (1 + len(month["starts"])) * (len(month["controllers"]) + 2)
+        jobs += 1  # the comparison of every controller
     return jobs
 
 

@@ -520,3 +520,166 @@ def plot_ablation_hidden(*, ablation: str, steps: int, out: str, job: Job) -> No
     with job.tracked() as run:
         learning_figures.plot_ablation_hidden(pd.read_csv(ablation), steps=steps, out=out)
         run.log_artifact(out)
+
+
+def _plant_sensitivities(microgrid: Microgrid, rows: pd.DataFrame, fd_step_pu: float) -> np.ndarray:
+    """``d f / d f_n_j`` of the exact droop power flow at each row's label, shape (n, N)."""
+    from nnems.learning.physics import served_load_scale
+
+    n_dg = microgrid.n_dg
+    labels = rows[[f"f_n_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    sens = np.empty((len(rows), n_dg))
+    for k, scale in enumerate(served_load_scale(rows)):
+        base = microgrid.solve(labels[k], load_scale=float(scale))
+        for j in range(n_dg):
+            step = np.zeros(n_dg)
+            step[j] = fd_step_pu
+            up = microgrid.solve(labels[k] + step, load_scale=float(scale), x0=base).f
+            down = microgrid.solve(labels[k] - step, load_scale=float(scale), x0=base).f
+            sens[k, j] = (up - down) / (2.0 * fd_step_pu)
+    return sens
+
+
+def certify_loop_gain(
+    *,
+    dataset: str,
+    envelope: str | None = None,
+    network: str,
+    model_files: Sequence[str],
+    variants: Sequence[str],
+    learning: Mapping[str, Any],
+    model: Mapping[str, Any],
+    soc_deviation_pp: float,
+    load_pu: Sequence[float],
+    out_summary: str,
+    out_cells: str,
+    out_figure: str,
+    job: Job,
+) -> dict[str, Any]:
+    """A sound bound of each central network's loop gain over its whole input box
+    (:mod:`nnems.learning.certification`), beside the gain sampled on a dense grid.
+
+    The box: ``P_pv_i`` from 0 to the month's largest available PV of DG i, ``f`` over the
+    OPF's frequency band, ``SoC_dev_i`` within ``+-soc_deviation_pp``, ``P_load`` over
+    ``load_pu`` times the rated load. The network's part of the bound is certified by
+    interval arithmetic. The plant's part, the sensitivities ``s_j = d f / d f_n_j``, is
+    measured by the exact power flow at 64 envelope labels and widened by a margin (a
+    tenth of their spread, at least 1e-4): it is a measured bound, stated as such. A network
+    without an ``f`` input has ``d f_n / d f = 0`` everywhere: its loop gain through the
+    network is zero, certified trivially.
+    """
+    from nnems.figures.certification import plot_certified_regions
+    from nnems.learning.certification import (
+        certification_summary,
+        certify_box,
+        sampled_jacobian,
+        tighten_with_sensitivity_sum,
+    )
+
+    with job.tracked() as run:
+        microgrid = Microgrid.from_config(model, network)
+        n_dg = microgrid.n_dg
+        month = pd.read_parquet(dataset)
+        frame = combine_training_data(month, pd.read_parquet(envelope) if envelope else None)
+        rows, _ = training_rows(frame, learning["exclude"])
+        sample = rows[rows["source"] == "envelope"]
+        sample = (sample if len(sample) else rows).sample(
+            n=min(64, len(rows)), random_state=int(learning["seeds"][0])
+        )
+        sens = _plant_sensitivities(microgrid, sample, learning["fixed_point"]["fd_step_pu"])
+        margin = np.maximum(0.1 * (sens.max(axis=0) - sens.min(axis=0)), 1e-4)
+        s_lo, s_hi = sens.min(axis=0) - margin, sens.max(axis=0) + margin
+        total = sens.sum(axis=1)
+        total_margin = max(0.1 * float(np.ptp(total)), 1e-4)
+        s_sum = (float(total.min()) - total_margin, float(total.max()) + total_margin)
+        box = {
+            **{
+                f"P_pv_{i}": (0.0, float(month[f"P_pv_avail_{i}"].max()))
+                for i in range(1, n_dg + 1)
+            },
+            "f": (float(model["opf"]["f_min_pu"]), float(model["opf"]["f_max_pu"])),
+            **{f"SoC_dev_{i}": (-soc_deviation_pp, soc_deviation_pp) for i in range(1, n_dg + 1)},
+            "P_load": tuple(float(x) * microgrid.network.total_rated_load_kw for x in load_pu),
+        }
+        results, tables, panels = {}, [], []
+        for variant, model_file in zip(variants, model_files, strict=True):
+            controller = load_controller(model_file, backend="numpy")
+            names = controller.input_names
+            lower = np.array([box[n][0] for n in names])
+            upper = np.array([box[n][1] for n in names])
+            entry: dict[str, Any] = {
+                "inputs": names,
+                "box": {n: list(box[n]) for n in names},
+                "s_lo": s_lo.tolist(),
+                "s_hi": s_hi.tolist(),
+                "s_sum": list(s_sum),
+                "plant_bound": "measured at 64 envelope labels, widened (not certified)",
+            }
+            if "f" not in names:
+                entry.update(
+                    gain_upper_max=0.0,
+                    contractive_share=1.0,
+                    unique_share=1.0,
+                    note="no f input: d f_n / d f = 0 over the whole box",
+                )
+                results[variant] = entry
+                continue
+            f_column = names.index("f")
+            split = [k for k, n in enumerate(names) if n != "f"]
+            per_column = [8 if n.startswith("P_pv") and len(split) <= 4 else 4 if
+                          n.startswith("P_pv") else 3 for n in names if n != "f"]  # fmt: skip
+            cells = certify_box(
+                controller.numpy, lower, upper, f_column, s_lo, s_hi,
+                split=split, cells=per_column, f_pieces=8, refine=3, max_boxes=300_000,
+                input_names=names,
+            )  # fmt: skip
+            cells = tighten_with_sensitivity_sum(cells, *s_sum)
+            summary = certification_summary(cells)
+            # The dense grid: the gain the network actually has, inside the certified bound.
+            rng = np.random.default_rng(0)
+            points = lower + (upper - lower) * rng.random((20000, len(names)))
+            d = sampled_jacobian(controller.numpy, points, f_column)
+            weights = sens.mean(axis=0) / sens.mean(axis=0).sum() * float(total.mean())
+            sampled = d @ weights
+            entry.update(
+                gain_upper_max=summary["g_hi_max"],
+                gain_lower_min=summary["g_lo_min"],
+                contractive_share=summary["fraction_contractive_volume"],
+                unique_share=summary["fraction_unique_volume"],
+                cells=summary["n_cells"],
+                d_bounds={
+                    j: [summary[f"d_lo_min_{j}"], summary[f"d_hi_max_{j}"]]
+                    for j in range(1, n_dg + 1)
+                },
+                sampled_gain={
+                    "points": int(len(points)),
+                    "max": float(np.abs(sampled).max()),
+                    "share_above_1": float(np.mean(np.abs(sampled) >= 1.0)),
+                },
+            )
+            results[variant] = entry
+            tables.append(cells.assign(variant=variant))
+            y_column = "SoC_dev_1" if "SoC_dev_1" in names else "P_pv_2"
+            panels.append((variant, cells, "P_pv_1", y_column))
+            logger.info(
+                "%s: certified |g| <= %.4f; contractive over %.1f %% of the box (unique fixed "
+                "point over %.1f %%); sampled max %.4f",
+                variant,
+                entry["gain_upper_max"],
+                100 * entry["contractive_share"],
+                100 * entry["unique_share"],
+                entry["sampled_gain"]["max"],
+            )
+        summary_out = {"variants": results}
+        write_json_atomic(summary_out, out_summary)
+        cells_frame = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+        cells_frame.attrs = {}
+        with atomic_path(out_cells) as tmp:
+            cells_frame.to_parquet(tmp)
+        plot_certified_regions(
+            panels, out=out_figure, units={"P_pv_1": "kW", "P_pv_2": "kW", "SoC_dev_1": "pp"}
+        )
+        run.log_metrics(flatten_metrics(summary_out, finite_only=True))
+        for artefact in (out_summary, out_figure):
+            run.log_artifact(artefact)
+    return summary_out
