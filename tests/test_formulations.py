@@ -115,9 +115,7 @@ def test_the_named_policy_runs_central_and_local():
     assert central.tolist() == pytest.approx([10 + 100 + 4000, 20 + 100 - 2000, 30 + 100 - 2000])
     local = NamedInputPolicy(joint, SOC_NAMES, local=True)(_measurement())
     # DG i evaluates the joint model with its own frequency and keeps output i.
-    assert local.tolist() == pytest.approx(
-        [10 + 99.9 + 4000, 20 + 99.8 - 2000, 30 + 99.7 - 2000]
-    )
+    assert local.tolist() == pytest.approx([10 + 99.9 + 4000, 20 + 99.8 - 2000, 30 + 99.7 - 2000])
     with pytest.raises(ValueError, match="not in the vocabulary"):
         NamedInputPolicy(joint, ["P_pv_1", "V_1"], local=False)
 
@@ -177,9 +175,10 @@ def test_a_network_trains_on_named_inputs_and_learns_the_soc_term():
     assert trained.inputs == SOC_NAMES
     assert trained.module.local_index.tolist() == [[0, 3, 4], [1, 3, 5], [2, 3, 6]]
     x = frame[SOC_NAMES].to_numpy()
-    error = trained.module(torch.from_numpy(x)).detach().numpy() - frame[
-        ["f_n_1", "f_n_2", "f_n_3"]
-    ].to_numpy()
+    error = (
+        trained.module(torch.from_numpy(x)).detach().numpy()
+        - frame[["f_n_1", "f_n_2", "f_n_3"]].to_numpy()
+    )
     assert np.sqrt(np.mean(error**2)) < 2e-5  # the 1e-4 p.u./pp SoC term is learned
     with pytest.raises(ValueError, match="last input"):
         train_model(frame, target="power_setpoint", inputs=SOC_NAMES)

@@ -23,9 +23,7 @@ C1, C2 = 0.30717, -2.19443
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
 
 
-def spec(
-    samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0, dev=0.0
-) -> EnvelopeSpec:
+def spec(samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0, dev=0.0) -> EnvelopeSpec:
     return EnvelopeSpec(samples, seed, load, irr_max, soc, dev)
 
 
@@ -201,9 +199,7 @@ def test_case_points_apply_the_events_and_share_a_point():
             "events": [],
         },
     }
-    points = case_operating_points(
-        cases, n_dg=3, c1=C1, c2=C2, n_panels=232, rated_load_kw=50.0
-    )
+    points = case_operating_points(cases, n_dg=3, c1=C1, c2=C2, n_panels=232, rated_load_kw=50.0)
     p_pv = float(np.mean(np.asarray(panel_power(np.array([600.0, 600.0, 300.0]), C1, C2)))) * 0.232
     assert [p["case"] for p in points] == ["a, b", "a after 30 s"]
     assert points[0]["P_pv_kW"] == pytest.approx(p_pv)

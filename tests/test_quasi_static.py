@@ -215,7 +215,11 @@ def test_the_month_reports_settling_with_the_delay(network: Network) -> None:
 
     frames = {
         d: closed_loop_month(
-            _profiles(2), PolicyFromCallable(law), _plant(), paper_battery(), [50.0] * 3,
+            _profiles(2),
+            PolicyFromCallable(law),
+            _plant(),
+            paper_battery(),
+            [50.0] * 3,
             loop=LoopSettings(sample_period_s=1.0, tol_pu=1e-12, delay_samples=d),
         )  # fmt: skip
         for d in (0, 2)
@@ -267,8 +271,10 @@ def test_month_rebalancing_and_limits_against_the_reference() -> None:
     reference = month([6, 3, 0.5, 0.4, 0.3], 1.0, (10.0, 10.0, 10.0))
     # DG 1 carries 17 kW against a mean of 10: 70 % sharing error, beyond epsilon = 60 %.
     frame = month([6, 4, 2, 0.9, 0.8], [1.0, 1.0003, 1.0, 1.0, 1.0], (17.0, 6.5, 6.5))
-    m = month_metrics(frame, battery=paper_battery(), f_band=(0.98, 1.02), v_band=(0.95, 1.0),
-                      penalties=(1.0, 100.0), reference=reference, sharing_max_pct=60.0)  # fmt: skip
+    m = month_metrics(
+        frame, battery=paper_battery(), f_band=(0.98, 1.02), v_band=(0.95, 1.0),
+        penalties=(1.0, 100.0), reference=reference, sharing_max_pct=60.0,
+    )  # fmt: skip
     assert m["rebalancing"]["time_h"] == pytest.approx(4 * 5 / 60)
     assert m["rebalancing_vs_reference"]["reference_time_h"] == pytest.approx(3 * 5 / 60)
     assert m["rebalancing_vs_reference"]["time_ratio"] == pytest.approx(4 / 3)

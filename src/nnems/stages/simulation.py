@@ -309,7 +309,9 @@ def compare_controllers(
             for controller, variant in models.items():
                 if variant in per_variant:
                     certified[controller] = per_variant[variant]
-        starts = {name: json.loads(Path(path).read_text()) for name, path in start_summaries.items()}
+        starts = {
+            name: json.loads(Path(path).read_text()) for name, path in start_summaries.items()
+        }
         table = controller_comparison(
             json.loads(Path(cases_summary).read_text()),
             json.loads(Path(month_summary).read_text()),
