@@ -197,7 +197,8 @@ scenario() {
   done
   cat >"$1/small.yaml" <<'EOF'
 period: {start: "2020-05-01T00:00:00+00:00", end: "2020-05-03T00:00:00+00:00"}
-opf: {fn_band: {steps: [1, 20]}, envelope: {samples: 32}}
+opf: {fn_band: {steps: [1, 20]}, envelope: {samples: 32},
+      imbalance: {days: 1, envelope: {samples: 16}, study: {v_max_pu: [1.0], capacity_ah: []}}}
 figures: {opf_steps: [20]}
 EOF
 }

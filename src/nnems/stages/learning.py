@@ -478,6 +478,11 @@ def _split_comparison(
             predictor = load_controller(model_file, backend="numpy")
             split = variant_split(kept, learning["split"], seed)
         else:
+            days = pd.DatetimeIndex(kept["time"].dropna()).strftime("%Y-%m-%d").unique()
+            if days.size < 3:
+                # Too short a period to hold whole days out: said, not guessed.
+                result[scheme] = {"skipped": f"needs at least 3 days, the rows span {days.size}"}
+                continue
             droop = microgrid.droop
             trained = train_model(
                 kept,
