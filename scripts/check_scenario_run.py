@@ -8,9 +8,11 @@ Exit status 1, naming each failed check, when:
 - a K's OPF summary has a label outside the label check's tolerances (the month's labels are
   re-solved by the exact droop power flow and must agree, as the paper scenario's do), a step
   not solved to optimality, or a linearisation that did not converge;
-- an envelope's labels are not all within the tolerances;
-- the ablation lacks a variant, the cases' or the month's summary is missing, a controller's
-  month has a step whose power flow failed;
+- an envelope's labels are not all within the tolerances, or the labels with imbalance (the
+  perturbed starts, the SoC-deviation envelope) are not;
+- the ablation lacks a variant, the cases' or a month's summary (every start) is missing, a
+  controller's month has a step whose power flow failed, the loop certificates or the
+  comparison of the controllers are missing;
 - the MLflow store holds a run of the scenario that is not FINISHED.
 
 .ci/run calls it after the second feeder's end-to-end run (config/run_kerber.yaml on two days).
@@ -64,6 +66,20 @@ def check(run: str, results: Path) -> list[str]:
                 f"{path}: {100 - envelope['label_within_tolerance_pct']:.3f} % of the envelope's "
                 "labels outside the tolerances"
             )
+    for path in sorted(base.glob("opf/K*/imbalance_summary.json")):
+        imbalance = json.loads(path.read_text())
+        parts = {"perturbed": imbalance["perturbed"]["labels"]}
+        if imbalance["envelope_soc"]["labels"].get("points"):
+            parts["envelope_soc"] = imbalance["envelope_soc"]["labels"]
+        for name, labels in parts.items():
+            if labels["label_within_tolerance_pct"] < 100.0:
+                failures.append(
+                    f"{path}: {100 - labels['label_within_tolerance_pct']:.3f} % of the {name} "
+                    "labels outside the tolerances"
+                )
+    for name in ("models/loop_certificates_K*.json", "sim/controller_comparison.csv"):
+        if not list(base.glob(name)):
+            failures.append(f"missing: {base / name}")
     ablation = base / "models/ablation.csv"
     if ablation.is_file():
         table = pd.read_csv(ablation)
@@ -74,12 +90,15 @@ def check(run: str, results: Path) -> list[str]:
     else:
         failures.append(f"missing: {ablation}")
     _load(base / "sim/cases_summary.json", failures)
-    month = _load(base / "sim/month/summary.json", failures)
-    if month is not None:
+    folders = [base / "sim/month", *sorted((base / "sim/month").glob("start-*"))]
+    for folder in folders:
+        month = _load(folder / "summary.json", failures)
+        if month is None:
+            continue
         for name in month["controllers"]:
-            frame = pd.read_parquet(base / f"sim/month/{name}.parquet")
+            frame = pd.read_parquet(folder / f"{name}.parquet")
             if "pf_failed" in frame and frame["pf_failed"].fillna(False).astype(bool).any():
-                failures.append(f"month {name}: the power flow failed at some steps")
+                failures.append(f"{folder.name} {name}: the power flow failed at some steps")
     failures += _tracking_failures(run, results)
     return failures
 

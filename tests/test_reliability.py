@@ -118,7 +118,7 @@ def test_killed_during_the_days_a_rerun_gives_the_same_dataset(repo, tmp_path, r
 def test_a_failing_day_leaves_no_dataset(repo, tmp_path):
     # No voltage reaches V_n = 1 under a 0.97 ceiling: every day fails at its first step.
     workdir, override = small_checkout(
-        repo, tmp_path / "failing", opf={"fn_band": {"steps": [20]}, "v_max_pu": 0.97}
+        repo, tmp_path / "failing", opf={**SMALL["opf"], "v_max_pu": 0.97}
     )
     result = snakemake(workdir, "-c2", DATASET, "--configfile", str(override))
     assert result.returncode != 0
