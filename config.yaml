@@ -220,11 +220,13 @@ opf:
   # in steps only: the month's first `days` days from each of `starts` (one SoC per DG [%]),
   # and an envelope like the one above with each DG's SoC deviation from the mean drawn up
   # to +-soc_deviation_pp as well (pairwise up to twice that, beyond battery.dsoc_max_pct).
-  # The study solves starts[0] again under other physics, to report what the voltage ceiling
-  # and unequal capacities cost in rebalancing time (spread below rebalancing_threshold_pp).
+  # The study solves every start again under other physics, to report what the voltage
+  # ceiling and unequal capacities cost in rebalancing time (spread below
+  # rebalancing_threshold_pp). From [80, 70, 75] the fullest battery reaches 90 % on the first
+  # bright day, so the SoC limit does part of the balancing; [55, 45, 50] stays clear of both.
   imbalance:
     steps: [20]
-    starts: [[80.0, 70.0, 75.0]]
+    starts: [[80.0, 70.0, 75.0], [55.0, 45.0, 50.0]]
     days: 3
     rebalancing_threshold_pp: 1.0
     envelope:
@@ -446,4 +448,5 @@ simulation:
     # rebalancing time is when the SoC spread first falls below rebalancing_threshold_pp.
     starts:
       imbalanced: [80.0, 70.0, 75.0]
+      centred: [55.0, 45.0, 50.0]
     rebalancing_threshold_pp: 1.0

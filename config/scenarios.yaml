@@ -26,11 +26,11 @@ four_dg_unequal:
     capacity_ah: [4500.0, 4500.0, 4500.0, 2250.0]
   opf:
     imbalance:
-      starts: [[80.0, 70.0, 75.0, 78.0]]
+      starts: [[80.0, 70.0, 75.0, 78.0], [55.0, 45.0, 50.0, 52.0]]
       study: {v_max_pu: [1.0, 1.05], capacity_ah: []}
   simulation:
     month:
-      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0]}
+      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0], centred: [55.0, 45.0, 50.0, 52.0]}
     cases:
       charging:
         capacity_ah: [5.0, 5.0, 5.0, 2.5]
@@ -83,11 +83,11 @@ kerber_landnetz:
   opf:
     v_max_pu: 1.05
     imbalance:
-      starts: [[80.0, 70.0, 75.0, 78.0]]
+      starts: [[80.0, 70.0, 75.0, 78.0], [55.0, 45.0, 50.0, 52.0]]
       study: {v_max_pu: [1.0, 1.05], capacity_ah: []}
   simulation:
     month:
-      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0]}
+      starts: {imbalanced: [80.0, 70.0, 75.0, 78.0], centred: [55.0, 45.0, 50.0, 52.0]}
     cases:
       charging:
         events:

@@ -315,7 +315,8 @@ def test_the_comparison_has_one_row_per_controller_and_empty_cells_where_none_ra
     row = table.set_index("controller")
     assert row.loc["nn_central", "discharging_after_step_cut_pct"] == 80.0
     assert row.loc["nn_central", "certified_gain_bound"] == 1.07
-    assert row.loc["nn_central_soc", "rebalancing_vs_opf"] == 1.1
+    assert row.loc["nn_central_soc", "imbalanced_vs_opf"] == 1.1
+    assert row.loc["nn_central_soc", "imbalanced_rebalancing_h"] == 20.0
     assert row.loc["nn_central_soc", "imbalanced_soc_dif_slope_pct_per_s"] == -0.05
     assert np.isnan(row.loc["fixed_droop", "month_spread_max_pp"])  # it did not run: empty
     text = comparison_markdown(table)

@@ -374,8 +374,8 @@ def sim_month_files(wildcards):
 
 
 def comparison_inputs(wildcards):
-    """The summaries of every month start, the months of the first (the unequal start), and
-    the loop-gain certificates where the learning stage builds them."""
+    """The summaries and the months of every month start, and the loop-gain certificates
+    where the learning stage builds them."""
     month = scenario(wildcards.run)["simulation"]["month"]
     starts = list(month["starts"])
     folder = f"results/{wildcards.run}/sim/month"
@@ -383,10 +383,9 @@ def comparison_inputs(wildcards):
     if "learning" in scenario(wildcards.run)["stages"]:
         paper_k = scenario(wildcards.run)["learning"]["paper_variant"]["K"]
         files["certificates"] = f"results/{wildcards.run}/models/loop_certificates_K{paper_k}.json"
-    if starts:
-        files["imbalanced_frames"] = [
-            f"{folder}/start-{starts[0]}/{c}.parquet" for c in month["controllers"]
-        ]
+    files["start_frames"] = [
+        f"{folder}/start-{s}/{c}.parquet" for s in starts for c in month["controllers"]
+    ]
     return files
 
 

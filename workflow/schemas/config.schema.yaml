@@ -755,7 +755,7 @@ properties:
                 type: number
                 exclusiveMinimum: 0
           study:
-            description: "Rebalancing of the first start under other physics (not training data):
+            description: "Rebalancing of every start under other physics (not training data):
               every voltage ceiling, and every capacity set at the scenario's own ceiling."
             type: object
             additionalProperties: false

@@ -10,7 +10,10 @@ if __name__ == "__main__":
             name: path
             for name, path in zip(starts, snakemake.input.start_summaries, strict=True)
         },
-        imbalanced_frames=list(snakemake.input.get("imbalanced_frames", [])),
+        start_frames={
+            name: [p for p in snakemake.input.start_frames if f"/start-{name}/" in p]
+            for name in starts
+        },
         certificates=snakemake.input.get("certificates"),
         models=snakemake.params.models,
         target_pct=snakemake.params.metrics["target_reduction_pct"],

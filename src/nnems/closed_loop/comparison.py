@@ -15,7 +15,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["COLUMNS", "comparison_markdown", "controller_comparison"]
+__all__ = ["COLUMNS", "START_COLUMNS", "comparison_markdown", "controller_comparison"]
+
+#: Per month start, column suffix -> what it is (the column is ``{start}_{suffix}``).
+START_COLUMNS: dict[str, str] = {
+    "rebalancing_h": "month from that start: hours until the spread < threshold",
+    "vs_opf": "... over the OPF's hours from the same start [-]",
+    "after_max_diff_pp": "... then the largest |spread - OPF spread| [pp]",
+    "v_excess_pu": "... largest voltage above the ceiling [p.u.]",
+    "sharing_beyond_steps": "... steps beyond the sharing limit",
+}
 
 #: Column -> what it is, for the Markdown table's legend.
 COLUMNS: dict[str, str] = {
@@ -29,12 +38,6 @@ COLUMNS: dict[str, str] = {
     "month_gain_max": "month: loop gain max [-]",
     "month_v_excess_pu": "month: largest voltage above the ceiling [p.u.]",
     "month_sharing_beyond_steps": "month: steps beyond the sharing limit",
-    "rebalancing_h": "month from the imbalanced start: hours until the spread < threshold",
-    "rebalancing_vs_opf": "... over the OPF's hours [-]",
-    "after_rebalancing_max_diff_pp": "... then the largest |spread - OPF spread| [pp]",
-    "imbalanced_v_excess_pu": "... largest voltage above the ceiling [p.u.]",
-    "imbalanced_sharing_beyond_steps": "... steps beyond the sharing limit",
-    "imbalanced_gain_max": "... loop gain max [-]",
     "certified_gain_bound": "sound bound of the loop gain over the whole input box [-]",
     "certified_contractive_share": "share of the box's cells certified contractive [-]",
 }
@@ -57,11 +60,11 @@ def controller_comparison(
     month: Mapping[str, Any],
     starts: Mapping[str, Mapping[str, Any]],
     *,
-    imbalanced_start: str | None = None,
     certificates: Mapping[str, Any] | None = None,
     controllers: list[str] | None = None,
 ) -> pd.DataFrame:
-    """One row per controller, the columns of :data:`COLUMNS`.
+    """One row per controller: the columns of :data:`COLUMNS`, then for every month start
+    those of :data:`START_COLUMNS`.
 
     Parameters
     ----------
@@ -71,8 +74,6 @@ def controller_comparison(
         ``sim/month/summary.json``.
     starts : mapping
         Start name -> its ``sim/month/start-{name}/summary.json``.
-    imbalanced_start : str, optional
-        The start whose rebalancing columns are shown (default: the first).
     certificates : mapping, optional
         Controller name -> ``{"gain_upper_max": .., "contractive_share": ..}``.
     controllers : list of str, optional
@@ -86,15 +87,30 @@ def controller_comparison(
         *(s.get("controllers", {}) for s in starts.values()),
     ):
         names += [n for n in source if n not in names]
-    start_name = imbalanced_start or next(iter(starts), None)
-    imbalanced = starts.get(start_name, {}) if start_name else {}
     rows = []
     for name in names:
         charging = _get(case_results, "charging", name)
         discharging = _get(case_results, "discharging", name)
         month_m = _get(month, "controllers", name)
-        imb_m = _get(imbalanced, "controllers", name)
         cert = (certificates or {}).get(name, {})
+        per_start = {}
+        for start, summary in starts.items():
+            m = _get(summary, "controllers", name)
+            per_start.update(
+                {
+                    f"{start}_rebalancing_h": _number(_get(m, "rebalancing", "time_h")),
+                    f"{start}_vs_opf": _number(
+                        _get(m, "rebalancing_vs_reference", "time_ratio")
+                    ),
+                    f"{start}_after_max_diff_pp": _number(
+                        _get(m, "rebalancing_vs_reference", "max_abs_diff_after_pp")
+                    ),
+                    f"{start}_v_excess_pu": _number(_get(m, "limits", "v_excess_max_pu")),
+                    f"{start}_sharing_beyond_steps": _number(
+                        _get(m, "limits", "sharing_beyond_limit_steps")
+                    ),
+                }
+            )
         rows.append(
             {
                 "controller": name,
@@ -113,23 +129,13 @@ def controller_comparison(
                 "month_sharing_beyond_steps": _number(
                     _get(month_m, "limits", "sharing_beyond_limit_steps")
                 ),
-                "rebalancing_h": _number(_get(imb_m, "rebalancing", "time_h")),
-                "rebalancing_vs_opf": _number(
-                    _get(imb_m, "rebalancing_vs_reference", "time_ratio")
-                ),
-                "after_rebalancing_max_diff_pp": _number(
-                    _get(imb_m, "rebalancing_vs_reference", "max_abs_diff_after_pp")
-                ),
-                "imbalanced_v_excess_pu": _number(_get(imb_m, "limits", "v_excess_max_pu")),
-                "imbalanced_sharing_beyond_steps": _number(
-                    _get(imb_m, "limits", "sharing_beyond_limit_steps")
-                ),
-                "imbalanced_gain_max": _number(_get(imb_m, "loop", "gain_max")),
                 "certified_gain_bound": _number(cert.get("gain_upper_max")),
                 "certified_contractive_share": _number(cert.get("contractive_share")),
+                **per_start,
             }
         )
-    return pd.DataFrame(rows, columns=["controller", *COLUMNS])
+    start_columns = [f"{s}_{suffix}" for s in starts for suffix in START_COLUMNS]
+    return pd.DataFrame(rows, columns=["controller", *COLUMNS, *start_columns])
 
 
 def comparison_markdown(table: pd.DataFrame) -> str:
@@ -144,4 +150,5 @@ def comparison_markdown(table: pd.DataFrame) -> str:
     rule = "|" + "|".join("---" for _ in table.columns) + "|"
     body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in table.itertuples(False)]
     legend = [f"- `{key}`: {text}" for key, text in COLUMNS.items()]
+    legend += [f"- `<start>_{key}`: {text}" for key, text in START_COLUMNS.items()]
     return "\n".join([header, rule, *body, "", *legend]) + "\n"

@@ -139,7 +139,7 @@ def plot_month_soc_spread(
 
 def plot_controller_comparison(
     table: pd.DataFrame,
-    imbalanced: Mapping[str, pd.DataFrame],
+    starts: Mapping[str, Mapping[str, pd.DataFrame]],
     *,
     target_pct: float,
     threshold_pp: float,
@@ -147,15 +147,15 @@ def plot_controller_comparison(
     hours: float = 72.0,
 ) -> None:
     """Every controller in one figure: (a) the P_bat spread cut of the 40 s cases against
-    fixed droop, (b) the SoC spread of the month from the unequal start over its first
-    ``hours``, (c) the loop gain over the month and its certified bound over the whole box.
+    fixed droop, (b) the loop gain over the month and its certified bound over the whole box,
+    then one panel per month start: the SoC spread over its first ``hours``.
 
     Parameters
     ----------
     table : pandas.DataFrame
         :func:`nnems.closed_loop.comparison.controller_comparison`.
-    imbalanced : mapping
-        Controller -> its month from the unequal start.
+    starts : mapping
+        Start name -> controller -> its month from that start.
     target_pct : float
         The cases' target cut [%], drawn as a line.
     threshold_pp : float
@@ -163,12 +163,13 @@ def plot_controller_comparison(
     out : str or pathlib.Path
         PNG file.
     hours : float
-        Hours of the unequal start shown.
+        Hours of each start shown.
     """
     from nnems.closed_loop.month import soc_spread
 
-    figure = Figure(figsize=(13.0, 9.0), layout="constrained")
-    grid = figure.subplot_mosaic([["cuts", "gain"], ["spread", "spread"]])
+    rows = [["cuts", "gain"]] + [[f"start:{name}"] * 2 for name in starts]
+    figure = Figure(figsize=(13.0, 4.5 * len(rows)), layout="constrained")
+    grid = figure.subplot_mosaic(rows)
     names = table["controller"].tolist()
     x = np.arange(len(names))
     width = 0.27
@@ -187,7 +188,8 @@ def plot_controller_comparison(
     cuts.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
     cuts.set_ylim(-50, 105)
     cuts.set_ylabel("P_bat spread cut vs fixed droop [%]")
-    cuts.set_title("(a) the 40 s cases", loc="left", fontsize=10)
+    cuts.set_title("(a) the 40 s cases (cuts below -50 % drawn at -50 %)", loc="left",
+                   fontsize=10)  # fmt: skip
     cuts.legend(fontsize=7)
     gain = grid["gain"]
     gain.bar(x - 0.2, np.nan_to_num(table["month_gain_max"].to_numpy(float)), 0.4,
@@ -199,22 +201,23 @@ def plot_controller_comparison(
     gain.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
     gain.set_yscale("symlog", linthresh=0.1)
     gain.set_ylabel("loop gain |dg/df| [-]")
-    gain.set_title("(c) the loop f -> controller -> f_n -> f", loc="left", fontsize=10)
+    gain.set_title("(b) the loop f -> controller -> f_n -> f", loc="left", fontsize=10)
     gain.legend(fontsize=7)
-    spread = grid["spread"]
-    for k, (name, frame) in enumerate(imbalanced.items()):
-        time = pd.DatetimeIndex(frame["time"])
-        elapsed = np.asarray((time - time[0]).total_seconds() / 3600.0) + (
-            (time[1] - time[0]).total_seconds() / 3600.0
-        )
-        keep = elapsed <= hours
-        style = "-" if name == "opf" else "--" if name.startswith("nn_") else ":"
-        spread.plot(elapsed[keep], soc_spread(frame)[keep], style, lw=1.2,
-                    color=COLOURS[k % len(COLOURS)], label=name)  # fmt: skip
-    spread.axhline(threshold_pp, color="0.3", ls="--", lw=0.8)
-    spread.set_xlabel("hours from the unequal start")
-    spread.set_ylabel("SoC spread [pp]")
-    spread.set_title("(b) the month from the unequal start", loc="left", fontsize=10)
-    spread.legend(fontsize=8, ncol=3)
-    spread.grid(alpha=0.3)
+    for panel, (start, frames) in enumerate(starts.items()):
+        spread = grid[f"start:{start}"]
+        for k, (name, frame) in enumerate(frames.items()):
+            time = pd.DatetimeIndex(frame["time"])
+            step_h = (time[1] - time[0]).total_seconds() / 3600.0
+            elapsed = np.asarray((time - time[0]).total_seconds() / 3600.0) + step_h
+            keep = elapsed <= hours
+            style = "-" if name == "opf" else "--" if name.startswith("nn_") else ":"
+            spread.plot(elapsed[keep], soc_spread(frame)[keep], style, lw=1.2,
+                        color=COLOURS[k % len(COLOURS)], label=name)  # fmt: skip
+        spread.axhline(threshold_pp, color="0.3", ls="--", lw=0.8)
+        spread.set_xlabel(f"hours from the start {start}")
+        spread.set_ylabel("SoC spread [pp]")
+        spread.set_title(f"({chr(ord('c') + panel)}) the month from the start {start}",
+                         loc="left", fontsize=10)  # fmt: skip
+        spread.legend(fontsize=8, ncol=3)
+        spread.grid(alpha=0.3)
     savefig_atomic(figure, out)

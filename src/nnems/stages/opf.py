@@ -314,10 +314,10 @@ def study_opf_rebalancing(
     out_figure: str,
     job: Job,
 ) -> dict[str, Any]:
-    """How fast the OPF rebalances the first perturbed start against the voltage ceiling
-    and with unequal capacities (``opf.imbalance.study``); not training data.
+    """How fast the OPF rebalances each perturbed start against the voltage ceiling and with
+    unequal capacities (``opf.imbalance.study``); not training data.
 
-    The scenario's own physics is the perturbed run (read from ``perturbed``); every other
+    The scenario's own physics is the perturbed runs (read from ``perturbed``); every other
     ceiling, and every capacity set at the scenario's ceiling, is solved again.
     """
     import copy
@@ -335,57 +335,62 @@ def study_opf_rebalancing(
             day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"]), spec.days
         )
         own = pd.read_parquet(perturbed)
-        variants = [("scenario", {}, own[own["start"] == 0])]
+        variants: list[tuple[str, dict[str, Any]]] = [("scenario", {})]
         for v_max in imbalance["study"]["v_max_pu"]:
             if abs(float(v_max) - own_v_max) > 1e-12:
-                variants.append(
-                    (f"V_max {v_max:g} p.u.", {"opf": {"v_max_pu": float(v_max)}}, None)
-                )
+                variants.append((f"V_max {v_max:g} p.u.", {"opf": {"v_max_pu": float(v_max)}}))
         for capacities in imbalance["study"]["capacity_ah"]:
             label = "capacity " + "/".join(f"{c:g}" for c in capacities) + " Ah"
-            variants.append((label, {"battery": {"capacity_ah": list(capacities)}}, None))
+            variants.append((label, {"battery": {"capacity_ah": list(capacities)}}))
         rows, spreads = [], []
-        for label, overrides, frame in variants:
+        for label, overrides in variants:
             varied = copy.deepcopy(dict(model))
             for section, values in overrides.items():
                 varied[section] = {**varied[section], **values}
-            if frame is None:
+            if overrides:
                 solver = StepSolver.from_config(varied, Microgrid.from_config(varied, network))
-                frame = solve_from_starts(solver, problems, spec.starts[:1], label="study")
-            row = rebalancing_row(
-                frame,
-                step_hours=step_hours,
-                threshold_pp=spec.threshold_pp,
-                v_max_pu=float(varied["opf"]["v_max_pu"]),
-            )
-            rows.append(
-                {
-                    "run": label,
-                    "v_max_pu": float(varied["opf"]["v_max_pu"]),
-                    "capacity_ah": varied["battery"]["capacity_ah"],
-                    **row,
-                }
-            )
-            values = frame[soc_columns(frame)].to_numpy(float)
-            spreads.append(
-                pd.DataFrame(
+                frames = solve_from_starts(solver, problems, spec.starts, label="study")
+            else:
+                frames = own  # the scenario's own physics: the perturbed runs themselves
+            for index, start in enumerate(spec.starts):
+                frame = frames[frames["start"] == index]
+                row = rebalancing_row(
+                    frame,
+                    step_hours=step_hours,
+                    threshold_pp=spec.threshold_pp,
+                    v_max_pu=float(varied["opf"]["v_max_pu"]),
+                )
+                name = f"{label}, from {'/'.join(f'{s:g}' for s in start)} %"
+                rows.append(
                     {
-                        "run": label,
-                        "hours": step_hours * np.arange(1, len(frame) + 1),
-                        "spread_pp": values.max(axis=1) - values.min(axis=1),
+                        "run": name,
+                        "physics": label,
+                        "start": list(start),
+                        "v_max_pu": float(varied["opf"]["v_max_pu"]),
+                        "capacity_ah": varied["battery"]["capacity_ah"],
+                        **row,
                     }
                 )
-            )
-            logger.info(
-                "%s: below %.1f pp after %s h, V max %.5f p.u., sharing slack %d steps",
-                label,
-                spec.threshold_pp,
-                "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
-                row["v_max_exact_pu"],
-                row["sharing_excess_steps"],
-            )
+                values = frame[soc_columns(frame)].to_numpy(float)
+                spreads.append(
+                    pd.DataFrame(
+                        {
+                            "run": name,
+                            "hours": step_hours * np.arange(1, len(frame) + 1),
+                            "spread_pp": values.max(axis=1) - values.min(axis=1),
+                        }
+                    )
+                )
+                logger.info(
+                    "%s: below %.1f pp after %s h, V max %.5f p.u., sharing slack %d steps",
+                    name,
+                    spec.threshold_pp,
+                    "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
+                    row["v_max_exact_pu"],
+                    row["sharing_excess_steps"],
+                )
         spread = pd.concat(spreads, ignore_index=True)
-        summary = {"K": steps, "start": list(spec.starts[0]), "runs": rows}
+        summary = {"K": steps, "starts": [list(s) for s in spec.starts], "runs": rows}
         write_json_atomic(summary, out_summary)
         write_parquet_atomic(spread, out_spread)
         plot_rebalancing(spread, threshold_pp=spec.threshold_pp, out=out_figure)

@@ -281,7 +281,7 @@ def compare_controllers(
     cases_summary: str,
     month_summary: str,
     start_summaries: Mapping[str, str],
-    imbalanced_frames: Sequence[str],
+    start_frames: Mapping[str, Sequence[str]],
     certificates: str | None,
     models: Mapping[str, str],
     target_pct: float,
@@ -294,8 +294,8 @@ def compare_controllers(
     """Every controller on the same cases in one table and one figure
     (:mod:`nnems.closed_loop.comparison`).
 
-    ``start_summaries`` maps each start of ``simulation.month.starts`` to its summary; the
-    first is the imbalanced start shown, and ``imbalanced_frames`` are its months.
+    ``start_summaries`` maps each start of ``simulation.month.starts`` to its summary and
+    ``start_frames`` to its months.
     ``certificates`` is the loop-gain certificate file of the learning stage (per variant);
     ``models`` maps the NN controllers to their variants.
     """
@@ -324,7 +324,10 @@ def compare_controllers(
             Path(tmp).write_text(comparison_markdown(table))
         plot_controller_comparison(
             table,
-            {Path(path).stem: pd.read_parquet(path) for path in imbalanced_frames},
+            {
+                start: {Path(path).stem: pd.read_parquet(path) for path in paths}
+                for start, paths in start_frames.items()
+            },
             target_pct=target_pct,
             threshold_pp=threshold_pp,
             out=out_figure,
