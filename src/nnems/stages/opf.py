@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -394,8 +395,13 @@ def study_opf_rebalancing(
         write_json_atomic(summary, out_summary)
         write_parquet_atomic(spread, out_spread)
         plot_rebalancing(spread, threshold_pp=spec.threshold_pp, out=out_figure)
+        # MLflow's metric names: letters, digits and _ - . space : / only.
         run.log_metrics(
-            {f"rebalancing_time_h.{r['run']}": r["time_h"] for r in rows if r["time_h"] is not None}
+            {
+                re.sub(r"[^\w\-. :/]", "_", f"rebalancing_time_h.{r['run']}"): r["time_h"]
+                for r in rows
+                if r["time_h"] is not None
+            }
         )
         run.log_artifact(out_summary)
         run.log_artifact(out_figure)
