@@ -593,3 +593,56 @@ def sqlite3_dump(database):
         return list(connection.iterdump())
     finally:
         connection.close()
+
+
+def test_a_parent_run_opened_with_other_settings_is_named(tmp_path, monkeypatch):
+    from nnems.pipeline.tracking import parent_run_mismatch
+
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    now = settings(tmp_path)
+    recorded = {
+        "enabled": True,
+        "tracking_uri": now.tracking_uri,
+        "artifact_root": now.artifact_root,
+        "on_unreachable": "error",
+    }
+    assert parent_run_mismatch(now, recorded) == []
+    moved = {**recorded, "tracking_uri": "http://old-server:5000"}
+    assert parent_run_mismatch(now, moved) == [
+        f"tracking URI http://old-server:5000 -> {now.tracking_uri}"
+    ]
+    assert parent_run_mismatch(settings(tmp_path, enabled=False), recorded) == [
+        "enabled True -> False"
+    ]
+    # A parent that tracking had to switch off (an unreachable store under "warn") is not
+    # a change of enabled; the environment's URI wins over the configured one.
+    off = {**recorded, "enabled": False, "disabled_reason": "unreachable"}
+    assert parent_run_mismatch(now, off) == []
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://server:5000")
+    assert parent_run_mismatch(now, recorded) == [
+        f"tracking URI {now.tracking_uri} -> http://server:5000"
+    ]
+
+
+def test_the_workflow_refuses_a_stale_parent_run_before_any_job(repo, tmp_path):
+    from checkout import clean_checkout, snakemake
+
+    workdir = clean_checkout(repo, tmp_path)
+    parent = workdir / "results/paper/tracking/parent_run.json"
+    parent.parent.mkdir(parents=True)
+    parent.write_text(
+        json.dumps(
+            {
+                "enabled": True,
+                "tracking_uri": "sqlite:///elsewhere.db",
+                "on_unreachable": "error",
+                "artifact_root": "results/mlflow/artifacts",
+                "scenario": "paper",
+            }
+        )  # fmt: skip
+    )
+    result = snakemake(workdir, "-n", "all")
+    assert result.returncode != 0
+    output = result.stdout + result.stderr  # Snakemake prints a parse error on stdout
+    assert "parent_run.json was opened with other settings" in output
+    assert "sqlite:///elsewhere.db -> sqlite:///results/mlflow/mlflow.db" in output

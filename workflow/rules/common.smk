@@ -13,6 +13,34 @@ SCENARIOS = validate_all_scenarios(config)
 RUNS = list(SCENARIOS)
 
 
+def _check_parent_runs():
+    """A scenario's parent run must still match its tracking settings (see
+    nnems.pipeline.tracking.parent_run_mismatch): refused here, naming the file."""
+    import json
+    from pathlib import Path
+
+    from nnems.pipeline.config import ConfigError
+    from nnems.pipeline.tracking import TrackingSettings, parent_run_mismatch
+
+    for run in RUNS:
+        path = Path(f"results/{run}/tracking/parent_run.json")
+        if not path.is_file():
+            continue
+        differences = parent_run_mismatch(
+            TrackingSettings.from_config(SCENARIOS[run]["tracking"]), json.loads(path.read_text())
+        )
+        if differences:
+            raise ConfigError(
+                f"tracking: scenario {run}'s parent run {path} was opened with other settings "
+                f"({'; '.join(differences)}). Delete {path} to open a new parent run with the "
+                "current settings, or restore them."
+            )
+
+
+if workflow.is_main_process:
+    _check_parent_runs()
+
+
 # A case is one of the configured closed-loop cases: "month" and figure names are not.
 SIM_CASES = sorted({case for cfg in SCENARIOS.values() for case in cfg["simulation"]["cases"]})
 

@@ -12,10 +12,9 @@ rule start_tracking:
         "results/{run}/logs/start_tracking.log",
     benchmark:
         "results/{run}/benchmarks/start_tracking.tsv"
-    params:
-        # Only the tracking settings: the parent run is created once per scenario (its
-        # children carry the hash of the configuration they ran with).
-        tracking=config_section("tracking"),
+    # No params: a changed tracking section must not rerun this rule (its dependents read
+    # its output as an ancient input; see common.smk, _check_parent_runs). The script reads the
+    # scenario's tracking settings from the configuration.
     message:
         "Opening the MLflow parent run of scenario {wildcards.run}"
     script:

@@ -435,6 +435,39 @@ def start_parent_run(
     return identity
 
 
+def parent_run_mismatch(settings: TrackingSettings, recorded: Mapping[str, Any]) -> list[str]:
+    """How a scenario's recorded parent run (``tracking/parent_run.json``) differs from the
+    tracking settings now; empty when it still applies.
+
+    Snakemake reruns ``start_tracking`` only when its code changes, not when the settings do
+    (its jobs read the parent run through an ``ancient`` input, and Snakemake 9 plans only
+    that one job when an ``ancient`` input's producer must rerun, leaving the rest of the run
+    for the next invocation: snakemake/snakemake#4166). So the workflow compares the settings
+    with the recorded ones when it is parsed and refuses a mismatch by name, rather than
+    logging into a store the configuration no longer names.
+    """
+    differences = []
+    if not recorded.get("disabled_reason") and bool(recorded.get("enabled")) != settings.enabled:
+        differences.append(f"enabled {recorded.get('enabled')} -> {settings.enabled}")
+    if recorded.get("tracking_uri") != settings.resolved_uri:
+        differences.append(
+            f"tracking URI {recorded.get('tracking_uri')} -> {settings.resolved_uri}"
+        )
+    if recorded.get("on_unreachable") != settings.on_unreachable:
+        differences.append(
+            f"on_unreachable {recorded.get('on_unreachable')} -> {settings.on_unreachable}"
+        )
+    if (
+        settings.enabled
+        and recorded.get("enabled")
+        and (recorded.get("artifact_root") != settings.artifact_root)
+    ):
+        differences.append(
+            f"artifact root {recorded.get('artifact_root')} -> {settings.artifact_root}"
+        )
+    return differences
+
+
 def _create_parent_run(
     *,
     settings: TrackingSettings,
