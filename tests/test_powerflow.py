@@ -77,7 +77,7 @@ def test_raising_one_set_point_by_1e_4_moves_about_6_kw(net: Network) -> None:
     before = solve_droop_power_flow(net, 1.0, droop=DROOP, load_scale=1.0)
     after = solve_droop_power_flow(net, [1.0001, 1.0, 1.0], droop=DROOP, load_scale=1.0)
     shift_kw = after.p_inv_kw - before.p_inv_kw
-    # Between the raised DG and each other one: 1e-4 / m_p = 6.28 kW (MODEL.md's remark).
+    # Between the raised DG and each other one: 1e-4 / m_p = 6.28 kW (docs/model/bases.md).
     assert shift_kw[0] - shift_kw[1] == pytest.approx(6.2832, rel=1e-4)
     # The common frequency rises by about 1e-4 / 3, so the raised DG gains about 2/3 of it.
     assert shift_kw[0] == pytest.approx(2 / 3 * 6.2832, rel=0.02)
