@@ -100,3 +100,15 @@ def test_impossible_imbalance_settings_are_named(default_config, change, match):
     change(default_config)
     with pytest.raises(ConfigError, match=match):
         validate_config(default_config)
+
+
+def test_the_study_compares_other_ceilings_and_capacities_but_not_the_scenarios_own():
+    from nnems.opf.imbalance import study_physics
+
+    study = {"v_max_pu": [1.0, 1.01, 1.05], "capacity_ah": [[4000.0, 4500.0, 5000.0]]}
+    variants = study_physics(study, own_v_max_pu=1.0)
+    assert [label for label, _ in variants] == [
+        "scenario", "V_max 1.01 p.u.", "V_max 1.05 p.u.", "capacity 4000/4500/5000 Ah",
+    ]  # fmt: skip
+    assert variants[0][1] == {} and variants[1][1] == {"opf": {"v_max_pu": 1.01}}
+    assert variants[3][1] == {"battery": {"capacity_ah": [4000.0, 4500.0, 5000.0]}}

@@ -99,9 +99,7 @@ def controller_comparison(
             per_start.update(
                 {
                     f"{start}_rebalancing_h": _number(_get(m, "rebalancing", "time_h")),
-                    f"{start}_vs_opf": _number(
-                        _get(m, "rebalancing_vs_reference", "time_ratio")
-                    ),
+                    f"{start}_vs_opf": _number(_get(m, "rebalancing_vs_reference", "time_ratio")),
                     f"{start}_after_max_diff_pp": _number(
                         _get(m, "rebalancing_vs_reference", "max_abs_diff_after_pp")
                     ),

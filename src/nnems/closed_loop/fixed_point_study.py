@@ -39,7 +39,14 @@ from nnems.learning.physics import (
     served_load_scale,
 )
 
-__all__ = ["fixed_point_study", "gain_at_labels", "row_controller", "row_plant", "start_set_points"]
+__all__ = [
+    "controller_study",
+    "fixed_point_study",
+    "gain_at_labels",
+    "row_controller",
+    "row_plant",
+    "start_set_points",
+]
 
 
 def row_plant(microgrid: Microgrid, load_scale: float) -> Callable[[np.ndarray], float]:
@@ -298,3 +305,58 @@ def _study_from(
         },
         "physics_at_fixed_point": compare_with_labels(star_phys, label_phys, limits),
     }
+
+
+def controller_study(
+    kept: pd.DataFrame,
+    test_positions: np.ndarray,
+    controller: Any,
+    microgrid: Microgrid,
+    *,
+    limits: PhysicsLimits,
+    tol_pu: float,
+    max_iter: int,
+    fd_step_pu: float,
+    starts: Sequence[str],
+    delay_samples: int,
+) -> dict[str, Any]:
+    """:func:`fixed_point_study` of an exported controller on the month rows of its test
+    split, and its loop gain at every envelope row's label (``loop_gain_at_envelope_labels``:
+    rows, median, max, share below one).
+
+    Parameters
+    ----------
+    kept : pandas.DataFrame
+        The rows the controller was trained and tested on, with its input columns.
+    test_positions : numpy.ndarray
+        ``iloc`` positions of its test split.
+    controller : nnems.learning.export.Controller
+        The loaded controller (its ``input_names`` name the inputs).
+    microgrid, limits, tol_pu, max_iter, fd_step_pu, starts, delay_samples
+        As :func:`fixed_point_study`.
+    """
+    test = kept.iloc[test_positions]
+    study = fixed_point_study(
+        test[test["source"] == "month"],
+        controller,
+        microgrid,
+        limits=limits,
+        tol_pu=tol_pu,
+        max_iter=max_iter,
+        fd_step_pu=fd_step_pu,
+        input_names=controller.input_names,
+        starts=starts,
+        delay_samples=delay_samples,
+    )
+    # The gain near the fixed point at every envelope row (train, val and test).
+    envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc"])]
+    gains = gain_at_labels(
+        envelope_rows, controller, controller.input_names, microgrid, fd_step_pu=fd_step_pu
+    )
+    study["loop_gain_at_envelope_labels"] = {
+        "rows": int(len(envelope_rows)),
+        "median": float(np.median(gains)) if gains.size else None,
+        "max": float(np.max(gains)) if gains.size else None,
+        "fraction_below_1": float(np.mean(gains < 1.0)) if gains.size else None,
+    }
+    return study

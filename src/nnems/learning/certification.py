@@ -45,7 +45,7 @@ counts as certified only by the sound bound, never by samples.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,6 +54,9 @@ import pandas as pd
 
 __all__ = [
     "FoldedNetwork",
+    "PlantSensitivity",
+    "certify_controller",
+    "controller_box",
     "affine_interval",
     "certification_summary",
     "certify_box",
@@ -985,3 +988,163 @@ def sampled_cell_gains(
     frame["g_abs_max_sampled"] = np.abs(gain).max(axis=1)
     frame["inside"] = inside
     return frame
+
+
+# --- a controller of the pipeline, end to end ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantSensitivity:
+    """Measured bounds of the plant's sensitivities ``s_j = d f / d f_n_j`` [-].
+
+    Attributes
+    ----------
+    s_lo, s_hi : numpy.ndarray
+        Per DG, the smallest and largest measured value, widened by a tenth of their spread
+        (at least 1e-4).
+    s_sum : tuple of float
+        The same for ``sum_j s_j``.
+    mean : numpy.ndarray
+        The mean per DG (the weights of the sampled gain).
+    sum_mean : float
+        The mean of ``sum_j s_j``.
+    points : int
+        Operating points measured.
+    """
+
+    s_lo: np.ndarray
+    s_hi: np.ndarray
+    s_sum: tuple[float, float]
+    mean: np.ndarray
+    sum_mean: float
+    points: int
+
+    @classmethod
+    def measure(cls, microgrid: Any, rows: pd.DataFrame, fd_step_pu: float) -> PlantSensitivity:
+        """Central differences of the exact droop power flow at each row's label.
+
+        A measured bound, not a certified one: the certificate's claim rests on it holding
+        over the box (docs/model/learned_controller.md).
+        """
+        from nnems.learning.physics import served_load_scale
+
+        n_dg = microgrid.n_dg
+        labels = rows[[f"f_n_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+        sens = np.empty((len(rows), n_dg))
+        for k, scale in enumerate(served_load_scale(rows)):
+            base = microgrid.solve(labels[k], load_scale=float(scale))
+            for j in range(n_dg):
+                step = np.zeros(n_dg)
+                step[j] = fd_step_pu
+                up = microgrid.solve(labels[k] + step, load_scale=float(scale), x0=base).f
+                down = microgrid.solve(labels[k] - step, load_scale=float(scale), x0=base).f
+                sens[k, j] = (up - down) / (2.0 * fd_step_pu)
+        margin = np.maximum(0.1 * (sens.max(axis=0) - sens.min(axis=0)), 1e-4)
+        total = sens.sum(axis=1)
+        total_margin = max(0.1 * float(np.ptp(total)), 1e-4)
+        return cls(
+            s_lo=sens.min(axis=0) - margin,
+            s_hi=sens.max(axis=0) + margin,
+            s_sum=(float(total.min()) - total_margin, float(total.max()) + total_margin),
+            mean=sens.mean(axis=0),
+            sum_mean=float(total.mean()),
+            points=len(rows),
+        )
+
+
+def controller_box(
+    month: pd.DataFrame,
+    *,
+    n_dg: int,
+    f_band: tuple[float, float],
+    soc_deviation_pp: float,
+    load_kw: tuple[float, float],
+) -> dict[str, tuple[float, float]]:
+    """The input box of every vocabulary input: ``P_pv_i`` from 0 to the month's largest
+    available PV of DG i [kW], ``f`` over the band [p.u.], ``SoC_dev_i`` within
+    ``+-soc_deviation_pp`` [pp], ``P_load`` over ``load_kw`` [kW]."""
+    return {
+        **{f"P_pv_{i}": (0.0, float(month[f"P_pv_avail_{i}"].max())) for i in range(1, n_dg + 1)},
+        "f": (float(f_band[0]), float(f_band[1])),
+        **{f"SoC_dev_{i}": (-soc_deviation_pp, soc_deviation_pp) for i in range(1, n_dg + 1)},
+        "P_load": (float(load_kw[0]), float(load_kw[1])),
+    }
+
+
+def certify_controller(
+    network: Any,
+    input_names: Sequence[str],
+    box: Mapping[str, tuple[float, float]],
+    plant: PlantSensitivity,
+    *,
+    samples: int = 20000,
+    seed: int = 0,
+) -> tuple[dict[str, Any], pd.DataFrame | None]:
+    """The certificate of one exported controller over its box, and its cells.
+
+    The box is cut along every input but ``f`` (8 cells per P_pv column for the paper's
+    inputs; 4 per P_pv and 3 per other column for larger ones), each cell's f range in 8
+    pieces, refined 3 rounds; the gain bound is intersected with the sensitivity-sum bound
+    (:func:`tighten_with_sensitivity_sum`). Beside it, the gain sampled at ``samples``
+    random points of the box with the mean sensitivities. A controller without an ``f``
+    input has ``d f_n / d f = 0`` over the whole box and no cells.
+
+    Returns
+    -------
+    entry : dict
+        ``inputs``, ``box``, the plant bounds, ``gain_upper_max``, ``gain_lower_min``,
+        ``contractive_share`` and ``unique_share`` (by volume), ``cells``, ``d_bounds`` and
+        ``sampled_gain`` (``points``, ``max``, ``share_above_1``), or a ``note``.
+    cells : pandas.DataFrame or None
+    """
+    names = list(input_names)
+    lower = np.array([box[n][0] for n in names])
+    upper = np.array([box[n][1] for n in names])
+    entry: dict[str, Any] = {
+        "inputs": names,
+        "box": {n: list(box[n]) for n in names},
+        "s_lo": plant.s_lo.tolist(),
+        "s_hi": plant.s_hi.tolist(),
+        "s_sum": list(plant.s_sum),
+        "plant_bound": f"measured at {plant.points} envelope labels, widened (not certified)",
+    }
+    if "f" not in names:
+        entry.update(
+            gain_upper_max=0.0,
+            contractive_share=1.0,
+            unique_share=1.0,
+            note="no f input: d f_n / d f = 0 over the whole box",
+        )
+        return entry, None
+    f_column = names.index("f")
+    split = [k for k, n in enumerate(names) if n != "f"]
+    per_column = [
+        (8 if len(split) <= 4 else 4) if n.startswith("P_pv") else 3 for n in names if n != "f"
+    ]
+    cells = certify_box(
+        network, lower, upper, f_column, plant.s_lo, plant.s_hi,
+        split=split, cells=per_column, f_pieces=8, refine=3, max_boxes=300_000,
+        input_names=names,
+    )  # fmt: skip
+    cells = tighten_with_sensitivity_sum(cells, *plant.s_sum)
+    summary = certification_summary(cells)
+    points = lower + (upper - lower) * np.random.default_rng(seed).random((samples, len(names)))
+    weights = plant.mean / plant.mean.sum() * plant.sum_mean
+    sampled = sampled_jacobian(network, points, f_column) @ weights
+    n_out = sum(1 for c in cells.columns if c.startswith("d_lo_"))
+    entry.update(
+        gain_upper_max=summary["g_hi_max"],
+        gain_lower_min=summary["g_lo_min"],
+        contractive_share=summary["fraction_contractive_volume"],
+        unique_share=summary["fraction_unique_volume"],
+        cells=summary["n_cells"],
+        d_bounds={
+            j: [summary[f"d_lo_min_{j}"], summary[f"d_hi_max_{j}"]] for j in range(1, n_out + 1)
+        },
+        sampled_gain={
+            "points": int(len(points)),
+            "max": float(np.abs(sampled).max()),
+            "share_above_1": float(np.mean(np.abs(sampled) >= 1.0)),
+        },
+    )
+    return entry, cells

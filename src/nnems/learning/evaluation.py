@@ -35,6 +35,7 @@ __all__ = [
     "fit_summary",
     "physics_columns",
     "rank_decentral",
+    "split_comparison",
     "seed_reference",
     "variant_metrics",
     "write_variant_card",
@@ -365,3 +366,88 @@ def best_decentral_card(
         f"test split it is {best['phys_p_bat_abs_err_mean_kW']:.4g} kW. "
         f"`model.pt` is a byte copy of `{source}`.\n\n" + source_card.split("\n", 1)[1]
     )
+
+
+def split_comparison(
+    variant: str,
+    model_file: str,
+    kept: pd.DataFrame,
+    learning: Mapping[str, Any],
+    microgrid: Microgrid,
+) -> dict[str, Any]:
+    """A variant's month test score under its random split (the paper's, the default)
+    beside the same network trained on a day-blocked split.
+
+    The random split leaves most month test rows five minutes from a training row (the
+    profiles are hourly, interpolated), so its test MSE is largely an interpolation score;
+    whole test days are not. Below three days there is no day-blocked split; the entry says
+    so (``skipped``).
+
+    Parameters
+    ----------
+    variant : str
+        ``{formulation}_K{K}_h{hidden}_s{seed}``.
+    model_file : str
+        Its exported model (trained on the random split).
+    kept : pandas.DataFrame
+        The rows it was trained on (:func:`nnems.learning.dataset.training_rows`).
+    learning : mapping
+        The ``learning`` section.
+    microgrid : Microgrid
+        Droop slopes and power base of the set-point target.
+
+    Returns
+    -------
+    dict
+        Per scheme (``random``, ``day_blocked``): ``test_month_rows``, ``test_days``,
+        ``test_month_mse_pu2``, ``test_month_rmse_mHz``, ``test_month_r_min``.
+    """
+    from dataclasses import replace
+
+    from nnems.learning.dataset import training_config, variant_split
+    from nnems.learning.export import load_controller
+    from nnems.learning.formulations import FORMULATIONS, add_input_columns, expand_names
+    from nnems.learning.training import train_model
+
+    spec = FORMULATIONS[variant.split("_K")[0]]
+    hidden = int(variant.split("_h")[1].split("_s")[0])
+    seed = int(variant.rsplit("_s", 1)[1])
+    inputs = expand_names(spec.inputs, microgrid.n_dg)
+    kept = add_input_columns(kept, inputs)
+    outputs = [f"f_n_{i}" for i in range(1, microgrid.n_dg + 1)]
+    month = (kept["source"] == "month").to_numpy()
+    result: dict[str, Any] = {}
+    for scheme in ("random", "day_blocked"):
+        if scheme == "random":
+            predictor = load_controller(model_file, backend="numpy")
+            split = variant_split(kept, learning["split"], seed)
+        else:
+            days = pd.DatetimeIndex(kept["time"].dropna()).strftime("%Y-%m-%d").unique()
+            if days.size < 3:
+                # Too short a period to hold whole days out: said, not guessed.
+                result[scheme] = {"skipped": f"needs at least 3 days, the rows span {days.size}"}
+                continue
+            droop = microgrid.droop
+            trained = train_model(
+                kept,
+                kind=spec.kind,
+                target=spec.target,
+                config=replace(training_config(learning, hidden, seed, 1), split_scheme=scheme),
+                m_p=droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg),
+                s_base_kva=microgrid.s_base_kva,
+                inputs=inputs,
+            )
+            predictor, split = module_predictor(trained.module), trained.split
+        test = split["test"][month[split["test"]]]
+        x = kept[inputs].to_numpy(float)[test]
+        y = kept[outputs].to_numpy(float)[test]
+        table = regression_metrics(y, predictor(x), outputs)
+        days = pd.DatetimeIndex(kept["time"].iloc[test]).strftime("%Y-%m-%d")
+        result[scheme] = {
+            "test_month_rows": int(test.size),
+            "test_days": int(len(set(days))),
+            "test_month_mse_pu2": float(table["mse_pu2"].mean()),
+            "test_month_rmse_mHz": float(table["rmse_mHz"].mean()),
+            "test_month_r_min": float(table["r"].min()),
+        }
+    return result

@@ -91,6 +91,22 @@ class EnvelopeSpec:
             raise ValueError(f"the SoC deviation must be >= 0 pp, got {self.soc_deviation_pp}")
 
     @classmethod
+    def with_soc_deviation(
+        cls, envelope: Mapping[str, object], soc_envelope: Mapping[str, object]
+    ) -> EnvelopeSpec:
+        """The SoC-deviation envelope: ``opf.envelope``'s box with ``soc_envelope``'s
+        (``opf.imbalance.envelope``) samples, seed and deviation."""
+        base = cls.from_config({**envelope, "samples": soc_envelope["samples"]})
+        return cls(
+            samples=int(soc_envelope["samples"]),  # type: ignore[arg-type]
+            seed=int(soc_envelope["seed"]),  # type: ignore[arg-type]
+            load_pu=base.load_pu,
+            irradiance_max_w_m2=base.irradiance_max_w_m2,
+            soc_pct=base.soc_pct,
+            soc_deviation_pp=float(soc_envelope["soc_deviation_pp"]),  # type: ignore[arg-type]
+        )
+
+    @classmethod
     def from_config(cls, envelope: Mapping[str, object]) -> EnvelopeSpec:
         irr_max = envelope["irradiance_max_w_m2"]
         return cls(

@@ -29,7 +29,16 @@ from nnems.opf.days import DayProblem, OpfDayFailed, soc_columns, solve_day
 from nnems.opf.step import StepSolver
 from nnems.opf.summary import soc_rebalancing
 
-__all__ = ["ImbalanceSpec", "rebalancing_row", "rebalancing_table", "solve_from_starts"]
+__all__ = [
+    "ImbalanceSpec",
+    "first_days",
+    "imbalance_summary",
+    "rebalancing_row",
+    "rebalancing_study",
+    "rebalancing_table",
+    "solve_from_starts",
+    "study_physics",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -198,3 +207,144 @@ def rebalancing_table(
         }  # fmt: skip
         for start, rows in frame.groupby("start", sort=True)
     ]
+
+
+def study_physics(
+    study: Mapping[str, Any], own_v_max_pu: float
+) -> list[tuple[str, dict[str, dict[str, Any]]]]:
+    """The physics the rebalancing study compares, as (label, overrides of the model's
+    sections): the scenario's own (no overrides), every other voltage ceiling of
+    ``study["v_max_pu"]``, every capacity set of ``study["capacity_ah"]``."""
+    variants: list[tuple[str, dict[str, dict[str, Any]]]] = [("scenario", {})]
+    for v_max in study["v_max_pu"]:
+        if abs(float(v_max) - own_v_max_pu) > 1e-12:
+            variants.append((f"V_max {v_max:g} p.u.", {"opf": {"v_max_pu": float(v_max)}}))
+    for capacities in study["capacity_ah"]:
+        label = "capacity " + "/".join(f"{c:g}" for c in capacities) + " Ah"
+        variants.append((label, {"battery": {"capacity_ah": list(capacities)}}))
+    return variants
+
+
+def rebalancing_study(
+    model: Mapping[str, Any],
+    network_file: str,
+    problems: Mapping[str, DayProblem],
+    spec: ImbalanceSpec,
+    own_runs: pd.DataFrame,
+    *,
+    study: Mapping[str, Any],
+    step_hours: float,
+) -> tuple[list[dict[str, Any]], pd.DataFrame]:
+    """Every start of ``spec`` under every physics of :func:`study_physics`.
+
+    Parameters
+    ----------
+    model : mapping
+        The microgrid's sections and ``opf`` (``nnems.grid.microgrid.Microgrid.from_config``,
+        ``nnems.opf.step.StepSolver.from_config``).
+    network_file : str
+        The scenario's ``network.json``.
+    problems : mapping of day to DayProblem
+        The days to solve (:func:`first_days`).
+    spec : ImbalanceSpec
+        The starts and the threshold.
+    own_runs : pandas.DataFrame
+        The perturbed runs of the scenario's own physics (:func:`solve_from_starts`), reused
+        rather than solved again.
+    study : mapping
+        ``opf.imbalance.study``.
+    step_hours : float
+        Step length [h].
+
+    Returns
+    -------
+    rows : list of dict
+        Per physics and start: ``run``, ``physics``, ``start``, ``v_max_pu``, ``capacity_ah``
+        and :func:`rebalancing_row`.
+    spread : pandas.DataFrame
+        ``run``, ``hours`` (end of each step) [h], ``spread_pp`` [pp].
+    """
+    import copy
+
+    from nnems.grid.microgrid import Microgrid
+
+    rows, spreads = [], []
+    for label, overrides in study_physics(study, float(model["opf"]["v_max_pu"])):
+        varied = copy.deepcopy(dict(model))
+        for section, values in overrides.items():
+            varied[section] = {**varied[section], **values}
+        if overrides:
+            solver = StepSolver.from_config(varied, Microgrid.from_config(varied, network_file))
+            runs = solve_from_starts(solver, problems, spec.starts, label="study")
+        else:
+            runs = own_runs
+        for index, start in enumerate(spec.starts):
+            frame = runs[runs["start"] == index]
+            row = rebalancing_row(
+                frame,
+                step_hours=step_hours,
+                threshold_pp=spec.threshold_pp,
+                v_max_pu=float(varied["opf"]["v_max_pu"]),
+            )
+            name = f"{label}, from {'/'.join(f'{s:g}' for s in start)} %"
+            rows.append(
+                {
+                    "run": name,
+                    "physics": label,
+                    "start": list(start),
+                    "v_max_pu": float(varied["opf"]["v_max_pu"]),
+                    "capacity_ah": varied["battery"]["capacity_ah"],
+                    **row,
+                }
+            )
+            values = frame[soc_columns(frame)].to_numpy(float)
+            spreads.append(
+                pd.DataFrame(
+                    {
+                        "run": name,
+                        "hours": step_hours * np.arange(1, len(frame) + 1),
+                        "spread_pp": values.max(axis=1) - values.min(axis=1),
+                    }
+                )
+            )
+            logger.info(
+                "%s: below %.1f pp after %s h, V max %.5f p.u., sharing slack %d steps",
+                name,
+                spec.threshold_pp,
+                "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
+                row["v_max_exact_pu"],
+                row["sharing_excess_steps"],
+            )
+    return rows, pd.concat(spreads, ignore_index=True)
+
+
+def imbalance_summary(
+    perturbed: pd.DataFrame,
+    envelope: pd.DataFrame,
+    spec: ImbalanceSpec,
+    envelope_spec: Any,
+    *,
+    label_check: Mapping[str, float],
+    step_hours: float,
+    v_max_pu: float,
+) -> dict[str, Any]:
+    """The labels with imbalance judged: the label check of both sets, the rebalancing of
+    every perturbed run (:func:`rebalancing_table`), and how often the SoC-deviation envelope
+    used the pairwise slack."""
+    from nnems.opf.summary import envelope_summary
+
+    return {
+        "perturbed": {
+            "days": spec.days,
+            "starts": [list(s) for s in spec.starts],
+            "labels": envelope_summary(perturbed, label_check),
+            "rebalancing": rebalancing_table(
+                perturbed, step_hours=step_hours, threshold_pp=spec.threshold_pp, v_max_pu=v_max_pu
+            ),
+        },
+        "envelope_soc": {
+            "soc_deviation_pp": envelope_spec.soc_deviation_pp,
+            "labels": envelope_summary(envelope, label_check) if len(envelope) else {"points": 0},
+            "dsoc_excess_rows": int((envelope["dsoc_excess_pct"] > 1e-9).sum()),
+        },
+    }

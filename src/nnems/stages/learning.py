@@ -13,7 +13,6 @@ from __future__ import annotations
 import logging
 import shutil
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +33,7 @@ from nnems.learning.evaluation import (
     evaluate_variant,
     rank_decentral,
     seed_reference,
+    split_comparison,
     variant_metrics,
     write_variant_card,
 )
@@ -373,7 +373,7 @@ def find_fixed_point(
     ``variants``. ``ems`` gives the delay in samples of the delay-aware settling count;
     ``cases`` the fixed droop set-points the loop also starts from.
     """
-    from nnems.closed_loop.fixed_point_study import fixed_point_study, gain_at_labels
+    from nnems.closed_loop.fixed_point_study import controller_study
 
     with job.tracked() as run:
         microgrid = Microgrid.from_config(model, network)
@@ -392,34 +392,18 @@ def find_fixed_point(
             controller = load_controller(model_file, backend="numpy")
             kept = add_input_columns(kept, controller.input_names)
             seed = int(variant.rsplit("_s", 1)[1])
-            test = kept.iloc[variant_split(kept, learning["split"], seed)["test"]]
-            study = fixed_point_study(
-                test[test["source"] == "month"],
+            study = controller_study(
+                kept,
+                variant_split(kept, learning["split"], seed)["test"],
                 controller,
                 microgrid,
                 limits=limits,
                 tol_pu=fp_cfg["tol_pu"],
                 max_iter=fp_cfg["max_iter"],
                 fd_step_pu=fp_cfg["fd_step_pu"],
-                input_names=controller.input_names,
                 starts=starts,
                 delay_samples=delay,
             )
-            # The gain near the fixed point at every envelope row (train, val and test).
-            envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc"])]
-            gains = gain_at_labels(
-                envelope_rows,
-                controller,
-                controller.input_names,
-                microgrid,
-                fd_step_pu=fp_cfg["fd_step_pu"],
-            )
-            study["loop_gain_at_envelope_labels"] = {
-                "rows": int(len(envelope_rows)),
-                "median": float(np.median(gains)) if gains.size else None,
-                "max": float(np.max(gains)) if gains.size else None,
-                "fraction_below_1": float(np.mean(gains < 1.0)) if gains.size else None,
-            }
             studies[variant] = {"variant": variant, "K": steps, "rows": counts, **study}
             logger.info(
                 "%s closed loop: %.1f %% converged from the band centre, loop gain median %s "
@@ -437,76 +421,14 @@ def find_fixed_point(
             )
         paper = studies[variants[0]]
         summary = {**paper, "variants": {v: s for v, s in studies.items() if v != variants[0]}}
-        summary["split_comparison"] = _split_comparison(
-            variants[0], model_files[0], dataset, envelope, learning, microgrid
+        paper_rows, _, _ = _training_frame(dataset, envelope, learning["exclude"])
+        summary["split_comparison"] = split_comparison(
+            variants[0], model_files[0], paper_rows, learning, microgrid
         )
         write_json_atomic(summary, out)
         run.log_metrics(flatten_metrics(summary, finite_only=True))
         run.log_artifact(out)
     return summary
-
-
-def _split_comparison(
-    variant: str,
-    model_file: str,
-    dataset: str,
-    envelope: str | None,
-    learning: Mapping[str, Any],
-    microgrid: Microgrid,
-) -> dict[str, Any]:
-    """The paper variant's month test score under its random split (the paper's, the
-    default) beside the same network trained on a day-blocked split.
-
-    The random split leaves most month test rows five minutes from a training row (the
-    profiles are hourly, interpolated), so its test MSE is largely an interpolation score;
-    whole test days are not.
-    """
-    from nnems.learning.metrics import regression_metrics
-
-    spec = FORMULATIONS[variant.split("_K")[0]]
-    hidden = int(variant.split("_h")[1].split("_s")[0])
-    seed = int(variant.rsplit("_s", 1)[1])
-    kept, _, _ = _training_frame(dataset, envelope, learning["exclude"])
-    inputs = expand_names(spec.inputs, microgrid.n_dg)
-    kept = add_input_columns(kept, inputs)
-    outputs = [f"f_n_{i}" for i in range(1, microgrid.n_dg + 1)]
-    month = (kept["source"] == "month").to_numpy()
-    result = {}
-    for scheme in ("random", "day_blocked"):
-        config = replace(training_config(learning, hidden, seed, 1), split_scheme=scheme)
-        if scheme == "random":
-            predictor = load_controller(model_file, backend="numpy")
-            split = variant_split(kept, learning["split"], seed)
-        else:
-            days = pd.DatetimeIndex(kept["time"].dropna()).strftime("%Y-%m-%d").unique()
-            if days.size < 3:
-                # Too short a period to hold whole days out: said, not guessed.
-                result[scheme] = {"skipped": f"needs at least 3 days, the rows span {days.size}"}
-                continue
-            droop = microgrid.droop
-            trained = train_model(
-                kept,
-                kind=spec.kind,
-                target=spec.target,
-                config=config,
-                m_p=droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg),
-                s_base_kva=microgrid.s_base_kva,
-                inputs=inputs,
-            )
-            predictor, split = module_predictor(trained.module), trained.split
-        test = split["test"][month[split["test"]]]
-        x = kept[inputs].to_numpy(float)[test]
-        y = kept[outputs].to_numpy(float)[test]
-        table = regression_metrics(y, predictor(x), outputs)
-        days = pd.DatetimeIndex(kept["time"].iloc[test]).strftime("%Y-%m-%d")
-        result[scheme] = {
-            "test_month_rows": int(test.size),
-            "test_days": int(len(set(days))),
-            "test_month_mse_pu2": float(table["mse_pu2"].mean()),
-            "test_month_rmse_mHz": float(table["rmse_mHz"].mean()),
-            "test_month_r_min": float(table["r"].min()),
-        }
-    return result
 
 
 def plot_ablation_k(*, ablation: str, hidden: int, out: str, job: Job) -> None:
@@ -527,24 +449,6 @@ def plot_ablation_hidden(*, ablation: str, steps: int, out: str, job: Job) -> No
         run.log_artifact(out)
 
 
-def _plant_sensitivities(microgrid: Microgrid, rows: pd.DataFrame, fd_step_pu: float) -> np.ndarray:
-    """``d f / d f_n_j`` of the exact droop power flow at each row's label, shape (n, N)."""
-    from nnems.learning.physics import served_load_scale
-
-    n_dg = microgrid.n_dg
-    labels = rows[[f"f_n_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
-    sens = np.empty((len(rows), n_dg))
-    for k, scale in enumerate(served_load_scale(rows)):
-        base = microgrid.solve(labels[k], load_scale=float(scale))
-        for j in range(n_dg):
-            step = np.zeros(n_dg)
-            step[j] = fd_step_pu
-            up = microgrid.solve(labels[k] + step, load_scale=float(scale), x0=base).f
-            down = microgrid.solve(labels[k] - step, load_scale=float(scale), x0=base).f
-            sens[k, j] = (up - down) / (2.0 * fd_step_pu)
-    return sens
-
-
 def certify_loop_gain(
     *,
     dataset: str,
@@ -561,29 +465,19 @@ def certify_loop_gain(
     out_figure: str,
     job: Job,
 ) -> dict[str, Any]:
-    """A sound bound of each central network's loop gain over its whole input box
-    (:mod:`nnems.learning.certification`), beside the gain sampled on a dense grid.
+    """A sound bound of each central network's loop gain over its whole input box, beside the
+    gain sampled in it (:func:`nnems.learning.certification.certify_controller`).
 
-    The box: ``P_pv_i`` from 0 to the month's largest available PV of DG i, ``f`` over the
-    OPF's frequency band, ``SoC_dev_i`` within ``+-soc_deviation_pp``, ``P_load`` over
-    ``load_pu`` times the rated load. The network's part of the bound is certified by
-    interval arithmetic. The plant's part, the sensitivities ``s_j = d f / d f_n_j``, is
-    measured by the exact power flow at 64 envelope labels and widened by a margin (a
-    tenth of their spread, at least 1e-4): it is a measured bound, stated as such. A network
-    without an ``f`` input has ``d f_n / d f = 0`` everywhere: its loop gain through the
-    network is zero, certified trivially.
+    The box (:func:`~nnems.learning.certification.controller_box`): ``P_pv_i`` up to the
+    month's largest available PV, ``f`` over the OPF's band, ``SoC_dev_i`` within
+    ``+-soc_deviation_pp``, ``P_load`` over ``load_pu`` times the rated load. The plant's
+    sensitivities are measured at 64 envelope labels (``PlantSensitivity.measure``).
     """
     from nnems.figures.certification import plot_certified_regions
-    from nnems.learning.certification import (
-        certification_summary,
-        certify_box,
-        sampled_jacobian,
-        tighten_with_sensitivity_sum,
-    )
+    from nnems.learning.certification import PlantSensitivity, certify_controller, controller_box
 
     with job.tracked() as run:
         microgrid = Microgrid.from_config(model, network)
-        n_dg = microgrid.n_dg
         month = pd.read_parquet(dataset)
         frame = combine_training_data(month, pd.read_parquet(envelope) if envelope else None)
         rows, _ = training_rows(frame, learning["exclude"])
@@ -591,80 +485,24 @@ def certify_loop_gain(
         sample = (sample if len(sample) else rows).sample(
             n=min(64, len(rows)), random_state=int(learning["seeds"][0])
         )
-        sens = _plant_sensitivities(microgrid, sample, learning["fixed_point"]["fd_step_pu"])
-        margin = np.maximum(0.1 * (sens.max(axis=0) - sens.min(axis=0)), 1e-4)
-        s_lo, s_hi = sens.min(axis=0) - margin, sens.max(axis=0) + margin
-        total = sens.sum(axis=1)
-        total_margin = max(0.1 * float(np.ptp(total)), 1e-4)
-        s_sum = (float(total.min()) - total_margin, float(total.max()) + total_margin)
-        box = {
-            **{
-                f"P_pv_{i}": (0.0, float(month[f"P_pv_avail_{i}"].max()))
-                for i in range(1, n_dg + 1)
-            },
-            "f": (float(model["opf"]["f_min_pu"]), float(model["opf"]["f_max_pu"])),
-            **{f"SoC_dev_{i}": (-soc_deviation_pp, soc_deviation_pp) for i in range(1, n_dg + 1)},
-            "P_load": tuple(float(x) * microgrid.network.total_rated_load_kw for x in load_pu),
-        }
+        plant = PlantSensitivity.measure(microgrid, sample, learning["fixed_point"]["fd_step_pu"])
+        rated = microgrid.network.total_rated_load_kw
+        box = controller_box(
+            month,
+            n_dg=microgrid.n_dg,
+            f_band=(model["opf"]["f_min_pu"], model["opf"]["f_max_pu"]),
+            soc_deviation_pp=soc_deviation_pp,
+            load_kw=(float(load_pu[0]) * rated, float(load_pu[1]) * rated),
+        )
         results, tables, panels = {}, [], []
         for variant, model_file in zip(variants, model_files, strict=True):
             controller = load_controller(model_file, backend="numpy")
-            names = controller.input_names
-            lower = np.array([box[n][0] for n in names])
-            upper = np.array([box[n][1] for n in names])
-            entry: dict[str, Any] = {
-                "inputs": names,
-                "box": {n: list(box[n]) for n in names},
-                "s_lo": s_lo.tolist(),
-                "s_hi": s_hi.tolist(),
-                "s_sum": list(s_sum),
-                "plant_bound": "measured at 64 envelope labels, widened (not certified)",
-            }
-            if "f" not in names:
-                entry.update(
-                    gain_upper_max=0.0,
-                    contractive_share=1.0,
-                    unique_share=1.0,
-                    note="no f input: d f_n / d f = 0 over the whole box",
-                )
-                results[variant] = entry
-                continue
-            f_column = names.index("f")
-            split = [k for k, n in enumerate(names) if n != "f"]
-            per_column = [8 if n.startswith("P_pv") and len(split) <= 4 else 4 if
-                          n.startswith("P_pv") else 3 for n in names if n != "f"]  # fmt: skip
-            cells = certify_box(
-                controller.numpy, lower, upper, f_column, s_lo, s_hi,
-                split=split, cells=per_column, f_pieces=8, refine=3, max_boxes=300_000,
-                input_names=names,
-            )  # fmt: skip
-            cells = tighten_with_sensitivity_sum(cells, *s_sum)
-            summary = certification_summary(cells)
-            # The dense grid: the gain the network actually has, inside the certified bound.
-            rng = np.random.default_rng(0)
-            points = lower + (upper - lower) * rng.random((20000, len(names)))
-            d = sampled_jacobian(controller.numpy, points, f_column)
-            weights = sens.mean(axis=0) / sens.mean(axis=0).sum() * float(total.mean())
-            sampled = d @ weights
-            entry.update(
-                gain_upper_max=summary["g_hi_max"],
-                gain_lower_min=summary["g_lo_min"],
-                contractive_share=summary["fraction_contractive_volume"],
-                unique_share=summary["fraction_unique_volume"],
-                cells=summary["n_cells"],
-                d_bounds={
-                    j: [summary[f"d_lo_min_{j}"], summary[f"d_hi_max_{j}"]]
-                    for j in range(1, n_dg + 1)
-                },
-                sampled_gain={
-                    "points": int(len(points)),
-                    "max": float(np.abs(sampled).max()),
-                    "share_above_1": float(np.mean(np.abs(sampled) >= 1.0)),
-                },
-            )
+            entry, cells = certify_controller(controller.numpy, controller.input_names, box, plant)
             results[variant] = entry
+            if cells is None:
+                continue
             tables.append(cells.assign(variant=variant))
-            y_column = "SoC_dev_1" if "SoC_dev_1" in names else "P_pv_2"
+            y_column = "SoC_dev_1" if "SoC_dev_1" in controller.input_names else "P_pv_2"
             panels.append((variant, cells, "P_pv_1", y_column))
             logger.info(
                 "%s: certified |g| <= %.4f; contractive over %.1f %% of the box (unique fixed "
@@ -675,8 +513,8 @@ def certify_loop_gain(
                 100 * entry["unique_share"],
                 entry["sampled_gain"]["max"],
             )
-        summary_out = {"variants": results}
-        write_json_atomic(summary_out, out_summary)
+        summary = {"variants": results}
+        write_json_atomic(summary, out_summary)
         cells_frame = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
         cells_frame.attrs = {}
         with atomic_path(out_cells) as tmp:
@@ -684,7 +522,7 @@ def certify_loop_gain(
         plot_certified_regions(
             panels, out=out_figure, units={"P_pv_1": "kW", "P_pv_2": "kW", "SoC_dev_1": "pp"}
         )
-        run.log_metrics(flatten_metrics(summary_out, finite_only=True))
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
         for artefact in (out_summary, out_figure):
             run.log_artifact(artefact)
-    return summary_out
+    return summary

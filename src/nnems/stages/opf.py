@@ -226,9 +226,8 @@ def solve_opf_imbalance(
     """
     from nnems.opf.days import day_problems
     from nnems.opf.envelope import EnvelopeSpec, label_envelope
-    from nnems.opf.imbalance import ImbalanceSpec, first_days, rebalancing_table, solve_from_starts
+    from nnems.opf.imbalance import ImbalanceSpec, first_days, imbalance_summary, solve_from_starts
     from nnems.opf.step import StepSolver
-    from nnems.opf.summary import envelope_summary
 
     with job.tracked() as run:
         spec = ImbalanceSpec.from_config(imbalance)
@@ -239,14 +238,8 @@ def solve_opf_imbalance(
         perturbed = solve_from_starts(solver, problems, spec.starts)
         perturbed.insert(1, "K", steps)
         step_hours = model["period"]["step_minutes"] / 60.0
-        base = imbalance["base_envelope"]
-        envelope_spec = EnvelopeSpec(
-            samples=int(imbalance["envelope"]["samples"]),
-            seed=int(imbalance["envelope"]["seed"]),
-            load_pu=tuple(float(x) for x in base["load_pu"]),  # type: ignore[arg-type]
-            irradiance_max_w_m2=base["irradiance_max_w_m2"],
-            soc_pct=float(base["soc_pct"]),
-            soc_deviation_pp=float(imbalance["envelope"]["soc_deviation_pp"]),
+        envelope_spec = EnvelopeSpec.with_soc_deviation(
+            imbalance["base_envelope"], imbalance["envelope"]
         )
         if envelope_spec.samples > 0:
             envelope = label_envelope(
@@ -262,25 +255,17 @@ def solve_opf_imbalance(
             envelope["source"] = "envelope_soc"
         else:
             envelope = perturbed.iloc[:0].drop(columns=["start"]).assign(source="envelope_soc")
-        check = model["opf"]["label_check"]
         summary = {
             "K": steps,
-            "perturbed": {
-                "days": spec.days,
-                "starts": [list(s) for s in spec.starts],
-                "labels": envelope_summary(perturbed, check),
-                "rebalancing": rebalancing_table(
-                    perturbed,
-                    step_hours=step_hours,
-                    threshold_pp=spec.threshold_pp,
-                    v_max_pu=float(model["opf"]["v_max_pu"]),
-                ),
-            },
-            "envelope_soc": {
-                "soc_deviation_pp": envelope_spec.soc_deviation_pp,
-                "labels": envelope_summary(envelope, check) if len(envelope) else {"points": 0},
-                "dsoc_excess_rows": int((envelope["dsoc_excess_pct"] > 1e-9).sum()),
-            },
+            **imbalance_summary(
+                perturbed,
+                envelope,
+                spec,
+                envelope_spec,
+                label_check=model["opf"]["label_check"],
+                step_hours=step_hours,
+                v_max_pu=float(model["opf"]["v_max_pu"]),
+            ),
         }
         write_parquet_atomic(perturbed, out_perturbed)
         write_parquet_atomic(envelope, out_envelope)
@@ -321,76 +306,25 @@ def study_opf_rebalancing(
     The scenario's own physics is the perturbed runs (read from ``perturbed``); every other
     ceiling, and every capacity set at the scenario's ceiling, is solved again.
     """
-    import copy
-
     from nnems.figures.opf import plot_rebalancing
-    from nnems.opf.days import day_problems, soc_columns
-    from nnems.opf.imbalance import ImbalanceSpec, first_days, rebalancing_row, solve_from_starts
-    from nnems.opf.step import StepSolver
+    from nnems.opf.days import day_problems
+    from nnems.opf.imbalance import ImbalanceSpec, first_days, rebalancing_study
 
     with job.tracked() as run:
         spec = ImbalanceSpec.from_config(imbalance)
         step_hours = model["period"]["step_minutes"] / 60.0
-        own_v_max = float(model["opf"]["v_max_pu"])
         problems = first_days(
             day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"]), spec.days
         )
-        own = pd.read_parquet(perturbed)
-        variants: list[tuple[str, dict[str, Any]]] = [("scenario", {})]
-        for v_max in imbalance["study"]["v_max_pu"]:
-            if abs(float(v_max) - own_v_max) > 1e-12:
-                variants.append((f"V_max {v_max:g} p.u.", {"opf": {"v_max_pu": float(v_max)}}))
-        for capacities in imbalance["study"]["capacity_ah"]:
-            label = "capacity " + "/".join(f"{c:g}" for c in capacities) + " Ah"
-            variants.append((label, {"battery": {"capacity_ah": list(capacities)}}))
-        rows, spreads = [], []
-        for label, overrides in variants:
-            varied = copy.deepcopy(dict(model))
-            for section, values in overrides.items():
-                varied[section] = {**varied[section], **values}
-            if overrides:
-                solver = StepSolver.from_config(varied, Microgrid.from_config(varied, network))
-                frames = solve_from_starts(solver, problems, spec.starts, label="study")
-            else:
-                frames = own  # the scenario's own physics: the perturbed runs themselves
-            for index, start in enumerate(spec.starts):
-                frame = frames[frames["start"] == index]
-                row = rebalancing_row(
-                    frame,
-                    step_hours=step_hours,
-                    threshold_pp=spec.threshold_pp,
-                    v_max_pu=float(varied["opf"]["v_max_pu"]),
-                )
-                name = f"{label}, from {'/'.join(f'{s:g}' for s in start)} %"
-                rows.append(
-                    {
-                        "run": name,
-                        "physics": label,
-                        "start": list(start),
-                        "v_max_pu": float(varied["opf"]["v_max_pu"]),
-                        "capacity_ah": varied["battery"]["capacity_ah"],
-                        **row,
-                    }
-                )
-                values = frame[soc_columns(frame)].to_numpy(float)
-                spreads.append(
-                    pd.DataFrame(
-                        {
-                            "run": name,
-                            "hours": step_hours * np.arange(1, len(frame) + 1),
-                            "spread_pp": values.max(axis=1) - values.min(axis=1),
-                        }
-                    )
-                )
-                logger.info(
-                    "%s: below %.1f pp after %s h, V max %.5f p.u., sharing slack %d steps",
-                    name,
-                    spec.threshold_pp,
-                    "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
-                    row["v_max_exact_pu"],
-                    row["sharing_excess_steps"],
-                )
-        spread = pd.concat(spreads, ignore_index=True)
+        rows, spread = rebalancing_study(
+            model,
+            network,
+            problems,
+            spec,
+            pd.read_parquet(perturbed),
+            study=imbalance["study"],
+            step_hours=step_hours,
+        )
         summary = {"K": steps, "starts": [list(s) for s in spec.starts], "runs": rows}
         write_json_atomic(summary, out_summary)
         write_parquet_atomic(spread, out_spread)
