@@ -68,3 +68,29 @@ def test_a_warm_start_does_not_change_the_label():
         warm.solve(step)
     cold = StepSolver(MICROGRID, OpfSettings(backend="highs")).solve(steps[-1])
     assert warm.solve(steps[-1]).f_n == pytest.approx(cold.f_n, abs=1e-10)
+
+
+def _with_time_limit(seconds: float) -> OpfSettings:
+    options = {**OpfSettings().highs_options, "time_limit": seconds}
+    return OpfSettings(backend="highs", highs_options=options)
+
+
+def test_the_time_limit_is_per_step_not_over_the_instances_life():
+    # HiGHS counts its run time over every run() of one instance; without the per-run limit
+    # the steps after 0.2 s of solving in all would all stop at the limit.
+    solver = StepSolver(MICROGRID, _with_time_limit(0.2))
+    steps = _steps(14) * 12
+    results = [solver.solve(step) for step in steps]
+    assert all(r.status == "optimal" for r in results)
+    assert solver._highs._highs.getRunTime() > 0.2  # the instance did solve beyond it
+
+
+def test_a_step_without_a_solution_is_refused_not_given_the_last_ones():
+    from nnems.opf.step import OpfSolverFailure
+
+    solver = StepSolver(MICROGRID, _with_time_limit(10.0))
+    first, second = _steps(2)
+    assert solver.solve(first).status == "optimal"
+    solver._highs._time_limit = 0.0  # every later run stops before it has a solution
+    with pytest.raises(OpfSolverFailure, match="without a solution"):
+        solver.solve(second)

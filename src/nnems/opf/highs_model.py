@@ -116,7 +116,13 @@ class HighsStep:
 
         self._highs = highspy.Highs()
         self._highs.setOptionValue("output_flag", False)
-        for key, value in highs_options.items():
+        options = dict(highs_options)
+        # HiGHS's clock runs over every run() of one instance and its time_limit is checked
+        # against that total (HiGHS issue 1331), so a persistent instance would hit the limit
+        # after that much solving in all and fail every later step. The limit is therefore
+        # set per run, on top of the time already counted (_run).
+        self._time_limit = float(options.pop("time_limit", self._highs.inf))
+        for key, value in options.items():
             self._highs.setOptionValue(key, value)
         inf = self._highs.inf
         lower = data[cp.settings.LOWER_BOUNDS]
@@ -167,10 +173,15 @@ class HighsStep:
         self._highs.passModel(lp)
         return float(cost[self.n_col])
 
+    def _limit_this_run(self) -> None:
+        """The time limit of the next run alone (see ``__init__``)."""
+        self._highs.setOptionValue("time_limit", self._highs.getRunTime() + self._time_limit)
+
     def _run(self, offset: float) -> tuple[str, float, float, np.ndarray | None]:
         highs = self._highs
         if self._basis is not None:
             highs.setBasis(self._basis)
+        self._limit_this_run()
         started = time.perf_counter()
         highs.run()
         run_time = time.perf_counter() - started
@@ -180,6 +191,7 @@ class HighsStep:
                 # A warm basis that no longer fits: one cold try before giving up.
                 self._basis = None
                 highs.clearSolver()
+                self._limit_this_run()
                 started = time.perf_counter()
                 highs.run()
                 run_time += time.perf_counter() - started
@@ -190,11 +202,16 @@ class HighsStep:
         self._basis = highs.getBasis()
         return status, float(highs.getInfo().objective_function_value) + offset, run_time, x
 
-    def _assign(self, x: np.ndarray) -> None:
+    def _assign(self, x: np.ndarray | None) -> None:
+        """Give the variables the solution ``x``, or no value when there is none: a caller
+        must never read the last step's solution as this one's."""
         # save_value: what cvxpy's own solution inversion uses; the value setter would check
         # every value against the variable's attributes, ten times the cost of the solve.
         for var, col, size in self._variables.values():
-            var.save_value(x[col : col + size] if var.ndim else np.float64(x[col]))
+            if x is None:
+                var.save_value(None)
+            else:
+                var.save_value(x[col : col + size] if var.ndim else np.float64(x[col]))
 
     # -- solves -------------------------------------------------------------------------------
 
@@ -202,8 +219,7 @@ class HighsStep:
         """The LP relaxation at the current parameters; the variables take its solution."""
         offset = self._load(self._col_lower, self._col_upper)
         status, objective, run_time, x = self._run(offset)
-        if x is not None:
-            self._assign(x)
+        self._assign(x)
         return HighsSolve(status, objective, run_time)
 
     def solve_milp_by_patterns(self) -> HighsSolve:
@@ -228,6 +244,7 @@ class HighsStep:
             if x is not None and (best is None or objective < best[0]):
                 best = (objective, x)
         if best is None:
+            self._assign(None)
             return HighsSolve(last_status, float("nan"), total_time, solves)
         self._assign(best[1])
         return HighsSolve("optimal", best[0], total_time, solves)
