@@ -220,10 +220,11 @@ def closed_loop_tables(base: Path) -> list[str]:
     if comparison.is_file():
         table = pd.read_csv(comparison)
         keep = ["controller", "charging_cut_pct", "discharging_cut_pct",
-                "discharging_after_step_cut_pct", "imbalanced_soc_dif_slope_pct_per_s",
-                "month_spread_max_pp", "month_gain_max", "rebalancing_h", "rebalancing_vs_opf",
-                "after_rebalancing_max_diff_pp", "imbalanced_v_excess_pu",
-                "imbalanced_sharing_beyond_steps", "certified_gain_bound"]  # fmt: skip
+                "discharging_after_step_cut_pct", "settling_s",
+                "imbalanced_soc_dif_slope_pct_per_s", "month_spread_max_pp", "month_gain_max",
+                "month_v_excess_pu", "certified_gain_bound"]  # fmt: skip
+        keep += [c for c in table.columns if c.endswith(("_rebalancing_h", "_vs_opf",
+                                                         "_after_max_diff_pp"))]  # fmt: skip
         out.append(
             "**Every controller on the same cases** (`sim/controller_comparison.csv`)\n\n"
             + _table(keep, table[keep].values.tolist())
@@ -285,6 +286,49 @@ def timing_table(base: Path) -> list[str]:
     ]
 
 
+def _bench(root: Path, pattern: str) -> dict[str, float]:
+    """Job wall time [s] of each benchmark file matching ``pattern`` under ``root``."""
+    return {
+        path.stem: float(pd.read_csv(path, sep="\t")["s"].iloc[-1])
+        for path in sorted(root.glob(pattern))
+    }
+
+
+def target_table(base: Path) -> list[str]:
+    """The stage times the performance targets are about, from the benchmark files."""
+    root = base / "benchmarks"
+    if not root.is_dir():
+        return []
+    rows = []
+    for summary in sorted(base.glob("opf/K*/summary.json"), key=lambda p: int(p.parent.name[1:])):
+        k = summary.parent.name
+        days = _bench(root, f"solve_opf_day/{k}_*.tsv")
+        assemble = _bench(root, f"assemble_opf_dataset/{k}.tsv")
+        highs = float(pd.read_parquet(summary.parent / "dataset.parquet")["solve_time_s"].sum())
+        wall = sum(days.values()) + sum(assemble.values())
+        rows.append(
+            [f"OPF month {k}: {len(days)} day jobs + assembly, job wall summed [s]", wall,
+             f"HiGHS {highs:.1f} s; job wall / HiGHS {wall / highs:.1f}"]
+        )  # fmt: skip
+    train = _bench(root, "train_models/*.tsv")
+    if train:
+        rows.append([f"learning: {len(train)} train_models jobs, summed [s]", sum(train.values()),
+                     f"longest {max(train.values()):.0f} s"])  # fmt: skip
+    cases = _bench(root, "simulate_case/*.tsv")
+    if cases:
+        rows.append([f"40 s cases: {len(cases)} jobs, longest [s]", max(cases.values()),
+                     f"median {np.median(list(cases.values())):.1f} s"])  # fmt: skip
+    months = _bench(root, "simulate_month/*.tsv")
+    if months:
+        worst = max(months, key=months.get)
+        rows.append([f"months: {len(months)} jobs, longest [s]", months[worst], worst])
+    return [
+        "**The stage times of the performance targets** (job wall from the benchmark files; "
+        "summed job wall is CPU-side work, `-c2` runs two at once)\n\n"
+        + _table(["what", "seconds", "note"], rows)
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("base", type=Path, help="results/{run}")
@@ -294,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.base} is not a run's results folder", file=sys.stderr)
         return 1
     parts = opf_tables(args.base, args.k) + learning_tables(args.base, args.k)
-    parts += closed_loop_tables(args.base) + timing_table(args.base)
+    parts += closed_loop_tables(args.base) + target_table(args.base) + timing_table(args.base)
     print("\n\n".join(parts))
     return 0
 
