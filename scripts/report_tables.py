@@ -190,7 +190,7 @@ def learning_tables(base: Path, k: int) -> list[str]:
     certificates = _json(base / f"models/loop_certificates_K{k}.json")
     if certificates is not None:
         rows = [
-            [v, e.get("gain_upper_max"), e.get("contractive_share"), e.get("unique_share"),
+            [v, e.get("gain_abs_bound"), e.get("contractive_share"), e.get("unique_share"),
              (e.get("sampled_gain") or {}).get("max"),
              (e.get("sampled_gain") or {}).get("share_above_1"), e.get("note", "")]
             for v, e in certificates["variants"].items()

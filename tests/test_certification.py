@@ -502,3 +502,24 @@ def test_a_sensitivity_sum_tightens_the_gain_and_still_holds() -> None:
     negative = certify_box(net, [0.0, 0.9], [1.0, 1.1], 1, [-0.1, 0.4], [0.6, 0.6], cells=2)
     with pytest.raises(ValueError, match="s_lo >= 0"):
         tighten_with_sensitivity_sum(negative, 0.99, 1.01)
+
+
+def test_the_box_covers_every_soc_deviation_the_envelope_draws() -> None:
+    from nnems.learning.certification import controller_box
+    from nnems.opf.envelope import EnvelopeSpec, sample_envelope
+
+    points = sample_envelope(
+        EnvelopeSpec(4096, 1, (0.5, 2.0), None, 50.0, 8.0),
+        n_dg=3, gains={"low": 1.0, "high": 1.14}, c1=0.30717, c2=-2.19443, n_panels=232,
+        month_irradiance_max_w_m2=1100.0,
+    )  # fmt: skip
+    soc = points[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    deviation = soc - soc.mean(axis=1, keepdims=True)
+    month = pd.DataFrame({f"P_pv_avail_{i}": [0.0, 80.0] for i in (1, 2, 3)})
+    box = controller_box(month, n_dg=3, f_band=(0.98, 1.02), soc_deviation_pp=8.0,
+                         load_kw=(16.0, 64.0))  # fmt: skip
+    # One DG at +8, two at -8: that DG's deviation is 16 - 16/3 = 10.67 pp.
+    assert box["SoC_dev_1"] == pytest.approx((-32 / 3, 32 / 3))
+    assert np.abs(deviation).max() > 8.0  # beyond the draw bound D itself
+    assert np.abs(deviation).max() <= 32 / 3
+    assert box["P_pv_2"] == (0.0, 80.0) and box["P_load"] == (16.0, 64.0)

@@ -94,6 +94,11 @@ def test_the_rebalancing_time_on_a_hand_made_run():
          r"simulation\.month\.starts\.x: 2 SoC values"),
         (lambda c: c["learning"].update(formulations=["central", "decentral"]),
          r"learning\.fixed_point\.formulations: \['central-soc', 'central-load'\] are not"),
+        (lambda c: c["learning"]["paper_variant"].update(K=10),
+         r"learning\.fixed_point\.formulations: .* not at the paper variant's K 10"),
+        (lambda c: c["simulation"]["controllers"]["models"].update(
+            nn_central_soc="central_K20_h10_s0"),
+         r"models\.nn_central_soc: 'central_K20_h10_s0' is not a central-soc variant"),
     ],
 )  # fmt: skip
 def test_impossible_imbalance_settings_are_named(default_config, change, match):

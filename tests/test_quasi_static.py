@@ -170,9 +170,10 @@ def test_settling_with_delay_counts_d_plus_one_samples_per_contraction() -> None
 
     # e_k = 0.5^k: 1e-3 -> 1e-9 takes ceil(log(1e-6)/log(0.5)) = 20 samples without delay.
     assert samples_to_settle(0.5, 1e-3, 1e-9) == 20.0
-    # With a delay of 2 every factor 0.5 takes 3 samples: 3 * 19 + 1.
-    assert samples_to_settle(0.5, 1e-3, 1e-9, delay=2) == 58.0
-    assert samples_to_settle(-0.5, 1e-3, 1e-9, delay=2) == 58.0
+    # With a delay of 2 every factor 0.5 takes 3 samples (the first two at the held
+    # set-points): 3 * 20.
+    assert samples_to_settle(0.5, 1e-3, 1e-9, delay=2) == 60.0
+    assert samples_to_settle(-0.5, 1e-3, 1e-9, delay=2) == 60.0
     assert samples_to_settle(0.5, 1e-10, 1e-9, delay=2) == 1.0
     assert np.isnan(samples_to_settle(1.0, 1e-3, 1e-9, delay=2))
 
@@ -227,7 +228,7 @@ def test_the_month_reports_settling_with_the_delay(network: Network) -> None:
     # The same fixed point; every factor of the gain takes three samples with the delay.
     assert frames[2]["f"].to_numpy() == pytest.approx(frames[0]["f"].to_numpy(), abs=1e-12)
     n0, n2 = frames[0]["loop_samples"].iloc[0], frames[2]["loop_samples"].iloc[0]
-    assert n2 == 3 * (n0 - 1) + 1
+    assert n2 == 3 * n0
 
 
 def test_an_unsettled_delayed_loop_iterates_its_samples(network: Network) -> None:
@@ -309,7 +310,7 @@ def test_the_comparison_has_one_row_per_controller_and_empty_cells_where_none_ra
         }
     }
     table = controller_comparison(
-        cases, month, starts, certificates={"nn_central": {"gain_upper_max": 1.07}}
+        cases, month, starts, certificates={"nn_central": {"gain_abs_bound": 1.07}}
     )
     assert table["controller"].tolist() == ["fixed_droop", "nn_central", "nn_central_soc"]
     row = table.set_index("controller")
@@ -321,3 +322,35 @@ def test_the_comparison_has_one_row_per_controller_and_empty_cells_where_none_ra
     assert np.isnan(row.loc["fixed_droop", "month_spread_max_pp"])  # it did not run: empty
     text = comparison_markdown(table)
     assert "| nn_central_soc |" in text and "| nan" not in text
+
+
+@pytest.mark.parametrize("delay", [0, 1, 2, 3])
+def test_the_settling_count_is_what_the_delayed_loop_takes(delay) -> None:
+    from nnems.closed_loop.loop import iterate_delayed, samples_to_settle
+
+    # f_{k+1} = g f_{k-d} + (1 - g) f*, from set-points held at f0 (a linear plant f = f_n).
+    g, f_star, f0, tol = 0.5, 1.0, 1.001, 1e-6
+    for samples in range(1, 200):
+        _, f, _ = iterate_delayed(
+            lambda f_n: float(f_n[0]), lambda f: np.array([g * f + (1 - g) * f_star]),
+            f0, np.array([f0]), samples, delay,
+        )  # fmt: skip
+        if abs(f - f_star) <= tol:
+            break
+    assert samples_to_settle(g, abs(f0 - f_star), tol, delay) == samples
+
+
+def test_a_step_counts_once_beyond_the_sharing_limit_however_many_dgs_exceed_it() -> None:
+    time = pd.date_range("2020-05-01", periods=2, freq="5min", tz="UTC")
+    frame = pd.DataFrame({"time": time, "f": 1.0, "V_min": 0.97, "V_max": 1.0})
+    # Step 0: errors 150 / 50 / 100 % (two DGs beyond 60 %); step 1 balanced.
+    for i, p in enumerate(((25.0, 10.0), (5.0, 10.0), (0.0, 10.0)), start=1):
+        frame[f"P_inv_{i}"] = p
+        frame[f"SoC_{i}"] = 50.0
+        frame[f"P_bat_{i}"] = 0.0
+    frame["curtail_kW"] = frame["shed_kW"] = frame["unbalanced_kW"] = 0.0
+    frame["loop_converged"], frame["loop_iterations"], frame["loop_gain"] = True, 1, np.nan
+    m = month_metrics(frame, battery=paper_battery(), f_band=(0.98, 1.02), v_band=(0.95, 1.0),
+                      penalties=(1.0, 100.0), sharing_max_pct=60.0)  # fmt: skip
+    assert m["limits"]["sharing_beyond_limit_steps"] == 1
+    assert m["limits"]["sharing_excess_max_pct"] == pytest.approx(90.0)

@@ -207,7 +207,7 @@ def test_ablation_best_decentral_and_fixed_point(workspace: dict) -> None:
     ]  # fmt: skip
     settle = summary["starts"]["neighbouring_band"]["samples_to_settle"]
     if settle["no_delay"]["max"] is not None and settle["no_delay"]["max"] > 1:
-        assert settle["with_delay"]["max"] == 3 * (settle["no_delay"]["max"] - 1) + 1
+        assert settle["with_delay"]["max"] == 3 * settle["no_delay"]["max"]
     split = summary["split_comparison"]
     assert split["random"]["test_month_rows"] == summary["n_test"]
     assert split["day_blocked"]["test_days"] >= 1

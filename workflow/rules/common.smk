@@ -171,6 +171,24 @@ def imbalance_params(wildcards):
     }
 
 
+def imbalance_label_params(wildcards):
+    """What solve_opf_imbalance reads: imbalance_params without the study, so that a change
+    of the study alone does not relabel and retrain."""
+    return {k: v for k, v in imbalance_params(wildcards).items() if k != "study"}
+
+
+def sim_month_params(wildcards):
+    """simulation.month without the other starts: each month job gets only its own start's
+    SoC (``start_soc_pct``, None for battery.soc_initial_pct), so that adding a start reruns
+    no other month."""
+    month = scenario(wildcards.run)["simulation"]["month"]
+    start = wildcards.get("start")
+    return {
+        **{k: v for k, v in month.items() if k != "starts"},
+        "start_soc_pct": month["starts"][start] if start else None,
+    }
+
+
 def imbalance_counts(run):
     """The band counts K with labels with imbalance (where the SoC-aware formulations train)."""
     return scenario(run)["opf"]["imbalance"]["steps"]

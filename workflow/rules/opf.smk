@@ -109,7 +109,7 @@ rule solve_opf_imbalance:
         mem_mb=600,
     params:
         model=opf_model_params,
-        imbalance=imbalance_params,
+        imbalance=imbalance_label_params,
     message:
         "Solving the OPF from unequal SoCs, K={wildcards.steps}: perturbed starts and the "
         "SoC-deviation envelope ({wildcards.run})"

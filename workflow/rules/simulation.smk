@@ -82,7 +82,7 @@ rule simulate_month:
         "results/{run}/benchmarks/simulate_month/{controller}.tsv"
     threads: 1
     params:
-        month=simulation_section("month"),
+        month=sim_month_params,
         controllers=simulation_section("controllers"),
         model=opf_model_params,
     message:

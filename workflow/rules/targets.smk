@@ -10,14 +10,14 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/dataset.parquet",
             f"results/{run}/opf/K{steps}/summary.json",
         ]
+        if uses_envelope(run):
+            outputs.append(f"results/{run}/opf/K{steps}/envelope_summary.json")
     for steps in imbalance_counts(run):
         outputs += [
             f"results/{run}/opf/K{steps}/imbalance_summary.json",
             f"results/{run}/opf/K{steps}/rebalancing.json",
             f"results/{run}/figures/fig_opf_rebalancing_K{steps}.png",
         ]
-        if uses_envelope(run):
-            outputs.append(f"results/{run}/opf/K{steps}/envelope_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
         outputs += [
             f"results/{run}/figures/fig_opf_month_K{steps}.png",

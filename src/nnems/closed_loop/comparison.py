@@ -127,7 +127,7 @@ def controller_comparison(
                 "month_sharing_beyond_steps": _number(
                     _get(month_m, "limits", "sharing_beyond_limit_steps")
                 ),
-                "certified_gain_bound": _number(cert.get("gain_upper_max")),
+                "certified_gain_bound": _number(cert.get("gain_abs_bound")),
                 "certified_contractive_share": _number(cert.get("contractive_share")),
                 **per_start,
             }

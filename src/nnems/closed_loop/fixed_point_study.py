@@ -155,6 +155,7 @@ def fixed_point_study(
     input_names: Sequence[str] | None = None,
     starts: Sequence[str] = ("band_centre",),
     delay_samples: int = 0,
+    top_pu: float | None = None,
 ) -> dict[str, Any]:
     """Iterate the closed loop at every row from every start and summarise where and how
     fast it settles.
@@ -180,6 +181,9 @@ def fixed_point_study(
         reported at the top level of the result.
     delay_samples : int
         The EMS's communication delay in samples, for the delay-aware settling count.
+    top_pu : float, optional
+        The highest band's upper bound [p.u.] (``neighbouring_band`` steps down from it);
+        default the highest among ``rows``.
 
     Returns
     -------
@@ -201,6 +205,7 @@ def fixed_point_study(
             rows, controller, microgrid, names, start,
             limits=limits, tol_pu=tol_pu, max_iter=max_iter, fd_step_pu=fd_step_pu,
             delay_samples=delay_samples,
+            top_pu=float(rows["fn_upper"].max()) if top_pu is None else float(top_pu),
         )
         for start in starts
     }  # fmt: skip
@@ -228,10 +233,10 @@ def _study_from(
     max_iter: int,
     fd_step_pu: float,
     delay_samples: int,
+    top_pu: float,
 ) -> dict[str, Any]:
     n_dg = microgrid.n_dg
     p_pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
-    top_pu = float(rows["fn_upper"].max())
     records = []
     for (_, row), scale in zip(rows.iterrows(), served_load_scale(rows), strict=True):
         plant = row_plant(microgrid, float(scale))
@@ -347,6 +352,8 @@ def controller_study(
         input_names=controller.input_names,
         starts=starts,
         delay_samples=delay_samples,
+        # The top band of all the rows, not of the test split alone.
+        top_pu=float(kept["fn_upper"].max()),
     )
     # The gain near the fixed point at every envelope row (train, val and test).
     envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc"])]

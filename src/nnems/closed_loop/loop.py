@@ -182,19 +182,19 @@ def samples_to_settle(gain: float, error0: float, tol: float, delay: int = 0) ->
     ``tol``, with set-points that arrive ``delay`` samples after they were computed.
 
     Without delay the error is ``e_k = g^k e_0``, so ``n_0 = ceil(log(tol / e_0) / log g)``
-    samples. With a delay of ``d`` samples the sampled loop is ``e_{k+1} = g e_{k-d}``; from
-    the history the inverters held before (``e_{-d} .. e_0 = e_0``) its error is
-    ``e_k = g^ceil(k / (d + 1)) e_0``: every factor ``g`` takes ``d + 1`` samples, so
-    ``(d + 1)(n_0 - 1) + 1`` samples (the rate per sample is ``g^(1/(d+1))``; all ``d + 1``
-    roots of ``z^(d+1) = g`` have that modulus, so the loop still converges exactly where
-    ``|g| < 1``). 1 when already within ``tol``; NaN when ``|g| >= 1`` (no contraction).
+    samples. With a delay of ``d`` samples the sampled loop is ``e_{k+1} = g e_{k-d}``, and
+    for its first ``d`` samples the inverters still hold the set-points of before (error
+    ``e_0``, as :func:`iterate_delayed` runs it): every factor ``g`` takes ``d + 1`` samples,
+    so ``(d + 1) n_0`` samples. The rate per sample is ``g^(1/(d+1))``; all ``d + 1`` roots of
+    ``z^(d+1) = g`` have that modulus, so the loop still converges exactly where ``|g| < 1``.
+    1 when already within ``tol``; NaN when ``|g| >= 1`` (no contraction).
     """
     if not abs(gain) < 1.0 or delay < 0:
         return float("nan")
     if error0 <= tol:
         return 1.0
     n0 = float(np.ceil(np.log(tol / error0) / np.log(abs(gain)))) if gain != 0.0 else 1.0
-    return (delay + 1) * (n0 - 1.0) + 1.0
+    return (delay + 1) * n0
 
 
 def iterate_delayed(

@@ -157,7 +157,7 @@ def month_metrics(
         "limits": {
             "v_excess_max_pu": max(0.0, float(frame["V_max"].max()) - v_band[1]),
             "sharing_beyond_limit_steps": (
-                int((sharing > sharing_max_pct + limit_tol_pct).sum())
+                int((sharing > sharing_max_pct + limit_tol_pct).any(axis=-1).sum())
                 if sharing_max_pct is not None
                 else None
             ),

@@ -494,8 +494,12 @@ def closed_loop_month(
                 )
             else:
                 f_n, _, failed = iterate_delayed(plant_f, policy_f, f0, held, budget, delay)
-            # Its operating point was solved in the loop (recalled, not counted again).
-            solution = solved.get(np.asarray(f_n, dtype=float).tobytes()) or first
+            # Its operating point was solved in the loop (recalled, not counted again). Where
+            # the plant failed at the very first delayed sample (at the held set-points), the
+            # step keeps the first sample's set-points and their operating point, a pair.
+            solution = solved.get(np.asarray(f_n, dtype=float).tobytes())
+            if solution is None:
+                f_n, solution = f_n1, first
             if loop.loop_gain and not np.isfinite(gain) and not failed:
                 gain = loop_gain(g, float(solution.f), loop.fd_step_pu)
             applied_f_n["value"] = f_n

@@ -295,7 +295,7 @@ REGISTRY: dict[str, ControllerEntry] = {
         description="conventional droop: constant f_n (the paper's baseline)",
         build_case=lambda ctx: FixedDroop(ctx.case.f_n),
         build_month=lambda ctx: policy_month(
-            ctx, FixedDroop(ctx.month["fixed_droop_f_n_pu"]), loop_gain=False
+            ctx, FixedDroop(ctx.month["fixed_droop_f_n_pu"]), loop_gain=False, local=True
         ),
     ),
     "nn_central": _nn_entry(
@@ -349,6 +349,7 @@ REGISTRY: dict[str, ControllerEntry] = {
                 ctx.controllers["soc_adaptive_droop"],
             ),
             loop_gain=False,
+            local=True,  # each DG's own law, no communication
         ),
     ),
     "opf": ControllerEntry(

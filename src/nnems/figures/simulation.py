@@ -182,7 +182,8 @@ def plot_controller_comparison(
         )
     ):
         values = table[column].to_numpy(float)
-        cuts.bar(x + (k - 1) * width, np.nan_to_num(values, nan=0.0), width, label=label,
+        ran = np.isfinite(values)  # a controller that did not run a case has no bar
+        cuts.bar((x + (k - 1) * width)[ran], np.maximum(values[ran], -50.0), width, label=label,
                  color=COLOURS[k])  # fmt: skip
     cuts.axhline(target_pct, color="0.3", ls="--", lw=0.8, label=f"target {target_pct:g} %")
     cuts.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
@@ -192,11 +193,14 @@ def plot_controller_comparison(
                    fontsize=10)  # fmt: skip
     cuts.legend(fontsize=7)
     gain = grid["gain"]
-    gain.bar(x - 0.2, np.nan_to_num(table["month_gain_max"].to_numpy(float)), 0.4,
-             label="month, measured max", color=COLOURS[0])  # fmt: skip
+    measured = table["month_gain_max"].to_numpy(float)
     bound = table["certified_gain_bound"].to_numpy(float)
-    gain.bar(x + 0.2, np.nan_to_num(bound), 0.4, label="whole box, certified bound",
-             color=COLOURS[3])  # fmt: skip
+    # No bar where nothing was measured or certified (a controller that does not read f,
+    # one without a certificate): an empty place, never a zero.
+    gain.bar((x - 0.2)[np.isfinite(measured)], measured[np.isfinite(measured)], 0.4,
+             label="month, measured max", color=COLOURS[0])  # fmt: skip
+    gain.bar((x + 0.2)[np.isfinite(bound)], bound[np.isfinite(bound)], 0.4,
+             label="whole box, certified bound of |g|", color=COLOURS[3])  # fmt: skip
     gain.axhline(1.0, color="0.3", ls="--", lw=0.8, label="1 (contraction)")
     gain.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
     gain.set_yscale("symlog", linthresh=0.1)

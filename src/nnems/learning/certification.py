@@ -1061,12 +1061,18 @@ def controller_box(
     load_kw: tuple[float, float],
 ) -> dict[str, tuple[float, float]]:
     """The input box of every vocabulary input: ``P_pv_i`` from 0 to the month's largest
-    available PV of DG i [kW], ``f`` over the band [p.u.], ``SoC_dev_i`` within
-    ``+-soc_deviation_pp`` [pp], ``P_load`` over ``load_kw`` [kW]."""
+    available PV of DG i [kW], ``f`` over the band [p.u.], ``SoC_dev_i`` over every deviation
+    the SoC-deviation envelope can draw [pp], ``P_load`` over ``load_kw`` [kW].
+
+    The envelope draws ``u_i`` in ``[-D, D]`` and subtracts their mean, so one DG's deviation
+    reaches ``2 (N - 1) / N D`` (one DG at ``+D``, the others at ``-D``): the box covers that,
+    not only ``+-D`` (``D`` = ``soc_deviation_pp``).
+    """
+    reach = 2.0 * (n_dg - 1) / n_dg * soc_deviation_pp
     return {
         **{f"P_pv_{i}": (0.0, float(month[f"P_pv_avail_{i}"].max())) for i in range(1, n_dg + 1)},
         "f": (float(f_band[0]), float(f_band[1])),
-        **{f"SoC_dev_{i}": (-soc_deviation_pp, soc_deviation_pp) for i in range(1, n_dg + 1)},
+        **{f"SoC_dev_{i}": (-reach, reach) for i in range(1, n_dg + 1)},
         "P_load": (float(load_kw[0]), float(load_kw[1])),
     }
 
@@ -1092,9 +1098,10 @@ def certify_controller(
     Returns
     -------
     entry : dict
-        ``inputs``, ``box``, the plant bounds, ``gain_upper_max``, ``gain_lower_min``,
+        ``inputs``, ``box``, the plant bounds, ``gain_abs_bound`` (the sound bound of ``|g|``
+        over the box), ``gain_upper_max`` and ``gain_lower_min`` (of ``g`` itself),
         ``contractive_share`` and ``unique_share`` (by volume), ``cells``, ``d_bounds`` and
-        ``sampled_gain`` (``points``, ``max``, ``share_above_1``), or a ``note``.
+        ``sampled_gain`` (``points``, ``max`` of ``|g|``, ``share_above_1``), or a ``note``.
     cells : pandas.DataFrame or None
     """
     names = list(input_names)
@@ -1110,7 +1117,9 @@ def certify_controller(
     }
     if "f" not in names:
         entry.update(
+            gain_abs_bound=0.0,
             gain_upper_max=0.0,
+            gain_lower_min=0.0,
             contractive_share=1.0,
             unique_share=1.0,
             note="no f input: d f_n / d f = 0 over the whole box",
@@ -1133,6 +1142,7 @@ def certify_controller(
     sampled = sampled_jacobian(network, points, f_column) @ weights
     n_out = sum(1 for c in cells.columns if c.startswith("d_lo_"))
     entry.update(
+        gain_abs_bound=summary["worst_abs_gain"],
         gain_upper_max=summary["g_hi_max"],
         gain_lower_min=summary["g_lo_min"],
         contractive_share=summary["fraction_contractive_volume"],

@@ -88,6 +88,12 @@ _CrossCheck = tuple[str, Callable[[Mapping[str, Any]], bool], str]
 # The formulations that see the SoC (nnems.learning.formulations; not imported here, so that
 # reading a configuration does not load torch).
 SOC_AWARE_FORMULATIONS = ("central-soc", "central-load", "decentral-soc")
+#: The closed-loop controllers that run them (simulation.controllers.models).
+SOC_AWARE_CONTROLLERS = {
+    "nn_central_soc": "central-soc",
+    "nn_central_load": "central-load",
+    "nn_decentral_soc": "decentral-soc",
+}
 
 _CROSS_CHECKS: list[_CrossCheck] = [
     (
@@ -391,6 +397,35 @@ def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
         failures.append(
             f"learning.fixed_point.formulations: {untrained} are not in learning.formulations"
         )
+    paper_k = config["learning"]["paper_variant"]["K"]
+    unlabelled = [
+        f for f in studied if f in SOC_AWARE_FORMULATIONS and paper_k not in imbalance["steps"]
+    ]
+    if unlabelled and "learning" in config["stages"]:
+        failures.append(
+            f"learning.fixed_point.formulations: {unlabelled} are trained only at the K of "
+            f"opf.imbalance.steps {imbalance['steps']}, not at the paper variant's K {paper_k}"
+        )
+    models = config["simulation"]["controllers"]["models"]
+    for controller, formulation in SOC_AWARE_CONTROLLERS.items():
+        variant = str(models[controller])
+        if not variant.startswith(f"{formulation}_K"):
+            failures.append(
+                f"simulation.controllers.models.{controller}: {variant!r} is not a "
+                f"{formulation} variant ({formulation}_K<K>_h<hidden>_s<seed>)"
+            )
+            continue
+        used = (
+            any(
+                controller in case["controllers"] for case in config["simulation"]["cases"].values()
+            )
+            or controller in config["simulation"]["month"]["controllers"]
+        )
+        if used and formulation not in config["learning"]["formulations"]:
+            failures.append(
+                f"simulation.controllers.models.{controller}: {formulation} is not in "
+                "learning.formulations, so no such model is trained"
+            )
     for name, start in config["simulation"]["month"]["starts"].items():
         key = f"simulation.month.starts.{name}"
         if len(start) != n_dg:

@@ -380,6 +380,11 @@ def find_fixed_point(
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
         fp_cfg = learning["fixed_point"]
         delay = round(float(ems["delay_s"]) / float(ems["sample_period_s"]))
+        if abs(delay * float(ems["sample_period_s"]) - float(ems["delay_s"])) > 1e-9:
+            raise ValueError(
+                f"simulation.controllers.ems.delay_s ({ems['delay_s']} s) is not a whole number "
+                f"of sample periods ({ems['sample_period_s']} s)"
+            )
         fixed = sorted({float(case["f_n_pu"]) for case in cases.values()})
         starts = ["band_centre", "neighbouring_band"] + [f"fixed_{f:g}" for f in fixed]
         studies = {}
@@ -481,10 +486,9 @@ def certify_loop_gain(
         month = pd.read_parquet(dataset)
         frame = combine_training_data(month, pd.read_parquet(envelope) if envelope else None)
         rows, _ = training_rows(frame, learning["exclude"])
-        sample = rows[rows["source"] == "envelope"]
-        sample = (sample if len(sample) else rows).sample(
-            n=min(64, len(rows)), random_state=int(learning["seeds"][0])
-        )
+        envelope_rows = rows[rows["source"] == "envelope"]
+        chosen = envelope_rows if len(envelope_rows) else rows
+        sample = chosen.sample(n=min(64, len(chosen)), random_state=int(learning["seeds"][0]))
         plant = PlantSensitivity.measure(microgrid, sample, learning["fixed_point"]["fd_step_pu"])
         rated = microgrid.network.total_rated_load_kw
         box = controller_box(
@@ -508,7 +512,7 @@ def certify_loop_gain(
                 "%s: certified |g| <= %.4f; contractive over %.1f %% of the box (unique fixed "
                 "point over %.1f %%); sampled max %.4f",
                 variant,
-                entry["gain_upper_max"],
+                entry["gain_abs_bound"],
                 100 * entry["contractive_share"],
                 100 * entry["unique_share"],
                 entry["sampled_gain"]["max"],

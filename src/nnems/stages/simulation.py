@@ -189,7 +189,8 @@ def simulate_month(
     job: Job,
 ) -> None:
     """One controller driving the month (``simulation.month``) from ``battery.soc_initial_pct``
-    or from the start named ``start`` (``simulation.month.starts``); write its trace."""
+    or, for the start named ``start``, from ``month["start_soc_pct"]`` (that start's SoC of
+    ``simulation.month.starts``, given by the rule); write its trace."""
     from nnems.closed_loop.quasi_static import resample_profiles
     from nnems.closed_loop.registry import MonthContext, build_month_driver
 
@@ -205,8 +206,8 @@ def simulate_month(
                 config=model,
                 soc_initial=(
                     initial_soc_pct(model["battery"], microgrid.n_dg)
-                    if start is None
-                    else np.asarray(month["starts"][start], dtype=float)
+                    if month.get("start_soc_pct") is None
+                    else np.asarray(month["start_soc_pct"], dtype=float)
                 ),
             ),
         )
