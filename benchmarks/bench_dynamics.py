@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_dynamics.py [--case charging|discharging]
+    python benchmarks/bench_dynamics.py [--case charging|discharging] [--run paper]
                                         [--out results/benchmarks/dynamics.json]
 
 Two runs of the same case (40,000 RK4 steps of 1 ms): fixed droop throughout, and a
@@ -36,16 +36,16 @@ from nnems.closed_loop.dynamics import (
     simulate,
 )
 from nnems.closed_loop.metrics import balancing_metrics
-from nnems.grid.network import cigre_lv_microgrid
+from nnems.grid.microgrid import Microgrid
+from nnems.pipeline.config import scenario_config
 
 
 def time_case(
-    case: Case, controller: Controller, params: SimulationParameters
+    case: Case, controller: Controller, microgrid: Microgrid, params: SimulationParameters
 ) -> dict[str, object]:
     """Simulate ``case`` once; wall time [s], steps per second and the metrics."""
-    net = cigre_lv_microgrid()
     start = time.perf_counter()
-    frame = simulate(case, controller, params, net)
+    frame = simulate(case, controller, microgrid, params)
     wall_s = time.perf_counter() - start
     n_steps = int(round(case.duration_s / params.dt_s))
     return {
@@ -57,8 +57,12 @@ def time_case(
     }
 
 
-def run_benchmark(*, case_name: str, out: Path) -> dict[str, object]:
+def run_benchmark(*, case_name: str, run: str, out: Path) -> dict[str, object]:
     """Run both controllers on the case, write the JSON report to ``out`` and return it."""
+    import yaml
+
+    config = scenario_config(yaml.safe_load(Path("config.yaml").read_text()), run)
+    microgrid = Microgrid.from_config(config)  # the scenario's network, built here
     case = {"charging": charging_case, "discharging": discharging_case}[case_name]()
     params = SimulationParameters()
     f_n_fixed = float(np.mean(case.f_n))
@@ -84,7 +88,9 @@ def run_benchmark(*, case_name: str, out: Path) -> dict[str, object]:
             "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
         },
-        "runs": {name: time_case(case, ctrl, params) for name, ctrl in controllers.items()},
+        "runs": {
+            name: time_case(case, ctrl, microgrid, params) for name, ctrl in controllers.items()
+        },
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -94,9 +100,10 @@ def run_benchmark(*, case_name: str, out: Path) -> dict[str, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--case", choices=("charging", "discharging"), default="charging")
+    parser.add_argument("--run", default="paper", help="scenario whose microgrid to simulate")
     parser.add_argument("--out", type=Path, default=Path("results/benchmarks/dynamics.json"))
     arguments = parser.parse_args()
-    report = run_benchmark(case_name=arguments.case, out=arguments.out)
+    report = run_benchmark(case_name=arguments.case, run=arguments.run, out=arguments.out)
     runs = report["runs"]
     assert isinstance(runs, dict)
     for name, run in runs.items():

@@ -74,7 +74,10 @@ def main() -> int:
         "modelling_overhead_ratio": round(cpu / highs, 2),
         "per_step_ms_cpu": round(1000 * cpu / len(dataset), 3),
         "peak_rss_mb": float(table["max_rss"].max()),
-        "target_wall_s": 60,
+        # The performance targets: the month per K in at most 15 s at -c2, the modelling
+        # overhead (job CPU over HiGHS) at most 2.
+        "target_wall_s": 15,
+        "target_overhead_ratio": 2,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
