@@ -3,6 +3,8 @@ feeds a network from a measurement, and the day-blocked split."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,6 +15,8 @@ from nnems.learning.export import export_torchscript, load_controller
 from nnems.learning.formulations import (
     FORMULATIONS,
     add_input_columns,
+    band_lower_pu,
+    band_rule,
     expand_names,
     input_units,
     local_positions,
@@ -20,6 +24,7 @@ from nnems.learning.formulations import (
 )
 from nnems.learning.models import DecentralisedEMS, NumpyMLP, ScaledMLP
 from nnems.learning.training import TrainingConfig, day_blocked_indices, train_model
+from nnems.opf.bands import step_bands
 from nnems.pipeline.config import SOC_AWARE_FORMULATIONS
 
 SOC_NAMES = ["P_pv_1", "P_pv_2", "P_pv_3", "f", "SoC_dev_1", "SoC_dev_2", "SoC_dev_3"]
@@ -28,7 +33,7 @@ SOC_NAMES = ["P_pv_1", "P_pv_2", "P_pv_3", "f", "SoC_dev_1", "SoC_dev_2", "SoC_d
 def test_names_expand_per_dg_in_order():
     assert expand_names(FORMULATIONS["central-soc"].inputs, 3) == SOC_NAMES
     assert expand_names(FORMULATIONS["central-load"].inputs, 2) == [
-        "P_pv_1", "P_pv_2", "P_load", "SoC_dev_1", "SoC_dev_2",
+        "P_pv_1", "P_pv_2", "P_load", "fn_lower", "SoC_dev_1", "SoC_dev_2",
     ]  # fmt: skip
     assert input_units(["P_pv_1", "f", "SoC_dev_2", "P_load"]) == [
         ("P_pv_1", "kW"), ("f", "p.u."), ("SoC_dev_2", "pp"), ("P_load", "kW"),
@@ -202,3 +207,64 @@ def test_a_day_blocked_split_keeps_every_day_in_one_part():
     assert all(untimed & set(p.tolist()) for p in (train, val, test))
     with pytest.raises(ValueError, match="at least 3 days"):
         day_blocked_indices(frame["time"].iloc[:30], (0.8, 0.1, 0.1), seed=0)
+
+
+BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
+LOAD_NAMES = ["P_pv_1", "P_pv_2", "P_pv_3", "P_load", "fn_lower", "SoC_dev_1", "SoC_dev_2",
+              "SoC_dev_3"]  # fmt: skip
+
+
+def test_the_band_input_is_the_band_the_labels_were_solved_with():
+    """fn_lower in the loop: the OPF's own band map of the month, load by load."""
+    load = np.random.default_rng(4).uniform(0.85, 1.5, 500)
+    lower, _ = step_bands(load, 20, BAND)  # as the month's labels: norm at the month's maximum
+    rule = band_rule(20, BAND, float(load.max()))
+    assert [band_lower_pu(x, rule) for x in load] == lower.tolist()
+    # A step function of the load: loads of 0.85..1.5 p.u. (0.57..1 of the norm) fall in 9 of
+    # the 20 bands, a lower band for a higher load.
+    assert len(set(lower.tolist())) == 9
+    assert band_lower_pu(1.5, rule) < band_lower_pu(0.9, rule)
+    # A load above the month's largest gets the top load's band, not an extrapolated one.
+    assert band_lower_pu(3.0, rule) == band_lower_pu(float(load.max()), rule)
+    with pytest.raises(ValueError, match="lacks"):
+        band_lower_pu(1.0, {"steps": 20})
+    with pytest.raises(ValueError, match="positive"):
+        band_rule(20, BAND, 0.0)
+
+
+def test_a_band_input_needs_the_band_rule_in_the_file_and_in_the_policy(tmp_path):
+    module = ScaledMLP(len(LOAD_NAMES), 3, 3)
+    with pytest.raises(ValueError, match="needs its band rule"):
+        export_torchscript(module, tmp_path / "no_band.pt", inputs=LOAD_NAMES)
+    rule = band_rule(20, BAND, 1.5)
+    path = export_torchscript(module, tmp_path / "m.pt", inputs=LOAD_NAMES, band=rule)
+    loaded = load_controller(path)
+    assert loaded.input_names == LOAD_NAMES and loaded.band == rule
+    # A file whose interface lists fn_lower without a rule (written by hand) is refused, named.
+    scripted = torch.jit.script(module)
+    interface = '{"inputs": %s, "outputs": ["f_n_1", "f_n_2", "f_n_3"]}' % str(LOAD_NAMES).replace(
+        "'", '"'
+    )
+    torch.jit.save(scripted, str(tmp_path / "hand.pt"), _extra_files={"interface.json": interface})
+    with pytest.raises(ValueError, match=r"hand\.pt: .*no band rule"):
+        load_controller(tmp_path / "hand.pt")
+    with pytest.raises(ValueError, match="band rule"):
+        NamedInputPolicy(lambda x: x, LOAD_NAMES, local=False)
+
+
+def test_the_named_policy_computes_the_band_from_the_measured_load():
+    seen = []
+
+    def joint(x: np.ndarray) -> np.ndarray:
+        seen.append(np.array(x))
+        return np.zeros(3)
+
+    rule = band_rule(20, BAND, 1.5)
+    policy = NamedInputPolicy(joint, LOAD_NAMES, local=False, band=rule)
+    for load in (0.9, 1.2, 1.49):
+        policy(replace(_measurement(), load_pu=load))
+        assert seen[-1][4] == band_lower_pu(load, rule)
+        assert seen[-1][3] == 40.0  # P_load
+    assert seen[0][4] > seen[1][4] > seen[2][4]  # higher load, lower band
+    with pytest.raises(ValueError, match="load_pu"):
+        policy(_measurement())  # no load_pu measured

@@ -23,9 +23,9 @@ step).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -197,11 +197,13 @@ class NamedInputPolicy(StatelessPolicy):
     """A learned controller fed by the names of its inputs.
 
     The exported network lists its inputs by name (``P_pv_i``, ``f``, ``SoC_dev_i``,
-    ``SoC_i``, ``P_inv_i``, ``P_load``; :mod:`nnems.learning.formulations`); this policy
-    builds that vector from a :class:`Measurement`. Run centrally it uses the common
-    frequency ``f``. Run locally (a decentralised network), DG ``i`` evaluates the joint
-    model with its own frequency ``f_i`` and keeps output ``i``; since output ``i`` depends
-    on DG ``i``'s local inputs only, the other DGs' entries of the row do not matter.
+    ``SoC_i``, ``P_inv_i``, ``P_load``, ``fn_lower``; :mod:`nnems.learning.formulations`);
+    this policy builds that vector from a :class:`Measurement`. ``fn_lower`` is the band the
+    EMS sets for the measured ``load_pu``, by the band rule the exported model carries.
+    Run centrally it uses the common frequency ``f``. Run locally (a decentralised
+    network), DG ``i`` evaluates the joint model with its own frequency ``f_i`` and keeps
+    output ``i``; since output ``i`` depends on DG ``i``'s local inputs only, the other DGs'
+    entries of the row do not matter.
 
     Parameters
     ----------
@@ -211,22 +213,38 @@ class NamedInputPolicy(StatelessPolicy):
         The network's inputs in order.
     local : bool
         Evaluate per DG with its own frequency (decentralised operation).
+    band : mapping, optional
+        The f_n band rule (:func:`nnems.learning.formulations.band_rule`); required with an
+        ``fn_lower`` input.
     """
 
     def __init__(
-        self, joint: Callable[[np.ndarray], object], input_names: Sequence[str], *, local: bool
+        self,
+        joint: Callable[[np.ndarray], object],
+        input_names: Sequence[str],
+        *,
+        local: bool,
+        band: Mapping[str, Any] | None = None,
     ) -> None:
         from nnems.learning.formulations import split_name
 
         for name in input_names:
             split_name(name)  # every name must be in the vocabulary
+        if "fn_lower" in input_names and band is None:
+            raise ValueError("a controller with an fn_lower input needs the f_n band rule")
         self.joint = joint
         self.input_names = list(input_names)
         self.local = local
+        self.band = dict(band) if band is not None else None
 
     def _vector(self, measurement: Measurement, f: float) -> np.ndarray:
-        from nnems.learning.formulations import local_values
+        from nnems.learning.formulations import band_lower_pu, local_values
 
+        fn_lower = None
+        if self.band is not None:
+            if measurement.load_pu is None:
+                raise ValueError("input fn_lower needs the measured load_pu; the plant gives none")
+            fn_lower = band_lower_pu(measurement.load_pu, self.band)
         return local_values(
             self.input_names,
             p_pv_kw=np.asarray(measurement.p_pv_kw, dtype=float),
@@ -234,6 +252,7 @@ class NamedInputPolicy(StatelessPolicy):
             soc_pct=np.asarray(measurement.soc_pct, dtype=float),
             p_inv_kw=np.asarray(measurement.p_inv_kw, dtype=float),
             p_load_kw=measurement.p_load_kw,
+            fn_lower_pu=fn_lower,
         )
 
     def __call__(self, measurement: Measurement) -> np.ndarray:

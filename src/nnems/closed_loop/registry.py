@@ -160,7 +160,7 @@ def _nn_policy(model_file: str | None, name: str, *, local: bool) -> NamedInputP
     joint = load_controller(model_file, backend="numpy")
     if local and joint.local_index is None:
         raise ValueError(f"controller {name} runs locally, but {model_file} is a central network")
-    return NamedInputPolicy(joint, joint.input_names, local=local)
+    return NamedInputPolicy(joint, joint.input_names, local=local, band=joint.band)
 
 
 def policy_month(
@@ -322,8 +322,9 @@ REGISTRY: dict[str, ControllerEntry] = {
     ),
     "nn_central_load": _nn_entry(
         "nn_central_load",
-        "a central-load network (P_pv_i, P_load, SoC_dev_i) -> f_n_i, sampled "
-        "every T_s with the communication delay: the measured load in place of f",
+        "a central-load network (P_pv_i, P_load, fn_lower, SoC_dev_i) -> f_n_i, sampled "
+        "every T_s with the communication delay: the measured load and its f_n band in "
+        "place of f",
         local=False,
     ),
     "nn_decentral_soc": _nn_entry(

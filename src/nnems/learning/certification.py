@@ -1059,10 +1059,12 @@ def controller_box(
     f_band: tuple[float, float],
     soc_deviation_pp: float,
     load_kw: tuple[float, float],
+    fn_band: tuple[float, float] = (0.99, 1.01),
 ) -> dict[str, tuple[float, float]]:
     """The input box of every vocabulary input: ``P_pv_i`` from 0 to the month's largest
     available PV of DG i [kW], ``f`` over the band [p.u.], ``SoC_dev_i`` over every deviation
-    the SoC-deviation envelope can draw [pp], ``P_load`` over ``load_kw`` [kW].
+    the SoC-deviation envelope can draw [pp], ``P_load`` over ``load_kw`` [kW], ``fn_lower``
+    over the f_n band range ``fn_band`` [p.u.].
 
     The envelope draws ``u_i`` in ``[-D, D]`` and subtracts their mean, so one DG's deviation
     reaches ``2 (N - 1) / N D`` (one DG at ``+D``, the others at ``-D``): the box covers that,
@@ -1074,6 +1076,7 @@ def controller_box(
         "f": (float(f_band[0]), float(f_band[1])),
         **{f"SoC_dev_{i}": (-reach, reach) for i in range(1, n_dg + 1)},
         "P_load": (float(load_kw[0]), float(load_kw[1])),
+        "fn_lower": (float(fn_band[0]), float(fn_band[1])),
     }
 
 

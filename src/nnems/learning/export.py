@@ -49,6 +49,7 @@ def export_torchscript(
     *,
     inputs: Sequence[str] | None = None,
     outputs: Sequence[str] | None = None,
+    band: Mapping[str, Any] | None = None,
 ) -> Path:
     """Script a controller module and save it, with its interface.
 
@@ -59,11 +60,16 @@ def export_torchscript(
         Output file (conventionally ``.pt``); parent folders are created.
     inputs, outputs : sequence of str, optional
         The input and output names in the module's order; default the paper's.
+    band : mapping, optional
+        The f_n band rule (:func:`nnems.learning.formulations.band_rule`) a controller with
+        an ``fn_lower`` input needs to compute it from the load it measures; stored in the
+        interface as ``"band"``.
 
     Raises
     ------
     ValueError
-        The names do not match the module's input or output count.
+        The names do not match the module's input or output count, or an ``fn_lower`` input
+        comes without its band rule.
 
     Returns
     -------
@@ -84,6 +90,10 @@ def export_torchscript(
             f"interface {interface} does not fit a module of {module.n_inputs} inputs and "
             f"{module.n_outputs} outputs"
         )
+    if "fn_lower" in interface["inputs"]:
+        if band is None:
+            raise ValueError("a controller with an fn_lower input needs its band rule (band=)")
+        interface["band"] = dict(band)
     module.eval()
     with warnings.catch_warnings():
         # torch 2.x deprecates TorchScript in favour of torch.export, but scripting still
@@ -111,7 +121,7 @@ class Controller:
         self,
         scripted: torch.jit.ScriptModule,
         backend: Literal["numpy", "torchscript"] = "numpy",
-        interface: Mapping[str, Sequence[str]] | None = None,
+        interface: Mapping[str, Any] | None = None,
     ) -> None:
         if backend not in ("numpy", "torchscript"):
             raise ValueError(f"backend must be 'numpy' or 'torchscript', got {backend!r}")
@@ -123,6 +133,12 @@ class Controller:
         #: Input and output names in order (:mod:`nnems.learning.formulations`).
         self.input_names: list[str] = list(interface["inputs"])
         self.output_names: list[str] = list(interface["outputs"])
+        #: The f_n band rule of an ``fn_lower`` input (formulations.band_rule), else None.
+        self.band: dict[str, Any] | None = interface.get("band")
+        if "fn_lower" in self.input_names and self.band is None:
+            raise ValueError(
+                "the controller has an fn_lower input but its interface carries no band rule"
+            )
         #: The decentralised structure: which inputs each DG's network sees (None: central).
         self.local_index: list[list[int]] | None = (
             scripted.local_index.cpu().numpy().tolist() if hasattr(scripted, "nets") else None
@@ -163,7 +179,10 @@ def load_controller(
         scripted = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     scripted.eval()
     interface = json.loads(extra[INTERFACE_FILE]) if extra[INTERFACE_FILE] else None
-    return Controller(scripted, backend, interface)
+    try:
+        return Controller(scripted, backend, interface)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error
 
 
 def _markdown_table(table: pd.DataFrame) -> str:

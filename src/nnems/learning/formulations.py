@@ -12,6 +12,7 @@ name            unit        what
 ``SoC_i``       %           DG i's state of charge
 ``P_inv_i``     kW          DG i's measured inverter active power
 ``P_load``      kW          the measured total load
+``fn_lower``    p.u.        the lower bound of the f_n band the EMS sets for the measured load
 ``f_n_i``       p.u.        output: DG i's no-load frequency set-point
 ==============  ==========  ============================================================
 
@@ -22,10 +23,13 @@ inputs), what the network learns (``f_n`` or the droop power set-point) and its 
   ``(P_pv_i, f) -> f_n_i`` and its set-point forms;
 - ``central-soc``: ``(P_pv_1..N, f, SoC_dev_1..N) -> f_n_1..N``, the paper's network with
   the SoC balance it is asked to restore as an input;
-- ``central-load``: ``(P_pv_1..N, P_load, SoC_dev_1..N) -> f_n_1..N``, loop-conditioned:
-  with the measured load in place of f no input passes back through the network's own
-  output (with constant-power loads exactly, otherwise through the loads' voltage and
-  frequency dependence only), so the loop f -> NN -> f_n -> f has no gain to settle;
+- ``central-load``: ``(P_pv_1..N, P_load, fn_lower, SoC_dev_1..N) -> f_n_1..N``,
+  loop-conditioned: with the measured load and its band in place of f no input passes back
+  through the network's own output, so the loop f -> NN -> f_n -> f has no gain to settle.
+  The band's lower bound is an input because the band rule makes f_n a step function of the
+  load (K jumps), which f carries for the paper's network and a smooth network of the load
+  alone cannot fit; the EMS knows the band, since it sets it (:func:`band_lower_pu`, with the
+  rule the exported model carries);
 - ``decentral-soc``: per DG ``(P_pv_i, f, SoC_dev_i) -> f_n_i``, local measurements plus
   one broadcast value, the mean SoC (``SoC_dev_i = SoC_i - mean``).
 
@@ -39,18 +43,21 @@ rather than trained on its own answer.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
 __all__ = [
+    "BAND_RULE_KEYS",
     "FORMULATIONS",
     "VOCABULARY",
     "Formulation",
     "add_input_columns",
+    "band_lower_pu",
+    "band_rule",
     "expand_names",
     "input_units",
     "local_positions",
@@ -65,6 +72,7 @@ VOCABULARY: dict[str, tuple[str, str]] = {
     "SoC_i": ("%", "state of charge of DG i"),
     "P_inv_i": ("kW", "measured inverter active power of DG i"),
     "P_load": ("kW", "measured total load"),
+    "fn_lower": ("p.u.", "lower bound of the f_n band the EMS sets for the measured load"),
 }
 OUTPUT_KIND = "f_n_i"
 OUTPUT_UNIT = "p.u."
@@ -118,8 +126,9 @@ FORMULATIONS: dict[str, Formulation] = {
             "every DG's P_pv and SoC and the frequency to the EMS, every f_n back",
         ),
         Formulation(
-            "central-load", "central", "f_n", ("P_pv_i", "P_load", "SoC_dev_i"),
-            "every DG's P_pv and SoC and the total load to the EMS, every f_n back",
+            "central-load", "central", "f_n", ("P_pv_i", "P_load", "fn_lower", "SoC_dev_i"),
+            "every DG's P_pv and SoC and the total load to the EMS (which sets the f_n band "
+            "from it), every f_n back",
         ),
         Formulation(
             "decentral-soc", "decentral", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
@@ -176,7 +185,7 @@ def input_units(names: Sequence[str]) -> list[tuple[str, str]]:
 
 def local_positions(names: Sequence[str], n_dg: int) -> list[list[int]]:
     """Per DG, the positions of its local inputs in ``names``: its own per-DG inputs and
-    every network-wide one (``f``, ``P_load``), in ``names``' order.
+    every network-wide one (``f``, ``P_load``, ``fn_lower``), in ``names``' order.
 
     Raises
     ------
@@ -242,6 +251,7 @@ def local_values(
     soc_pct: np.ndarray,
     p_inv_kw: np.ndarray,
     p_load_kw: float | None,
+    fn_lower_pu: float | None = None,
 ) -> np.ndarray:
     """The input vector in ``names``' order from measured values.
 
@@ -255,11 +265,14 @@ def local_values(
         The frequency the controller measures [p.u.].
     p_load_kw : float or None
         Measured total load [kW]; None where the controller has no load measurement.
+    fn_lower_pu : float or None
+        The lower bound of the f_n band for the measured load [p.u.] (:func:`band_lower_pu`);
+        None where the controller has no band rule.
 
     Raises
     ------
     ValueError
-        ``P_load`` requested without a load measurement.
+        ``P_load`` requested without a load measurement, or ``fn_lower`` without a band.
     """
     soc = np.asarray(soc_pct, dtype=float)
     values = np.empty(len(names))
@@ -277,8 +290,46 @@ def local_values(
             values[k] = soc[i]
         elif kind == "P_inv_i":
             values[k] = p_inv_kw[i]
+        elif kind == "fn_lower":
+            if fn_lower_pu is None:
+                raise ValueError("input fn_lower needs the f_n band rule; the controller has none")
+            values[k] = fn_lower_pu
         else:  # P_load
             if p_load_kw is None:
                 raise ValueError("input P_load needs a load measurement; the plant gives none")
             values[k] = p_load_kw
     return values
+
+
+#: The keys of a band rule (:func:`band_rule`), as an exported model's interface carries it.
+BAND_RULE_KEYS = ("steps", "low_pu", "high_pu", "higher_load_lower_band", "load_norm_pu")
+
+
+def band_rule(
+    steps: int, band: Mapping[str, Any], load_norm_pu: float
+) -> dict[str, float | int | bool]:
+    """The f_n band rule the labels were solved with: K, the ``opf.fn_band`` range and
+    direction, and the load that maps to the top band (the month's largest load) [p.u.]."""
+    if not load_norm_pu > 0:
+        raise ValueError(f"the band rule's load_norm_pu must be positive, got {load_norm_pu}")
+    return {
+        "steps": int(steps),
+        "low_pu": float(band["low_pu"]),
+        "high_pu": float(band["high_pu"]),
+        "higher_load_lower_band": bool(band["higher_load_lower_band"]),
+        "load_norm_pu": float(load_norm_pu),
+    }
+
+
+def band_lower_pu(load_pu: float, rule: Mapping[str, Any]) -> float:
+    """The lower bound of the f_n band for a load [p.u. of the rated total], by ``rule``
+    (:func:`band_rule`): the OPF's own band map, :func:`nnems.opf.bands.step_bands`."""
+    from nnems.opf.bands import step_bands
+
+    missing = [key for key in BAND_RULE_KEYS if key not in rule]
+    if missing:
+        raise ValueError(f"band rule {dict(rule)} lacks {missing}")
+    lower, _ = step_bands(
+        np.array([float(load_pu)]), int(rule["steps"]), rule, float(rule["load_norm_pu"])
+    )
+    return float(lower[0])

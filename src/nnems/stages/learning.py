@@ -37,7 +37,12 @@ from nnems.learning.evaluation import (
     variant_metrics,
     write_variant_card,
 )
-from nnems.learning.formulations import FORMULATIONS, add_input_columns, expand_names
+from nnems.learning.formulations import (
+    FORMULATIONS,
+    add_input_columns,
+    band_rule,
+    expand_names,
+)
 from nnems.learning.physics import PhysicsLimits
 from nnems.learning.training import TrainedModel
 from nnems.opf.envelope import combine_training_data
@@ -77,12 +82,18 @@ def _training_frame(
 
 
 def _export_checked(
-    trained: TrainedModel, x_test: np.ndarray, y_test: np.ndarray, path: Path
+    trained: TrainedModel,
+    x_test: np.ndarray,
+    y_test: np.ndarray,
+    path: Path,
+    band: Mapping[str, Any] | None,
 ) -> float:
     """Export TorchScript atomically; the largest |scripted - module| on the test inputs,
     ``y_test`` being the module's own predictions there."""
     with atomic_path(path) as tmp:
-        export_torchscript(trained.module, tmp, inputs=trained.inputs, outputs=trained.outputs)
+        export_torchscript(
+            trained.module, tmp, inputs=trained.inputs, outputs=trained.outputs, band=band
+        )
         scripted = load_controller(tmp, backend="torchscript")
         diff = float(np.max(np.abs(scripted(x_test) - y_test)))
     if diff > 1e-12:
@@ -173,6 +184,14 @@ def train_models(
         inputs = expand_names(spec.inputs, microgrid.n_dg)
         kept = add_input_columns(kept, inputs)
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
+        # An fn_lower input is computed in the loop by the rule the labels were solved with.
+        band = (
+            band_rule(
+                steps, model["opf"]["fn_band"], float(pd.read_parquet(dataset)["load_pu"].max())
+            )
+            if "fn_lower" in inputs
+            else None
+        )
         droop = microgrid.droop
         m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg)
         references = {}
@@ -208,7 +227,9 @@ def train_models(
                 trained, kept, reference, microgrid=microgrid, limits=limits
             )
             x_test = kept[trained.inputs].to_numpy(float)[split["test"]]
-            export_diff = _export_checked(trained, x_test, evaluation.y_test_hat, Path(model_path))
+            export_diff = _export_checked(
+                trained, x_test, evaluation.y_test_hat, Path(model_path), band
+            )
             facts = {
                 "variant": name,
                 "formulation": formulation,
@@ -497,6 +518,7 @@ def certify_loop_gain(
             f_band=(model["opf"]["f_min_pu"], model["opf"]["f_max_pu"]),
             soc_deviation_pp=soc_deviation_pp,
             load_kw=(float(load_pu[0]) * rated, float(load_pu[1]) * rated),
+            fn_band=(model["opf"]["fn_band"]["low_pu"], model["opf"]["fn_band"]["high_pu"]),
         )
         results, tables, panels = {}, [], []
         for variant, model_file in zip(variants, model_files, strict=True):
