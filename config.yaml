@@ -249,8 +249,8 @@ learning:
   # "-pset" learns the droop power set-point (f_n - f) / m_p [kW] and converts back. The
   # SoC-aware ones (nnems.learning.formulations), at the K of opf.imbalance.steps only and on
   # the labels with imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i,
-  # P_load, SoC_dev_i: the measured load in place of f, so no input passes back through
-  # the network's own output) and decentral-soc (per DG P_pv_i, f, SoC_dev_i; the mean SoC
+  # P_load, fn_lower, SoC_dev_i: the measured load and its f_n band in place of f, so no
+  # input passes back through the network's own output) and decentral-soc (per DG P_pv_i, f, SoC_dev_i; the mean SoC
   # broadcast).
   formulations: [central, decentral, decentral-pset, central-soc, central-load, decentral-soc]
   # The ablation grid; it is shared by all scenarios (it names the rules' outputs).

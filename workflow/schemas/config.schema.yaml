@@ -800,7 +800,7 @@ properties:
           their -pset forms, which learn the droop power set-point (f_n - f) / m_p [kW]. The
           SoC-aware ones, trained at the K of opf.imbalance.steps only, on the labels with
           imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i, P_load,
-          SoC_dev_i; loop-conditioned), decentral-soc (per DG P_pv_i, f, SoC_dev_i)."
+          fn_lower, SoC_dev_i; loop-conditioned), decentral-soc (per DG P_pv_i, f, SoC_dev_i)."
         type: array
         minItems: 1
         uniqueItems: true
@@ -1165,7 +1165,7 @@ properties:
                 minLength: 1
               nn_central_load:
                 description: "Variant run as nn_central_load, a central-load network
-                  (P_pv_i, P_load, SoC_dev_i -> f_n_i), loop-conditioned."
+                  (P_pv_i, P_load, fn_lower, SoC_dev_i -> f_n_i), loop-conditioned."
                 type: string
                 minLength: 1
               nn_decentral_soc:
