@@ -13,6 +13,7 @@ import torch
 from nnems.figures.certification import certified_region_grid, plot_certified_region
 from nnems.learning.certification import (
     FoldedNetwork,
+    band_box,
     affine_interval,
     certification_summary,
     certify_box,
@@ -523,3 +524,8 @@ def test_the_box_covers_every_soc_deviation_the_envelope_draws() -> None:
     assert np.abs(deviation).max() > 8.0  # beyond the draw bound D itself
     assert np.abs(deviation).max() <= 32 / 3
     assert box["P_pv_2"] == (0.0, 80.0) and box["P_load"] == (16.0, 64.0)
+    # fn_lower only for a controller with a band rule, over the rule's range.
+    assert "fn_lower" not in box and band_box(box, None) == box
+    rule = {"steps": 20, "low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True,
+            "load_norm_pu": 1.5}  # fmt: skip
+    assert band_box(box, rule)["fn_lower"] == (0.99, 1.01)

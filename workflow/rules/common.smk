@@ -278,14 +278,19 @@ def learning_params(wildcards):
 
 
 def learning_model_params(wildcards):
-    """The microgrid and the operating limits the physics evaluation reads."""
+    """The microgrid and the operating limits the physics evaluation reads; the f_n band's
+    range and direction too for a formulation with an fn_lower input, which exports the band
+    rule (only there, so that the band's settings do not retrain the others)."""
+    from nnems.learning.formulations import FORMULATIONS
+
     cfg = scenario(wildcards.run)
     limits = ("v_min_pu", "v_max_pu", "f_min_pu", "f_max_pu", "sharing_error_max_pct")
     sections = ("bases", "network", "droop", "power_flow", "battery")
-    return {
-        **{key: cfg[key] for key in sections},
-        "opf": {key: cfg["opf"][key] for key in limits},
-    }
+    opf = {key: cfg["opf"][key] for key in limits}
+    formulation = wildcards.get("formulation")
+    if formulation is not None and "fn_lower" in FORMULATIONS[formulation].inputs:
+        opf["fn_band"] = {k: v for k, v in cfg["opf"]["fn_band"].items() if k != "steps"}
+    return {**{key: cfg[key] for key in sections}, "opf": opf}
 
 
 def variant_path(run, formulation, steps, hidden, seed, name="model.pt"):

@@ -1059,12 +1059,11 @@ def controller_box(
     f_band: tuple[float, float],
     soc_deviation_pp: float,
     load_kw: tuple[float, float],
-    fn_band: tuple[float, float] = (0.99, 1.01),
 ) -> dict[str, tuple[float, float]]:
     """The input box of every vocabulary input: ``P_pv_i`` from 0 to the month's largest
     available PV of DG i [kW], ``f`` over the band [p.u.], ``SoC_dev_i`` over every deviation
-    the SoC-deviation envelope can draw [pp], ``P_load`` over ``load_kw`` [kW], ``fn_lower``
-    over the f_n band range ``fn_band`` [p.u.].
+    the SoC-deviation envelope can draw [pp], ``P_load`` over ``load_kw`` [kW]. A controller
+    with an ``fn_lower`` input adds its band rule's range (:func:`band_box`).
 
     The envelope draws ``u_i`` in ``[-D, D]`` and subtracts their mean, so one DG's deviation
     reaches ``2 (N - 1) / N D`` (one DG at ``+D``, the others at ``-D``): the box covers that,
@@ -1076,8 +1075,17 @@ def controller_box(
         "f": (float(f_band[0]), float(f_band[1])),
         **{f"SoC_dev_{i}": (-reach, reach) for i in range(1, n_dg + 1)},
         "P_load": (float(load_kw[0]), float(load_kw[1])),
-        "fn_lower": (float(fn_band[0]), float(fn_band[1])),
     }
+
+
+def band_box(
+    box: Mapping[str, tuple[float, float]], band: Mapping[str, Any] | None
+) -> dict[str, tuple[float, float]]:
+    """``box`` with ``fn_lower`` over the range of the band rule ``band`` (an exported
+    model's, :func:`nnems.learning.formulations.band_rule`); unchanged without a rule."""
+    if band is None:
+        return dict(box)
+    return {**box, "fn_lower": (float(band["low_pu"]), float(band["high_pu"]))}
 
 
 def certify_controller(

@@ -500,7 +500,12 @@ def certify_loop_gain(
     sensitivities are measured at 64 envelope labels (``PlantSensitivity.measure``).
     """
     from nnems.figures.certification import plot_certified_regions
-    from nnems.learning.certification import PlantSensitivity, certify_controller, controller_box
+    from nnems.learning.certification import (
+        PlantSensitivity,
+        band_box,
+        certify_controller,
+        controller_box,
+    )
 
     with job.tracked() as run:
         microgrid = Microgrid.from_config(model, network)
@@ -518,12 +523,13 @@ def certify_loop_gain(
             f_band=(model["opf"]["f_min_pu"], model["opf"]["f_max_pu"]),
             soc_deviation_pp=soc_deviation_pp,
             load_kw=(float(load_pu[0]) * rated, float(load_pu[1]) * rated),
-            fn_band=(model["opf"]["fn_band"]["low_pu"], model["opf"]["fn_band"]["high_pu"]),
         )
         results, tables, panels = {}, [], []
         for variant, model_file in zip(variants, model_files, strict=True):
             controller = load_controller(model_file, backend="numpy")
-            entry, cells = certify_controller(controller.numpy, controller.input_names, box, plant)
+            entry, cells = certify_controller(
+                controller.numpy, controller.input_names, band_box(box, controller.band), plant
+            )
             results[variant] = entry
             if cells is None:
                 continue
