@@ -236,6 +236,9 @@ class NamedInputPolicy(StatelessPolicy):
         self.input_names = list(input_names)
         self.local = local
         self.band = dict(band) if band is not None else None
+        # The band of the last load seen: the load is constant over a month step and a case's
+        # hold, while the loop evaluates the network many times there.
+        self._band_memo: tuple[float, float] | None = None
 
     def _vector(self, measurement: Measurement, f: float) -> np.ndarray:
         from nnems.learning.formulations import band_lower_pu, local_values
@@ -244,7 +247,10 @@ class NamedInputPolicy(StatelessPolicy):
         if self.band is not None:
             if measurement.load_pu is None:
                 raise ValueError("input fn_lower needs the measured load_pu; the plant gives none")
-            fn_lower = band_lower_pu(measurement.load_pu, self.band)
+            load = float(measurement.load_pu)
+            if self._band_memo is None or self._band_memo[0] != load:
+                self._band_memo = (load, band_lower_pu(load, self.band))
+            fn_lower = self._band_memo[1]
         return local_values(
             self.input_names,
             p_pv_kw=np.asarray(measurement.p_pv_kw, dtype=float),
