@@ -254,6 +254,8 @@ def train_models(
                 "exclude": dict(learning["exclude"]),
                 "split": {k: int(v.size) for k, v in split.items()},
                 "split_fractions": list(learning["split"]),
+                # The rule the loop computes fn_lower by (also in model.pt's interface).
+                **({"band_rule": band} if band is not None else {}),
             }
             write_json_atomic(
                 variant_metrics(facts, evaluation, reference, export_diff), folder / "metrics.json"
