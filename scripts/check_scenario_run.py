@@ -13,6 +13,9 @@ Exit status 1, naming each failed check, when:
 - the ablation lacks a variant, the cases' or a month's summary (every start) is missing, a
   controller's month has a step whose power flow failed, the loop certificates or the
   comparison of the controllers are missing;
+- an exported model with a band input (``fn_lower``) computes, by the band rule it carries,
+  another band than the labels it was trained on were solved with (every row of the month,
+  the envelope and the labels with imbalance of its K);
 - the MLflow store holds a run of the scenario that is not FINISHED.
 
 .ci/run calls it after the second feeder's end-to-end run (config/run_kerber.yaml on two days).
@@ -89,6 +92,7 @@ def check(run: str, results: Path) -> list[str]:
             )
     else:
         failures.append(f"missing: {ablation}")
+    failures += _band_rule_failures(base)
     _load(base / "sim/cases_summary.json", failures)
     folders = [base / "sim/month", *sorted((base / "sim/month").glob("start-*"))]
     for folder in folders:
@@ -100,6 +104,34 @@ def check(run: str, results: Path) -> list[str]:
             if "pf_failed" in frame and frame["pf_failed"].fillna(False).astype(bool).any():
                 failures.append(f"{folder.name} {name}: the power flow failed at some steps")
     failures += _tracking_failures(run, results)
+    return failures
+
+
+def _band_rule_failures(base: Path) -> list[str]:
+    """Every model with an fn_lower input against the bands its K's labels were solved with:
+    the closed loop computes the input by the model's rule, so the two must agree exactly."""
+    from nnems.learning.export import load_controller
+    from nnems.learning.formulations import band_lower_pu
+
+    failures = []
+    for model_file in sorted(base.glob("models/*/model.pt")):
+        controller = load_controller(model_file)
+        if controller.band is None:
+            continue
+        k = int(controller.band["steps"])
+        for name in ("dataset", "envelope", "envelope_soc", "perturbed"):
+            labels_file = base / f"opf/K{k}/{name}.parquet"
+            if not labels_file.is_file():
+                continue
+            labels = pd.read_parquet(labels_file, columns=["load_pu", "fn_lower"])
+            rule = controller.band
+            computed = pd.Series([band_lower_pu(load, rule) for load in labels["load_pu"]])
+            wrong = int((computed.to_numpy() != labels["fn_lower"].to_numpy()).sum())
+            if wrong:
+                failures.append(
+                    f"{model_file}: its band rule gives another fn_lower than the labels in "
+                    f"{wrong} of {len(labels)} rows of {labels_file}"
+                )
     return failures
 
 

@@ -13,8 +13,8 @@ import torch
 from nnems.figures.certification import certified_region_grid, plot_certified_region
 from nnems.learning.certification import (
     FoldedNetwork,
-    band_box,
     affine_interval,
+    band_box,
     certification_summary,
     certify_box,
     jacobian_column_bounds,

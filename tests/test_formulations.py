@@ -3,6 +3,7 @@ feeds a network from a measurement, and the day-blocked split."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -236,15 +237,15 @@ def test_a_band_input_needs_the_band_rule_in_the_file_and_in_the_policy(tmp_path
     module = ScaledMLP(len(LOAD_NAMES), 3, 3)
     with pytest.raises(ValueError, match="needs its band rule"):
         export_torchscript(module, tmp_path / "no_band.pt", inputs=LOAD_NAMES)
+    with pytest.raises(ValueError, match="lacks"):
+        export_torchscript(module, tmp_path / "half.pt", inputs=LOAD_NAMES, band={"steps": 20})
     rule = band_rule(20, BAND, 1.5)
     path = export_torchscript(module, tmp_path / "m.pt", inputs=LOAD_NAMES, band=rule)
     loaded = load_controller(path)
     assert loaded.input_names == LOAD_NAMES and loaded.band == rule
     # A file whose interface lists fn_lower without a rule (written by hand) is refused, named.
     scripted = torch.jit.script(module)
-    interface = '{"inputs": %s, "outputs": ["f_n_1", "f_n_2", "f_n_3"]}' % str(LOAD_NAMES).replace(
-        "'", '"'
-    )
+    interface = json.dumps({"inputs": LOAD_NAMES, "outputs": ["f_n_1", "f_n_2", "f_n_3"]})
     torch.jit.save(scripted, str(tmp_path / "hand.pt"), _extra_files={"interface.json": interface})
     with pytest.raises(ValueError, match=r"hand\.pt: .*no band rule"):
         load_controller(tmp_path / "hand.pt")

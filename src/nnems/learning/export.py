@@ -93,6 +93,7 @@ def export_torchscript(
     if "fn_lower" in interface["inputs"]:
         if band is None:
             raise ValueError("a controller with an fn_lower input needs its band rule (band=)")
+        _check_band_rule(band)
         interface["band"] = dict(band)
     module.eval()
     with warnings.catch_warnings():
@@ -102,6 +103,15 @@ def export_torchscript(
         scripted = torch.jit.script(module)
         torch.jit.save(scripted, str(path), _extra_files={INTERFACE_FILE: json.dumps(interface)})
     return path
+
+
+def _check_band_rule(band: Mapping[str, Any]) -> None:
+    """Refuse a band rule without every key the loop needs (formulations.BAND_RULE_KEYS)."""
+    from nnems.learning.formulations import BAND_RULE_KEYS
+
+    missing = [key for key in BAND_RULE_KEYS if key not in band]
+    if missing:
+        raise ValueError(f"band rule {dict(band)} lacks {missing}")
 
 
 class Controller:
@@ -139,6 +149,8 @@ class Controller:
             raise ValueError(
                 "the controller has an fn_lower input but its interface carries no band rule"
             )
+        if self.band is not None:
+            _check_band_rule(self.band)
         #: The decentralised structure: which inputs each DG's network sees (None: central).
         self.local_index: list[list[int]] | None = (
             scripted.local_index.cpu().numpy().tolist() if hasattr(scripted, "nets") else None
