@@ -334,16 +334,17 @@ def test_refinement_certifies_more_and_never_a_cell_it_must_not() -> None:
     assert refined.attrs["refine_stopped"] == "depth"
 
 
-def test_refinement_mixes_halving_and_f_pieces_and_still_tiles_the_box() -> None:
+def _random_net() -> FoldedNetwork:
+    """Six tanh units on (x0, x1, f), two outputs, the f column last (seeded)."""
     rng = np.random.default_rng(3)
-    net = FoldedNetwork(
-        rng.normal(size=(6, 3)) * 3,
-        rng.normal(size=6),
-        rng.normal(size=(2, 6)),
-        np.zeros(2),
-        np.zeros(2),
-        2,
-    )
+    return FoldedNetwork(
+        rng.normal(size=(6, 3)) * 3, rng.normal(size=6), rng.normal(size=(2, 6)),
+        np.zeros(2), np.zeros(2), 2,
+    )  # fmt: skip
+
+
+def test_refinement_mixes_halving_and_f_pieces_and_still_tiles_the_box() -> None:
+    net = _random_net()
     args = (net, [0.0, 0.0, -1.0], [1.0, 1.0, 1.0], 2, [0.1, 0.1], [0.15, 0.15])
     shares = []
     for rounds in (0, 3, 6):
@@ -371,15 +372,7 @@ def test_splitting_f_gives_up_the_uniqueness_statement() -> None:
 
 
 def test_f_pieces_tighten_without_narrowing_the_f_range() -> None:
-    rng = np.random.default_rng(3)
-    net = FoldedNetwork(
-        rng.normal(size=(6, 3)) * 3,
-        rng.normal(size=6),
-        rng.normal(size=(2, 6)),
-        np.zeros(2),
-        np.zeros(2),
-        2,
-    )
+    net = _random_net()
     args = (net, [0.0, 0.0, -1.0], [1.0, 1.0, 1.0], 2, [0.4, 0.4], [0.6, 0.6])
     one, many = certify_box(*args, cells=4), certify_box(*args, cells=4, f_pieces=16)
     assert many["spans_f_range"].all()

@@ -16,21 +16,8 @@ import subprocess
 import pandas as pd
 import pytest
 import yaml
-from checkout import SNAKEMAKE, clean_checkout
+from checkout import SMALL, SNAKEMAKE, clean_checkout
 
-SMALL = {
-    "period": {"start": "2020-05-01T00:00:00+00:00", "end": "2020-05-03T00:00:00+00:00"},
-    # The labels with imbalance: one day and a few envelope points.
-    "opf": {
-        "fn_band": {"steps": [20]},
-        "imbalance": {
-            "days": 1,
-            "envelope": {"samples": 16},
-            "study": {"v_max_pu": [1.0], "capacity_ah": []},
-        },
-    },
-    "figures": {"opf_steps": [20]},
-}
 TARGET = "results/paper/opf/K20/dataset.parquet"
 
 

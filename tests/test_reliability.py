@@ -18,24 +18,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
+from checkout import SMALL as SMALL_RUN
 from checkout import SNAKEMAKE, clean_checkout, snakemake
 
 pytestmark = pytest.mark.slow
 
-SMALL = {
-    "period": {"start": "2020-05-01T00:00:00+00:00", "end": "2020-05-03T00:00:00+00:00"},
-    # The labels with imbalance: one day and a few envelope points.
-    "opf": {
-        "fn_band": {"steps": [20]},
-        "imbalance": {
-            "days": 1,
-            "envelope": {"samples": 16},
-            "study": {"v_max_pu": [1.0], "capacity_ah": []},
-        },
-    },
-    "figures": {"opf_steps": [20]},
-    "tracking": {"enabled": False},
-}
+SMALL = {**SMALL_RUN, "tracking": {"enabled": False}}
 DATASET = "results/paper/opf/K20/dataset.parquet"
 SUMMARY = "results/paper/opf/K20/summary.json"
 TIMING_COLUMNS = ["solve_time_s"]

@@ -52,7 +52,7 @@ def _get(data: Mapping[str, Any] | None, *keys: str) -> Any:
 
 
 def _number(value: Any) -> float:
-    return float(value) if isinstance(value, int | float) and value is not None else np.nan
+    return float(value) if isinstance(value, int | float) else np.nan
 
 
 def controller_comparison(
@@ -75,7 +75,8 @@ def controller_comparison(
     starts : mapping
         Start name -> its ``sim/month/start-{name}/summary.json``.
     certificates : mapping, optional
-        Controller name -> ``{"gain_upper_max": .., "contractive_share": ..}``.
+        Controller name -> ``{"gain_abs_bound": .., "contractive_share": ..}`` (the entries
+        of ``models/loop_certificates_K*.json``).
     controllers : list of str, optional
         Row order; default every controller seen, in order of appearance.
     """

@@ -226,8 +226,10 @@ class NamedInputPolicy(StatelessPolicy):
         local: bool,
         band: Mapping[str, Any] | None = None,
     ) -> None:
-        from nnems.learning.formulations import split_name
+        from nnems.learning.formulations import band_lower_pu, local_values, split_name
 
+        # Bound once: the policy runs at every sample of the loop.
+        self._band_lower_pu, self._local_values = band_lower_pu, local_values
         for name in input_names:
             split_name(name)  # every name must be in the vocabulary
         if "fn_lower" in input_names and band is None:
@@ -241,17 +243,15 @@ class NamedInputPolicy(StatelessPolicy):
         self._band_memo: tuple[float, float] | None = None
 
     def _vector(self, measurement: Measurement, f: float) -> np.ndarray:
-        from nnems.learning.formulations import band_lower_pu, local_values
-
         fn_lower = None
         if self.band is not None:
             if measurement.load_pu is None:
                 raise ValueError("input fn_lower needs the measured load_pu; the plant gives none")
             load = float(measurement.load_pu)
             if self._band_memo is None or self._band_memo[0] != load:
-                self._band_memo = (load, band_lower_pu(load, self.band))
+                self._band_memo = (load, self._band_lower_pu(load, self.band))
             fn_lower = self._band_memo[1]
-        return local_values(
+        return self._local_values(
             self.input_names,
             p_pv_kw=np.asarray(measurement.p_pv_kw, dtype=float),
             f=f,

@@ -246,6 +246,17 @@ def _sech2(z: np.ndarray) -> np.ndarray:
         return 1.0 / np.cosh(z) ** 2
 
 
+def _checked_intervals(z_lo: np.ndarray, z_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The interval ends as float64 arrays; refused unless of one shape, ordered, not NaN."""
+    z_lo = np.asarray(z_lo, dtype=np.float64)
+    z_hi = np.asarray(z_hi, dtype=np.float64)
+    if z_lo.shape != z_hi.shape:
+        raise ValueError(f"z_lo has shape {z_lo.shape}, z_hi {z_hi.shape}")
+    if not np.all(z_lo <= z_hi):  # also False for NaN
+        raise ValueError("need z_lo <= z_hi (and no NaN) in every interval")
+    return z_lo, z_hi
+
+
 def tanh_derivative_interval(z_lo: np.ndarray, z_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact extremes of ``tanh'(z) = 1 - tanh(z)^2`` over ``[z_lo, z_hi]``, elementwise.
 
@@ -269,12 +280,7 @@ def tanh_derivative_interval(z_lo: np.ndarray, z_hi: np.ndarray) -> tuple[np.nda
     ValueError
         If an end is NaN or ``z_lo > z_hi``.
     """
-    z_lo = np.asarray(z_lo, dtype=np.float64)
-    z_hi = np.asarray(z_hi, dtype=np.float64)
-    if z_lo.shape != z_hi.shape:
-        raise ValueError(f"z_lo has shape {z_lo.shape}, z_hi {z_hi.shape}")
-    if not np.all(z_lo <= z_hi):  # also False for NaN
-        raise ValueError("need z_lo <= z_hi (and no NaN) in every interval")
+    z_lo, z_hi = _checked_intervals(z_lo, z_hi)
     nearest = np.where((z_lo <= 0.0) & (z_hi >= 0.0), 0.0, np.minimum(np.abs(z_lo), np.abs(z_hi)))
     farthest = np.maximum(np.abs(z_lo), np.abs(z_hi))
     margin = _SECH2_ULPS * 2.0 * _U
@@ -309,10 +315,7 @@ def tanh_second_derivative_interval(
     lo, hi : numpy.ndarray
         Same shape [-].
     """
-    z_lo = np.asarray(z_lo, dtype=np.float64)
-    z_hi = np.asarray(z_hi, dtype=np.float64)
-    if z_lo.shape != z_hi.shape or not np.all(z_lo <= z_hi):
-        raise ValueError("need z_lo <= z_hi (and no NaN) in every interval, of one shape")
+    z_lo, z_hi = _checked_intervals(z_lo, z_hi)
 
     def value(z: np.ndarray) -> np.ndarray:
         return -2.0 * np.tanh(z) * _sech2(z)

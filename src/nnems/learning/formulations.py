@@ -42,6 +42,7 @@ rather than trained on its own answer.
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -162,6 +163,7 @@ def output_names(n_dg: int) -> list[str]:
     return [f"f_n_{i}" for i in range(1, n_dg + 1)]
 
 
+@functools.cache  # parsed at every controller call on the closed loop's hot path
 def split_name(name: str) -> tuple[str, int | None]:
     """``"SoC_dev_2" -> ("SoC_dev_i", 2)``, ``"f" -> ("f", None)``.
 

@@ -278,14 +278,15 @@ def rebalancing_study(
             runs = solve_from_starts(solver, problems, spec.starts, label="study")
         else:
             runs = own_runs
-        for index, start in enumerate(spec.starts):
+        table = rebalancing_table(
+            runs,
+            step_hours=step_hours,
+            threshold_pp=spec.threshold_pp,
+            v_max_pu=float(varied["opf"]["v_max_pu"]),
+        )
+        for index, (start, row) in enumerate(zip(spec.starts, table, strict=True)):
             frame = runs[runs["start"] == index]
-            row = rebalancing_row(
-                frame,
-                step_hours=step_hours,
-                threshold_pp=spec.threshold_pp,
-                v_max_pu=float(varied["opf"]["v_max_pu"]),
-            )
+            row = {key: value for key, value in row.items() if key != "start"}
             name = f"{label}, from {'/'.join(f'{s:g}' for s in start)} %"
             rows.append(
                 {

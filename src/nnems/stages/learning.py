@@ -184,11 +184,12 @@ def train_models(
         inputs = expand_names(spec.inputs, microgrid.n_dg)
         kept = add_input_columns(kept, inputs)
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
-        # An fn_lower input is computed in the loop by the rule the labels were solved with.
+        # An fn_lower input is computed in the loop by the rule the labels were solved with:
+        # the month's bands are normalised by its largest load (every month row, before the
+        # exclusions), and the envelope's by the same.
+        month_load = frame.loc[frame["source"] == "month", "load_pu"]
         band = (
-            band_rule(
-                steps, model["opf"]["fn_band"], float(pd.read_parquet(dataset)["load_pu"].max())
-            )
+            band_rule(steps, model["opf"]["fn_band"], float(month_load.max()))
             if "fn_lower" in inputs
             else None
         )
