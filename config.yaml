@@ -18,6 +18,11 @@ run:
   # The number of scenarios and an estimate of the jobs are logged when the workflow is
   # parsed; above this many scenarios (run.names plus every sweep point) a warning is added.
   sweep_warn_scenarios: 50
+  # Consecutive days per OPF job (each solved from its assumed start): a job's start-up
+  # (interpreter, imports, the step model's compilation) costs as much as 5-10 days'
+  # solving, so 16 gives two jobs a K for a month. The labels do not depend on it; 1 gives
+  # a job per day, for a cluster with more cores than band counts.
+  opf_days_per_job: 16
 
 # Stages built for a scenario (a sweep usually stops after the OPF).
 stages: [inputs, opf, learning, simulation]

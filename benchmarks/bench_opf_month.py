@@ -56,7 +56,7 @@ def main() -> int:
     subprocess.run([snakemake, f"-c{args.cores}", "--quiet", "all", "--", target], check=True)
     wall = time.perf_counter() - started
 
-    day_benchmarks = sorted((base / "benchmarks/solve_opf_day").glob(f"K{args.steps}_*.tsv"))
+    day_benchmarks = sorted((base / "benchmarks/solve_opf_days").glob(f"K{args.steps}_*.tsv"))
     jobs = [pd.read_csv(path, sep="\t") for path in day_benchmarks]
     jobs.append(pd.read_csv(base / f"benchmarks/assemble_opf_dataset/K{args.steps}.tsv", sep="\t"))
     table = pd.concat(jobs, ignore_index=True)

@@ -302,12 +302,12 @@ def target_table(base: Path) -> list[str]:
     rows = []
     for summary in sorted(base.glob("opf/K*/summary.json"), key=lambda p: int(p.parent.name[1:])):
         k = summary.parent.name
-        days = _bench(root, f"solve_opf_day/{k}_*.tsv")
+        days = _bench(root, f"solve_opf_days/{k}_*.tsv")
         assemble = _bench(root, f"assemble_opf_dataset/{k}.tsv")
         highs = float(pd.read_parquet(summary.parent / "dataset.parquet")["solve_time_s"].sum())
         wall = sum(days.values()) + sum(assemble.values())
         rows.append(
-            [f"OPF month {k}: {len(days)} day jobs + assembly, job wall summed [s]", wall,
+            [f"OPF month {k}: {len(days)} OPF day jobs + assembly, job wall summed [s]", wall,
              f"HiGHS {highs:.1f} s; job wall / HiGHS {wall / highs:.1f}"]
         )  # fmt: skip
     train = _bench(root, "train_models/*.tsv")

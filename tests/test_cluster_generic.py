@@ -28,8 +28,9 @@ def _checker(repo):
     return module
 
 
-def _start(workdir, *args):
-    (workdir / "small.yaml").write_text(yaml.safe_dump(SMALL))
+def _start(workdir, *args, days_per_job):
+    small = {**SMALL, "run": {"opf_days_per_job": days_per_job}}
+    (workdir / "small.yaml").write_text(yaml.safe_dump(small))
     return subprocess.Popen(
         [SNAKEMAKE, *args, TARGET, "--configfile", "small.yaml"],
         cwd=workdir,
@@ -56,10 +57,14 @@ def test_opf_days_as_group_jobs_through_the_generic_cluster_executor(repo, tmp_p
         workdir.mkdir()
         clean_checkout(repo, workdir)
     shutil.copytree(repo / "profiles", cluster / "profiles")
-    # Both at once: the cluster run spends much of its time waiting on status polls.
+    # Both at once: the cluster run spends much of its time waiting on status polls. The
+    # cluster solves a job per day, the local run both days in one job: the labels must not
+    # depend on how the days are split into jobs.
     runs = {
-        "cluster": _start(cluster, "--workflow-profile", "profiles/cluster-generic"),
-        "local": _start(local, "-c1"),
+        "cluster": _start(
+            cluster, "--workflow-profile", "profiles/cluster-generic", days_per_job=1
+        ),
+        "local": _start(local, "-c1", days_per_job=16),
     }
     logs = {}
     for name, process in runs.items():
@@ -73,7 +78,9 @@ def test_opf_days_as_group_jobs_through_the_generic_cluster_executor(repo, tmp_p
     assert len(dataset) == 2 * 288
     assert (dataset["status"] == "optimal").all()
     checker = _checker(repo)
-    assert checker.compare_datasets(cluster / TARGET, local / TARGET, atol=1e-12) == []
+    # The cluster solves day 2 from the plan's start and shifts it, the local job from day 1's
+    # end: the same optimum, equal to rounding (a few 1e-12 kW), not bit for bit.
+    assert checker.compare_datasets(cluster / TARGET, local / TARGET, atol=1e-9) == []
 
     # The two days went out as one group job of the profile's size, not as two jobs.
     assert "Submitted group job" in logs["cluster"]
@@ -82,9 +89,10 @@ def test_opf_days_as_group_jobs_through_the_generic_cluster_executor(repo, tmp_p
     assert len(groups) == 1
     assert groups[0]["groupid"] == "opf_days"
     assert sorted(groups[0]["output"]) == [
-        "results/paper/opf/K20/days/2020-05-01.parquet",
-        "results/paper/opf/K20/days/2020-05-02.parquet",
+        "results/paper/opf/K20/days/2020-05-01_2020-05-01.parquet",
+        "results/paper/opf/K20/days/2020-05-02_2020-05-02.parquet",
     ]
+    assert (local / "results/paper/opf/K20/days/2020-05-01_2020-05-02.parquet").exists()
     assert groups[0]["threads"] == 2  # both days side by side, capped at the profile's cores
     assert groups[0]["resources"]["mem_mb"] == 2 * 600
-    assert not [p for p in submitted if p.get("rule") == "solve_opf_day"]
+    assert not [p for p in submitted if p.get("rule") == "solve_opf_days"]

@@ -329,11 +329,16 @@ def test_the_job_estimate_counts_an_opf_only_scenario(default_config):
             "figures": {"opf_steps": [20]},
         },
     )
-    # tracking, link, PV figure; plan; 31 days + assemble + summarise; 3 OPF figures; the
-    # labels with imbalance and the rebalancing study at K = 20.
-    assert estimate_jobs(config, n_days=31) == 3 + 1 + 33 + 3 + 2
+    # tracking, link, PV figure; plan; 31 days in 2 jobs of up to 16 + assemble + summarise;
+    # 3 OPF figures; the labels with imbalance and the rebalancing study at K = 20.
+    assert config["run"]["opf_days_per_job"] == 16
+    assert estimate_jobs(config, n_days=31) == 3 + 1 + 4 + 3 + 2
     config["opf"]["imbalance"]["steps"] = []
+    assert estimate_jobs(config, n_days=31) == 3 + 1 + 4 + 3
+    config["run"]["opf_days_per_job"] = 1  # a job per day
     assert estimate_jobs(config, n_days=31) == 3 + 1 + 33 + 3
+    config["run"]["opf_days_per_job"] = 31
+    assert estimate_jobs(config, n_days=31) == 3 + 1 + 3 + 3
 
 
 def _plan(default_config, n_scenarios, warn_scenarios):
@@ -352,7 +357,7 @@ def test_a_large_run_is_warned_about(default_config):
     message, warning = _plan(default_config, 51, warn_scenarios=50)
     assert "51 scenario(s), 51 of them from 1 sweep(s) (big)" in message
     assert f"about {51 * per_scenario + 3 + 1 + 1} jobs" in message
-    assert f"{51 * 31 * 5} of them OPF day solves" in message
+    assert f"{51 * 31 * 5} OPF days to solve" in message
     assert "estimated" in message
     assert warning is not None and "more than run.sweep_warn_scenarios = 50" in warning
 
@@ -383,6 +388,13 @@ def test_the_warning_threshold_is_a_validated_config_key(default_config):
     assert default_config["run"]["sweep_warn_scenarios"] == 50
     default_config["run"]["sweep_warn_scenarios"] = 0
     with pytest.raises(ConfigError, match=r"run\.sweep_warn_scenarios"):
+        validate_config(default_config)
+
+
+@pytest.mark.parametrize("per_job", [0, 2.5, "16"])
+def test_the_days_per_opf_job_must_be_a_positive_integer(default_config, per_job):
+    default_config["run"]["opf_days_per_job"] = per_job
+    with pytest.raises(ConfigError, match=r"run\.opf_days_per_job"):
         validate_config(default_config)
 
 

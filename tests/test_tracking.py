@@ -233,8 +233,8 @@ from nnems.pipeline.tracking import tracked_run
 parent, day, ready = sys.argv[1:4]
 with tracked_run(
     parent=parent,
-    rule="solve_opf_day",
-    wildcards={"run": "paper", "steps": "20", "day": day},
+    rule="solve_opf_days",
+    wildcards={"run": "paper", "steps": "20", "first": day, "last": day},
     params={"day": day},
     config_hash="x",
 ) as run:
@@ -271,8 +271,8 @@ def _start_blocking_job(out, day, tmp_path):
 def _job_run(out, day):
     return tracked_run(
         parent=out,
-        rule="solve_opf_day",
-        wildcards={"run": "paper", "steps": "20", "day": day},
+        rule="solve_opf_days",
+        wildcards={"run": "paper", "steps": "20", "first": day, "last": day},
         params={"day": day},
         config_hash="x",
     )

@@ -27,7 +27,9 @@ def test_dry_run_plans_every_stage(repo, tmp_path):
     counts = job_counts(result.stdout)
     config = yaml.safe_load((repo / "config.yaml").read_text())
     n_k = len(config["opf"]["fn_band"]["steps"])
-    assert counts["solve_opf_day"] == 31 * n_k
+    # The month's 31 days in jobs of run.opf_days_per_job = 16: two a K.
+    assert config["run"]["opf_days_per_job"] == 16
+    assert counts["solve_opf_days"] == 2 * n_k
     assert counts["assemble_opf_dataset"] == n_k
     for rule in ("start_tracking", "fit_pv_panel", "build_profiles", "build_network"):
         assert counts[rule] == 1

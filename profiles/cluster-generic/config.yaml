@@ -29,17 +29,17 @@ default-resources:
 
 # Measured peaks (benchmarks/, max_rss): 210-330 MB for every rule of the OPF stage.
 set-resources:
-  solve_opf_day:
+  solve_opf_days:
     mem_mb: 600
     runtime: 10
   train_models:
     mem_mb: 1500
     runtime: 30
 
-# The per-day OPF jobs run as group jobs of up to 8 days each (a month: 31 x len(K) jobs in
-# a few dozen submissions); inside a group job they run two at a time on the group's cores.
+# The OPF jobs (run.opf_days_per_job days each; 1 gives a job per day) run as group jobs of
+# up to 8 each; inside a group job they run two at a time on the group's cores.
 groups:
-  solve_opf_day: opf_days
+  solve_opf_days: opf_days
 group-components:
   opf_days: 8
 

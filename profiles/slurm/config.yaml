@@ -42,21 +42,22 @@ default-resources:
   # slurm_partition: <partition>  # the cluster's default partition when unset
 
 # Per rule, above the defaults' measured peaks (results/*/benchmarks/, max_rss: 210-330 MB
-# for every rule of the OPF stage; one OPF day solves in about 8 s on one core).
+# for every rule of the OPF stage; a job of 16 OPF days takes about 10 s on one core).
 set-resources:
-  solve_opf_day:
+  solve_opf_days:
     mem_mb: 600
     runtime: 10
   train_models:
     mem_mb: 1500
     runtime: 60
 set-threads:
-  solve_opf_day: 1 # = HiGHS threads
+  solve_opf_days: 1 # = HiGHS threads
 
-# The per-day OPF jobs go to SLURM as group jobs of up to 8 days each: a month of 5 band
-# counts is 155 solves in 20 submissions instead of 155 (each day's job is ~10 s of work).
+# The OPF jobs go to SLURM as group jobs of up to 8 each. With a job per day
+# (run.opf_days_per_job: 1, for many cores) a month of 5 band counts is 155 jobs in 20
+# submissions instead of 155; with the default 16 days a job it is 10 jobs in 2.
 groups:
-  solve_opf_day: opf_days
+  solve_opf_days: opf_days
 group-components:
   opf_days: 8
 

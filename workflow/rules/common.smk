@@ -49,7 +49,8 @@ wildcard_constraints:
     run="[A-Za-z0-9][A-Za-z0-9_.-]*",
     steps="[0-9]+",
     digest="[0-9a-f]{16}",
-    day="[0-9]{4}-[0-9]{2}-[0-9]{2}",
+    first="[0-9]{4}-[0-9]{2}-[0-9]{2}",
+    last="[0-9]{4}-[0-9]{2}-[0-9]{2}",
     case="|".join(SIM_CASES),
     controller="[a-z_]+",
     start="[a-z0-9]+",
@@ -234,7 +235,7 @@ def training_data(wildcards):
 
 
 def opf_days(run):
-    """The UTC days of the scenario's period, one OPF job each."""
+    """The UTC days of the scenario's period."""
     period = scenario(run)["period"]
     start = pd.Timestamp(period["start"]).tz_convert("UTC")
     end = pd.Timestamp(period["end"]).tz_convert("UTC")
@@ -243,9 +244,13 @@ def opf_days(run):
 
 
 def opf_day_files(wildcards):
+    """One file per OPF job: ``run.opf_days_per_job`` consecutive days (the last job the
+    rest), named by its first and last day."""
+    days = opf_days(wildcards.run)
+    per_job = config["run"].get("opf_days_per_job", 1)
     return [
-        f"results/{wildcards.run}/opf/K{wildcards.steps}/days/{day}.parquet"
-        for day in opf_days(wildcards.run)
+        f"results/{wildcards.run}/opf/K{wildcards.steps}/days/{batch[0]}_{batch[-1]}.parquet"
+        for batch in (days[i : i + per_job] for i in range(0, len(days), per_job))
     ]
 
 

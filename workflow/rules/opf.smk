@@ -19,17 +19,17 @@ rule plan_opf_days:
         "../scripts/plan_opf_days.py"
 
 
-rule solve_opf_day:
+rule solve_opf_days:
     input:
         profiles="results/{run}/profiles/profiles_5min.parquet",
         plan="results/{run}/opf/day_starts.json",
         network="results/{run}/network/network.json",
     output:
-        day="results/{run}/opf/K{steps}/days/{day}.parquet",
+        days="results/{run}/opf/K{steps}/days/{first}_{last}.parquet",
     log:
-        "results/{run}/logs/solve_opf_day/K{steps}_{day}.log",
+        "results/{run}/logs/solve_opf_days/K{steps}_{first}_{last}.log",
     benchmark:
-        "results/{run}/benchmarks/solve_opf_day/K{steps}_{day}.tsv"
+        "results/{run}/benchmarks/solve_opf_days/K{steps}_{first}_{last}.tsv"
     group:
         "opf_days"
     threads: 1
@@ -39,16 +39,16 @@ rule solve_opf_day:
     params:
         model=opf_model_params,
     message:
-        "Solving the OPF of {wildcards.day} with K={wildcards.steps} f_n bands ({wildcards.run})"
+        "Solving the OPF of the days {wildcards.first} to {wildcards.last} with "
+        "K={wildcards.steps} f_n bands ({wildcards.run})"
     script:
-        "../scripts/solve_opf_day.py"
+        "../scripts/solve_opf_days.py"
 
 
 rule assemble_opf_dataset:
     input:
         days=opf_day_files,
         profiles="results/{run}/profiles/profiles_5min.parquet",
-        plan="results/{run}/opf/day_starts.json",
         network="results/{run}/network/network.json",
     output:
         dataset="results/{run}/opf/K{steps}/dataset.parquet",

@@ -117,6 +117,12 @@ properties:
           logged with the scenario and job counts when the workflow is parsed."
         type: integer
         minimum: 1
+      opf_days_per_job:
+        description: "Consecutive days solved by one OPF job (solve_opf_days), each from its
+          assumed start; the last job of a period takes the rest. An execution setting: the
+          labels do not depend on it. 1 gives a job per day (a cluster with many cores)."
+        type: integer
+        minimum: 1
   stages:
     description: "Stages built for each scenario, from inputs, opf, learning, simulation; a stage
       needs the ones before it (a sweep usually stops after opf)."

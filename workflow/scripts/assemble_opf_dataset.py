@@ -5,7 +5,6 @@ if __name__ == "__main__":
     assemble_opf_dataset(
         days=list(snakemake.input.days),
         profiles=snakemake.input.profiles,
-        plan=snakemake.input.plan,
         steps=int(snakemake.wildcards.steps),
         model=snakemake.params.model,
         network=snakemake.input.network,

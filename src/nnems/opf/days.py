@@ -2,10 +2,14 @@
 
 Each day is solved step by step from a starting SoC; the last step's SoC is the next day's
 start. To solve days at once, a cheap sequential pre-pass of the aggregate energy balance
-(:func:`plan_day_starts`) assumes every day's start; days are then solved independently
-(Snakemake jobs), and :func:`reconcile_days` walks them in order against the true starts:
+(:func:`plan_day_starts`) assumes every day's start. The days are then solved in
+independent Snakemake jobs of ``run.opf_days_per_job`` consecutive days
+(:func:`solve_days`): a job's first day from its assumed start, each later day from the
+day before's last SoC, so that within a job the SoC is carried as in the sequential solve.
+:func:`reconcile_days` walks all days in order against their true starts, comparing each
+with the start it was solved from (its first row's ``SoC_prev``):
 
-- a day whose true start equals the assumed one is kept;
+- a day whose true start equals the one it was solved from is kept;
 - a day whose true start differs only by a common offset ``c`` (every battery shifted
   alike) is kept with its SoC shifted by ``c``, provided no SoC came within a margin of its
   limits, shifted or not: the step OPF's objective and constraints depend on SoC only
@@ -15,7 +19,8 @@ start. To solve days at once, a cheap sequential pre-pass of the aggregate energ
 
 The result equals a purely sequential solve (:func:`solve_month_sequential`); a test
 proves it. The first step of each day linearises the network model at its band's centre,
-not at the previous day's last label, so that a day's result depends on its start SoC only.
+not at the previous day's last label, and HiGHS starts it without the previous day's basis,
+so that a day's result depends on its start SoC only, not on the job or the days before it.
 """
 
 from __future__ import annotations
@@ -101,6 +106,55 @@ def day_problems(
     return problems
 
 
+def days_between(problems: Mapping[str, DayProblem], first: str, last: str) -> list[str]:
+    """The days from ``first`` to ``last`` (inclusive, ``YYYY-MM-DD``) of the horizon.
+
+    Raises
+    ------
+    OpfDayFailed
+        A bound that is not a day of the horizon, or ``first`` after ``last``.
+    """
+    for bound in (first, last):
+        if bound not in problems:
+            raise OpfDayFailed(
+                f"day {bound} is not in the profiles ({min(problems)}..{max(problems)})"
+            )
+    if first > last:
+        raise OpfDayFailed(f"the days {first}..{last} run backwards")
+    return [day for day in problems if first <= day <= last]
+
+
+def split_days(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
+    """The solved days of jobs' frames (each one or more whole days), by UTC day, in order.
+
+    Raises
+    ------
+    OpfDayFailed
+        A day found in more than one frame.
+    """
+    days: dict[str, pd.DataFrame] = {}
+    for frame in frames:
+        names = pd.DatetimeIndex(frame["time"]).tz_convert("UTC").strftime("%Y-%m-%d")
+        for day in dict.fromkeys(names):
+            if day in days:
+                raise OpfDayFailed(f"day {day} was solved in two jobs' files")
+            days[day] = frame.loc[np.asarray(names == day)].reset_index(drop=True)
+    return dict(sorted(days.items()))
+
+
+def solve_days(
+    solver: StepSolver, problems: Sequence[DayProblem], soc_start: Sequence[float]
+) -> list[pd.DataFrame]:
+    """Consecutive days, the first from ``soc_start``, each later one from the day before's
+    last SoC (one job's days: exact given the first day's start)."""
+    soc = np.asarray(soc_start, dtype=float)
+    frames = []
+    for problem in problems:
+        frames.append(solve_day(solver, problem, soc))
+        soc = frames[-1][soc_columns(frames[-1])].to_numpy()[-1]
+    return frames
+
+
 def solve_day(
     solver: StepSolver,
     problem: DayProblem,
@@ -132,6 +186,7 @@ def solve_day(
     )
     soc = np.asarray(soc_start, dtype=float)
     previous = None
+    solver.forget_warm_start()  # the day's labels depend on its start only, not on its job
     rows = []
     started = time.perf_counter()
     for k in range(len(frame)):
@@ -264,7 +319,6 @@ class Reconciliation:
 
 def reconcile_days(
     day_frames: Mapping[str, pd.DataFrame],
-    assumed_starts: Mapping[str, Sequence[float]],
     soc_initial: Sequence[float],
     resolve: Callable[[str, np.ndarray], pd.DataFrame],
     battery: Battery,
@@ -277,7 +331,8 @@ def reconcile_days(
     Parameters
     ----------
     day_frames : mapping of day to frame, in time order
-        Each day solved from ``assumed_starts[day]``.
+        Each day solved from the SoC of its first row's ``SoC_prev`` columns (an assumed
+        start, or the day before's end within a job).
     resolve : callable
         ``resolve(day, soc_start) -> frame`` solves a day again from its true start.
     """
@@ -285,7 +340,7 @@ def reconcile_days(
     report = Reconciliation([], [], [])
     chained = []
     for day, frame in day_frames.items():
-        assumed = np.asarray(assumed_starts[day], dtype=float)
+        assumed = frame[soc_columns(frame, "SoC_prev")].to_numpy()[0]
         if np.max(np.abs(assumed - true_start)) <= deviation_tol_pct:
             accepted = frame
             report.kept.append(day)
@@ -331,7 +386,6 @@ def assemble_month(
     day_frames: Mapping[str, pd.DataFrame],
     *,
     profiles: pd.DataFrame,
-    assumed_starts: Mapping[str, Sequence[float]],
     soc_initial: Sequence[float],
     steps: int,
     band: Mapping[str, float | bool],
@@ -344,11 +398,10 @@ def assemble_month(
     Parameters
     ----------
     day_frames : mapping of day to frame
-        Every day solved from ``assumed_starts[day]`` (any order; a missing day raises).
+        Every day, solved from the start in its first row's ``SoC_prev`` (any order; a
+        missing day raises).
     profiles : pandas.DataFrame
         The period's profiles (the days' problems are rebuilt from them for a re-solve).
-    assumed_starts : mapping
-        The plan (:func:`plan_day_starts`).
     soc_initial : sequence of float
         The true start of the first day [%].
     steps : int
@@ -388,7 +441,6 @@ def assemble_month(
 
     dataset, report = reconcile_days(
         {day: day_frames[day] for day in problems},
-        assumed_starts,
         soc_initial,
         resolve,
         microgrid.battery,

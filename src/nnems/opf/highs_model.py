@@ -213,6 +213,10 @@ class HighsStep:
             else:
                 var.save_value(x[col : col + size] if var.ndim else np.float64(x[col]))
 
+    def forget_basis(self) -> None:
+        """Start the next run cold, as a new instance would (the start of a day)."""
+        self._basis = None
+
     # -- solves -------------------------------------------------------------------------------
 
     def solve_relaxation(self) -> HighsSolve:

@@ -771,6 +771,16 @@ class StepSolver:
         status, gap, run_time = opf.solve_milp()
         return opf, status, gap, total + run_time, "milp", _value(opf)
 
+    def forget_warm_start(self) -> None:
+        """Solve the next step as a new solver would: without the last step's HiGHS basis.
+
+        Where a step's optimum is not unique, the warm basis can select another of its
+        optima; a day that starts cold has the same labels whichever job solves it, and
+        after whichever day.
+        """
+        if self._highs is not None:
+            self._highs.forget_basis()
+
     def initial_point(self, inputs: StepInputs) -> DroopSolution:
         """Exact solution with every f_n at the band's centre: the first expansion point."""
         centre = np.full(self.net.n_dg, 0.5 * (inputs.fn_lower + inputs.fn_upper))

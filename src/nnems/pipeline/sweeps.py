@@ -328,8 +328,9 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
     """An estimate of the jobs that build one scenario's stages in full (``snakemake all``).
 
     Counted per rule family from the configuration, the way ``workflow/rules/*.smk`` fan out:
-    the OPF solves one job per day and K; training one per K and formulation; the simulation
-    one per case and controller and one per month controller; plus the per-K, per-figure and
+    the OPF one job per K and ``run.opf_days_per_job`` days; training one per K and
+    formulation; the simulation one per case and controller and one per month controller;
+    plus the per-K, per-figure and
     per-scenario jobs. The inputs shared between scenarios are not counted (see
     :func:`plan_report`). An estimate: ``snakemake -n`` counts the jobs of a target exactly.
 
@@ -338,7 +339,7 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
     config : mapping
         The scenario's merged configuration.
     n_days : int
-        The UTC days of its period [-] (one OPF job per day and K).
+        The UTC days of its period [-].
     """
     from nnems.pipeline.config import SOC_AWARE_FORMULATIONS
 
@@ -349,7 +350,9 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
     envelope = "learning" in stages and bool(learning["envelope"])
     jobs = 3  # start_tracking, link_shared_inputs, plot_pv_fit
     if "opf" in stages:
-        jobs += 1 + len(steps) * (n_days + 2 + envelope)  # plan, days, assemble, summarise
+        per_job = config.get("run", {}).get("opf_days_per_job", 1)
+        day_jobs = -(-n_days // per_job)
+        jobs += 1 + len(steps) * (day_jobs + 2 + envelope)  # plan, days, assemble, summarise
         jobs += len(config["figures"]["opf_steps"]) * (3 + envelope)
         jobs += 2 * len(imbalance_steps)  # the labels with imbalance and the study
     if "learning" in stages:
@@ -382,7 +385,7 @@ def plan_report(
     configs : mapping
         Scenario name -> merged configuration, every scenario of the run.
     days : callable
-        Scenario name -> its UTC days (one OPF job each).
+        Scenario name -> its UTC days (``run.opf_days_per_job`` to an OPF job).
     input_sets : int
         Distinct input slices [-]; each is built once by 3 shared jobs (PV fit, profiles,
         network).
@@ -410,7 +413,7 @@ def plan_report(
         origin = f", {swept} of them from {len(sweeps)} sweep(s) ({', '.join(sweeps)})"
     message = (
         f"nnems: {len(configs)} scenario(s){origin}; about {jobs} jobs to build them all "
-        f"(estimated from the configurations, {opf_solves} of them OPF day solves; "
+        f"(estimated from the configurations; {opf_solves} OPF days to solve in them; "
         "`snakemake -n <target>` counts a target's jobs exactly)"
     )
     warning = None

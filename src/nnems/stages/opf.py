@@ -41,11 +41,12 @@ def plan_opf_days(
         write_json_atomic(starts, out)
 
 
-def solve_opf_day(
+def solve_opf_days(
     *,
     profiles: str,
     plan: str,
-    day: str,
+    first_day: str,
+    last_day: str,
     steps: int,
     model: Mapping[str, Any],
     network: str,
@@ -53,29 +54,30 @@ def solve_opf_day(
     out: str,
     job: Job,
 ) -> None:
-    """Solve one day of steps from its assumed starting SoC (a parallel job)."""
-    from nnems.opf.days import OpfDayFailed, day_problems, solve_day
+    """Solve the days ``first_day``..``last_day`` (a parallel job; one step model for all):
+    the first from its assumed starting SoC, each later one from the day before's end."""
+    from nnems.opf.days import day_problems, days_between, solve_days
     from nnems.opf.step import StepSolver
 
     with job.tracked():
         problems = day_problems(pd.read_parquet(profiles), steps, model["opf"]["fn_band"])
-        if day not in problems:
-            raise OpfDayFailed(
-                f"day {day} is not in the profiles ({min(problems)}..{max(problems)})"
-            )
+        days = days_between(problems, first_day, last_day)
         starts = json.loads(Path(plan).read_text())
         solver = StepSolver.from_config(
             model, Microgrid.from_config(model, network), threads=threads
         )
-        logger.info("K=%d, day %s from SoC %s", steps, day, np.round(starts[day], 6))
-        write_parquet_atomic(solve_day(solver, problems[day], starts[day]), out)
+        logger.info(
+            "K=%d, days %s..%s from the assumed SoC %s", steps, days[0], days[-1],
+            np.round(starts[days[0]], 6),
+        )  # fmt: skip
+        frames = solve_days(solver, [problems[day] for day in days], starts[days[0]])
+        write_parquet_atomic(pd.concat(frames, ignore_index=True), out)
 
 
 def assemble_opf_dataset(
     *,
     days: Sequence[str],
     profiles: str,
-    plan: str,
     steps: int,
     model: Mapping[str, Any],
     network: str,
@@ -84,14 +86,13 @@ def assemble_opf_dataset(
     job: Job,
 ) -> None:
     """Chain the days against their true starts (re-solving where needed) into the dataset."""
-    from nnems.opf.days import assemble_month
+    from nnems.opf.days import assemble_month, split_days
 
     with job.tracked():
         microgrid = Microgrid.from_config(model, network)
         dataset, report = assemble_month(
-            {Path(path).stem: pd.read_parquet(path) for path in days},
+            split_days([pd.read_parquet(path) for path in days]),
             profiles=pd.read_parquet(profiles),
-            assumed_starts=json.loads(Path(plan).read_text()),
             soc_initial=initial_soc_pct(model["battery"], microgrid.n_dg),
             steps=steps,
             band=model["opf"]["fn_band"],
