@@ -3,7 +3,13 @@
 Usage::
 
     python benchmarks/bench_opf_month.py [--steps 20] [--cores 2] [--run paper]
+                                         [--configfile FILE]
                                          [--out results/benchmarks/opf_month_K20.json]
+
+A month where the SoC limits bind on most days (the batteries a fifth of the default)::
+
+    python benchmarks/bench_opf_month.py --configfile config/run_small_battery.yaml \
+        --run small_battery
 
 Removes ``results/{run}/opf/K{K}/`` (the day files, the dataset and its summary), runs
 ``snakemake -c{cores} results/{run}/opf/K{K}/dataset.parquet`` and records its wall time,
@@ -29,31 +35,37 @@ from pathlib import Path
 
 import pandas as pd
 
+from nnems.pipeline.config import load_yaml, scenario_config
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--cores", type=int, default=2)
     parser.add_argument("--run", default="paper")
+    parser.add_argument("--configfile", help="a run file that selects --run (run.names)")
+    parser.add_argument(
+        "--target-wall-s", type=float, default=15.0,
+        help="the target: 15 s for the default month, 25 s where the SoC limits bind",
+    )  # fmt: skip
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
-    out = args.out or Path(f"results/benchmarks/opf_month_K{args.steps}.json")
-    snakemake = str(Path(sys.executable).with_name("snakemake"))
+    out = args.out or Path(f"results/benchmarks/opf_month_{args.run}_K{args.steps}.json")
+    snakemake = [str(Path(sys.executable).with_name("snakemake")), f"-c{args.cores}", "--quiet"]
+    snakemake += ["all"] + (["--configfile", args.configfile] if args.configfile else [])
     base = Path(f"results/{args.run}")
     prerequisites = [
         str(base / "opf/day_starts.json"),
         str(base / "network/network.json"),
         str(base / "profiles/profiles_5min.parquet"),
     ]
-    subprocess.run(
-        [snakemake, f"-c{args.cores}", "--quiet", "all", "--", *prerequisites], check=True
-    )
+    subprocess.run([*snakemake, "--", *prerequisites], check=True)
     shutil.rmtree(base / f"opf/K{args.steps}", ignore_errors=True)
     for old in (base / "benchmarks").glob(f"*/K{args.steps}_*.tsv"):
         old.unlink()
     target = str(base / f"opf/K{args.steps}/dataset.parquet")
     started = time.perf_counter()
-    subprocess.run([snakemake, f"-c{args.cores}", "--quiet", "all", "--", target], check=True)
+    subprocess.run([*snakemake, "--", target], check=True)
     wall = time.perf_counter() - started
 
     day_benchmarks = sorted((base / "benchmarks/solve_opf_days").glob(f"K{args.steps}_*.tsv"))
@@ -63,6 +75,12 @@ def main() -> int:
     dataset = pd.read_parquet(target)
     highs = float(dataset["solve_time_s"].sum())
     cpu = float(table["cpu_time"].sum())
+    reconciliation = json.loads((base / f"opf/K{args.steps}/reconciliation.json").read_text())
+    battery = scenario_config(load_yaml("config.yaml"), args.run)["battery"]
+    soc = dataset.filter(regex=r"^SoC_\d+$").to_numpy()
+    # How often the limits bind: a battery within 0.01 % of its SoC floor or ceiling.
+    at_limit = (soc <= battery["soc_min_pct"] + 0.01) | (soc >= battery["soc_max_pct"] - 0.01)
+    days = pd.DatetimeIndex(dataset["time"]).tz_convert("UTC").strftime("%Y-%m-%d")
     result = {
         "K": args.steps,
         "cores": args.cores,
@@ -74,9 +92,13 @@ def main() -> int:
         "modelling_overhead_ratio": round(cpu / highs, 2),
         "per_step_ms_cpu": round(1000 * cpu / len(dataset), 3),
         "peak_rss_mb": float(table["max_rss"].max()),
-        # The performance targets: the month per K in at most 15 s at -c2, the modelling
-        # overhead (job CPU over HiGHS) at most 2.
-        "target_wall_s": 15,
+        "days_resolved": reconciliation["days_resolved"],
+        "days_with_a_battery_at_its_soc_limit": int(
+            pd.Series(at_limit.any(axis=1)).groupby(days).any().sum()
+        ),
+        # The performance targets: the month per K in at most 15 s at -c2 (25 s where the SoC
+        # limits bind), the modelling overhead (job CPU over HiGHS) at most 2.
+        "target_wall_s": args.target_wall_s,
         "target_overhead_ratio": 2,
     }
     out.parent.mkdir(parents=True, exist_ok=True)

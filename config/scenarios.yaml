@@ -15,6 +15,14 @@ dark_month:
   battery:
     soc_initial_pct: 80.0
 
+# The default month with batteries of a fifth of the capacity (900 Ah, 495 kWh each): a day's
+# swing spans most of the SoC band, so the SoC limits bind on most days. The OPF's stress
+# test for solving days apart (benchmarks/bench_opf_month.py --configfile
+# config/run_small_battery.yaml --run small_battery).
+small_battery:
+  battery:
+    capacity_ah: 900.0
+
 # The paper's feeder with a fourth DG on bus 11 (the end of the lateral 3-11), of half the
 # rating and with half the battery: unequal droop slopes (m_p,4 = 2 m_p), sharing by rating,
 # a store that moves twice as fast. Run it with config/run_four_dg.yaml.
