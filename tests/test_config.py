@@ -221,3 +221,15 @@ def test_a_case_needs_an_enable_event(default_config):
     ]
     with pytest.raises(ConfigError, match=r"charging\.events: no enable event"):
         validate_config(default_config)
+
+
+def test_every_committed_scenario_is_valid(default_config, repo, monkeypatch):
+    """Every scenario of config/scenarios.yaml, as its run file would select it."""
+    from nnems.pipeline.config import load_scenarios
+
+    monkeypatch.chdir(repo)  # the scenarios refer to data/raw/ relative to the checkout
+    names = list(load_scenarios(repo / "config/scenarios.yaml"))
+    assert {"paper", "dark_month", "small_battery", "four_dg_unequal"} <= set(names)
+    default_config["run"]["names"] = names
+    resolved = validate_all_scenarios(default_config)
+    assert resolved["small_battery"]["battery"]["capacity_ah"] == 900.0

@@ -330,9 +330,9 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
     Counted per rule family from the configuration, the way ``workflow/rules/*.smk`` fan out:
     the OPF one job per K and ``run.opf_days_per_job`` days; training one per K and
     formulation; the simulation one per case and controller and one per month controller;
-    plus the per-K, per-figure and
-    per-scenario jobs. The inputs shared between scenarios are not counted (see
-    :func:`plan_report`). An estimate: ``snakemake -n`` counts the jobs of a target exactly.
+    plus the per-K, per-figure and per-scenario jobs. The inputs shared between scenarios are
+    not counted (see :func:`plan_report`). An estimate: ``snakemake -n`` counts the jobs of a
+    target exactly.
 
     Parameters
     ----------
