@@ -30,6 +30,7 @@ from nnems.learning import (
     split_indices,
     train_model,
     two_layer_jacobian,
+    two_layer_normal_equations,
     write_model_card,
 )
 from nnems.learning.training import select_optimal
@@ -159,6 +160,42 @@ def test_closed_form_jacobian_equals_the_autodiff_jacobian() -> None:
     p = flatten_parameters(net) + 0.1 * torch.randn(flatten_parameters(net).shape, dtype=F64)
     closed = two_layer_jacobian(net.hidden, net.output, net.scale_inputs(x).detach())
     torch.testing.assert_close(closed(p), jacobian_fn(p), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("n_in", "n_hidden", "n_out"), [(4, 10, 3), (7, 20, 3), (2, 5, 1)])
+def test_normal_equations_equal_those_of_the_closed_form_jacobian(n_in, n_hidden, n_out) -> None:
+    """J^T J and J^T r from the Jacobian's structure, in the parameters' order, against the
+    products of the formed Jacobian: equal to rounding, for other shapes than the paper's."""
+    generator = torch.Generator().manual_seed(n_in * n_hidden)
+    hidden, output = torch.nn.Linear(n_in, n_hidden).double(), torch.nn.Linear(n_hidden, n_out)
+    output = output.double()
+    u = torch.rand(300, n_in, dtype=F64, generator=generator) * 2 - 1
+    p = torch.randn(n_hidden * (n_in + 1) + n_out * (n_hidden + 1), dtype=F64, generator=generator)
+    r = torch.randn(300 * n_out, dtype=F64, generator=generator)
+    jac = two_layer_jacobian(hidden, output, u)(p)
+    jtj, grad = two_layer_normal_equations(hidden, output, u)(p, r)
+    dense = jac.T @ jac
+    torch.testing.assert_close(jtj, dense, rtol=0, atol=1e-13 * float(dense.abs().max()))
+    torch.testing.assert_close(grad, jac.T @ r, rtol=0, atol=1e-13 * float((jac.T @ r).abs().max()))
+    torch.testing.assert_close(jtj, jtj.T, rtol=0, atol=0)  # symmetric by construction
+
+
+def test_an_lm_step_on_the_normal_equations_equals_the_step_on_the_jacobian() -> None:
+    net = fitted_central()
+    x = raw_inputs(64)
+    target = torch.zeros(64, 3, dtype=F64)
+    residual_fn, _ = model_residuals(net, x, target, "forward_scaled")
+    u = net.scale_inputs(x).detach()
+    p = flatten_parameters(net)
+    on_jacobian = lm_step(
+        residual_fn, p, 1e-3, jacobian_fn=two_layer_jacobian(net.hidden, net.output, u)
+    )
+    on_normal = lm_step(
+        residual_fn, p, 1e-3, normal_fn=two_layer_normal_equations(net.hidden, net.output, u)
+    )
+    assert on_normal.accepted and on_normal.solves == on_jacobian.solves
+    torch.testing.assert_close(on_normal.params, on_jacobian.params, rtol=0, atol=1e-12)
+    assert on_normal.sse == pytest.approx(on_jacobian.sse, rel=1e-12)
 
 
 # --- models ------------------------------------------------------------------------------

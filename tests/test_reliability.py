@@ -23,7 +23,9 @@ from checkout import SNAKEMAKE, clean_checkout, snakemake
 
 pytestmark = pytest.mark.slow
 
-SMALL = {**SMALL_RUN, "tracking": {"enabled": False}}
+# A job per day, so that a run can be killed between the days' jobs (the default puts the
+# two days in one job).
+SMALL = {**SMALL_RUN, "tracking": {"enabled": False}, "run": {"opf_days_per_job": 1}}
 DATASET = "results/paper/opf/K20/dataset.parquet"
 SUMMARY = "results/paper/opf/K20/summary.json"
 TIMING_COLUMNS = ["solve_time_s"]

@@ -21,6 +21,7 @@ from nnems.learning.levenberg_marquardt import (
     model_residuals,
     residual_jacobian,
     two_layer_jacobian,
+    two_layer_normal_equations,
 )
 from nnems.learning.metrics import (
     evaluate_predictor,
@@ -79,6 +80,7 @@ __all__ = [
     "regression_metrics",
     "residual_jacobian",
     "two_layer_jacobian",
+    "two_layer_normal_equations",
     "select_optimal",
     "split_indices",
     "train_model",

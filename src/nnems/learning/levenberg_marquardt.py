@@ -12,7 +12,9 @@ until a step is accepted or ``mu`` exceeds ``mu_max = 1e10``.
 
 Jacobians come from ``torch.func``: :func:`residual_jacobian` for any residual function,
 :func:`model_residuals` for a module's per-sample Jacobian (``vmap(jacrev)``); the two-layer
-networks of the NN-EMS use the closed form :func:`two_layer_jacobian`, checked against it.
+networks of the NN-EMS use the closed form :func:`two_layer_jacobian`, checked against it, and
+train on :func:`two_layer_normal_equations`, which forms ``J^T J`` and ``J^T r`` from the
+Jacobian's structure without the Jacobian itself.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ __all__ = [
     "model_residuals",
     "residual_jacobian",
     "two_layer_jacobian",
+    "two_layer_normal_equations",
 ]
 
 MU_INIT = 1e-3  # MATLAB trainlm defaults
@@ -48,6 +51,8 @@ MU_MAX = 1e10
 
 ResidualFn = Callable[[torch.Tensor], torch.Tensor]
 JacobianFn = Callable[[torch.Tensor], torch.Tensor]
+# p, r -> (J^T J, J^T r) at parameters p with residuals r = residual_fn(p).
+NormalFn = Callable[[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
 @dataclass(frozen=True)
@@ -127,6 +132,7 @@ def lm_step(
     mu: float = MU_INIT,
     *,
     jacobian_fn: JacobianFn | None = None,
+    normal_fn: NormalFn | None = None,
     mu_dec: float = MU_DEC,
     mu_inc: float = MU_INC,
     mu_max: float = MU_MAX,
@@ -143,6 +149,9 @@ def lm_step(
         Current damping [-].
     jacobian_fn : callable, optional
         ``p -> dr/dp (m, k)``; default :func:`residual_jacobian` of ``residual_fn``.
+    normal_fn : callable, optional
+        ``(p, r) -> (J^T J, J^T r)`` without the Jacobian (:func:`two_layer_normal_equations`);
+        replaces ``jacobian_fn`` when given.
     mu_dec, mu_inc, mu_max : float
         Damping schedule (MATLAB trainlm's defaults).
 
@@ -150,13 +159,17 @@ def lm_step(
     -------
     LMStep
     """
-    jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
     with torch.no_grad():
         r = residual_fn(params).reshape(-1)
     sse = float(r @ r)
-    jac = jacobian_fn(params).reshape(r.numel(), params.numel()).detach()
-    jtj = jac.T @ jac
-    grad = jac.T @ r
+    if normal_fn is not None:
+        with torch.no_grad():
+            jtj, grad = normal_fn(params, r)
+    else:
+        jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
+        jac = jacobian_fn(params).reshape(r.numel(), params.numel()).detach()
+        jtj = jac.T @ jac
+        grad = jac.T @ r
     eye = torch.eye(params.numel(), dtype=params.dtype, device=params.device)
     solves = 0
     while mu <= mu_max:
@@ -186,6 +199,7 @@ def levenberg_marquardt(
     sse_goal: float = 0.0,
     min_grad: float = 1e-12,
     jacobian_fn: JacobianFn | None = None,
+    normal_fn: NormalFn | None = None,
 ) -> LMResult:
     """Minimise ``sum(r(p)**2)`` by repeated :func:`lm_step` (no validation set).
 
@@ -203,7 +217,7 @@ def levenberg_marquardt(
         Stop once the sum of squares is at or below this.
     min_grad : float
         Stop once the gradient norm ``|J^T r|`` is below this (trainlm's ``min_grad``).
-    jacobian_fn : callable, optional
+    jacobian_fn, normal_fn : callable, optional
         As in :func:`lm_step`.
 
     Returns
@@ -211,14 +225,15 @@ def levenberg_marquardt(
     LMResult
         ``converged`` is True when the goal or the gradient criterion was met.
     """
-    jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
+    if normal_fn is None:
+        jacobian_fn = jacobian_fn or residual_jacobian(residual_fn)
     with torch.no_grad():
         r = residual_fn(params).reshape(-1)
     sse = float(r @ r)
     for iteration in range(1, max_iter + 1):
         if sse <= sse_goal:
             return LMResult(params, sse, mu, iteration - 1, True, "sse_goal")
-        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn)
+        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn, normal_fn=normal_fn)
         if step.grad_norm < min_grad:
             return LMResult(params, sse, mu, iteration - 1, True, "min_grad")
         params, sse, mu = step.params, step.sse, step.mu
@@ -355,6 +370,91 @@ def two_layer_jacobian(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) ->
         return jac.view(n * n_out, -1)
 
     return jacobian_fn
+
+
+def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) -> NormalFn:
+    """``J^T J`` and ``J^T r`` of :func:`two_layer_jacobian`'s Jacobian, without forming it.
+
+    With ``s_j = 1 - h_j^2``, ``u~ = [u, 1]`` and ``h^ = [h, 1]`` per sample, and the hidden
+    layer's parameters taken as pairs ``(j, c)`` (``W1[j, c]``, the bias at ``c = I``), the
+    Jacobian's rows are ``W2[k, j] s_j u~_c`` (hidden) and ``delta_kk' h^_j'`` (output ``k'``).
+    Summing over samples and outputs:
+
+    .. math:: (J^T J)_{(j,c),(j',c')} = (W_2^T W_2)_{jj'} \\sum_n s_j s_{j'} u~_c u~_{c'},
+              \\quad (J^T J)_{(j,c),(k,j')} = W2_{kj} \\sum_n s_j u~_c h^_{j'},
+              \\quad (J^T J)_{(k,j),(k',j')} = \\delta_{kk'} \\sum_n h^_j h^_{j'},
+
+    and ``(J^T r)_{(j,c)} = sum_n s_j (r W2)_j u~_c``, ``(J^T r)_{(k,j)} = sum_n r_k h^_j``.
+    That is about a sixth of the products of ``J^T J`` from the ``(n O) x P`` Jacobian (the
+    output blocks are shared by the outputs, the hidden block by the outputs' sum), and the
+    Jacobian is never written. The same matrices to rounding (``tests/test_learning.py``); the
+    parameters in :func:`two_layer_jacobian`'s order.
+
+    Parameters
+    ----------
+    hidden, output : torch.nn.Linear
+        The layers (their shapes; the values come from the flat vector).
+    u : torch.Tensor
+        Inputs as the hidden layer sees them (already scaled), shape (n, k_in).
+
+    Returns
+    -------
+    callable
+        ``(p, r) -> (J^T J, J^T r)`` with ``r`` the residuals, sample-major, shape (n * k_out,).
+    """
+    n_hidden, n_in = hidden.weight.shape
+    n_out = output.weight.shape[0]
+    sizes = (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
+    n = u.shape[0]
+    ones = torch.ones(n, 1, dtype=u.dtype, device=u.device)
+    u_tilde = torch.cat([u, ones], dim=1)  # (n, I + 1)
+    width = n_in + 1
+    n_hid = n_hidden * width  # hidden pairs (j, c)
+    n_params = n_hid + n_out * (n_hidden + 1)
+    # Parameter order of two_layer_jacobian, as positions in the pair layout: W1[j, i] is
+    # (j, i), b1[j] is (j, I); W2[k, j] is output pair (k, j), b2[k] is (k, H).
+    j, i = np.divmod(np.arange(n_hidden * n_in), n_in)
+    order = np.concatenate(
+        [
+            j * width + i,
+            np.arange(n_hidden) * width + n_in,
+            n_hid
+            + np.arange(n_out * n_hidden) // n_hidden * (n_hidden + 1)
+            + np.arange(n_out * n_hidden) % n_hidden,
+            n_hid + np.arange(n_out) * (n_hidden + 1) + n_hidden,
+        ]
+    )
+    order_t = torch.as_tensor(order, device=u.device)
+    block = torch.ones(width, width, dtype=u.dtype, device=u.device)
+
+    def normal_fn(p: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        w1, b1, w2, _ = torch.split(p, sizes)
+        w1, w2 = w1.reshape(n_hidden, n_in), w2.reshape(n_out, n_hidden)
+        h = torch.tanh(u @ w1.T + b1)  # (n, H)
+        s = 1.0 - h * h
+        h_hat = torch.cat([h, ones], dim=1)  # (n, H + 1)
+        z = (s[:, :, None] * u_tilde[:, None, :]).reshape(n, n_hid)  # (n, H (I + 1))
+        residual = r.reshape(n, n_out)
+        full = torch.empty(n_params, n_params, dtype=u.dtype, device=u.device)
+        full[:n_hid, :n_hid] = torch.kron(w2.T @ w2, block) * (z.T @ z)
+        cross = z.T @ h_hat  # (H (I + 1), H + 1)
+        # W2[k, j] per hidden pair (j, c): each output's cross block scales the rows of j.
+        w2_rows = w2.repeat_interleave(width, dim=1)  # (O, H (I + 1))
+        cross_k = (w2_rows[:, :, None] * cross[None, :, :]).permute(1, 0, 2)
+        full[:n_hid, n_hid:] = cross_k.reshape(n_hid, n_out * (n_hidden + 1))
+        full[n_hid:, :n_hid] = full[:n_hid, n_hid:].T
+        full[n_hid:, n_hid:] = torch.kron(
+            torch.eye(n_out, dtype=u.dtype, device=u.device), h_hat.T @ h_hat
+        )
+        grad = torch.cat(
+            [
+                (z * (residual @ w2).repeat_interleave(width, dim=1)).sum(dim=0),
+                (residual.T @ h_hat).reshape(-1),
+            ]
+        )
+        return full[order_t][:, order_t], grad[order_t]
+
+    return normal_fn
 
 
 class _MethodAdapter(nn.Module):

@@ -38,7 +38,7 @@ from nnems.learning.levenberg_marquardt import (
     lm_step,
     load_flat_parameters,
     model_residuals,
-    two_layer_jacobian,
+    two_layer_normal_equations,
 )
 from nnems.learning.models import (
     DTYPE,
@@ -432,13 +432,13 @@ def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
     x, scaled = monitor.data["train"][0], monitor.scaled["train"]
     residual_fn, _ = model_residuals(net, x, scaled, "forward_scaled")
     with torch.no_grad():
-        # The closed form of model_residuals' Jacobian (tests/test_learning.py), several
-        # times cheaper: reverse mode took most of the training time.
-        jacobian_fn = two_layer_jacobian(net.hidden, net.output, net.scale_inputs(x))
+        # J^T J and J^T r from the closed form of model_residuals' Jacobian, never formed
+        # (tests/test_learning.py): forming J and J^T J took most of an epoch.
+        normal_fn = two_layer_normal_equations(net.hidden, net.output, net.scale_inputs(x))
     params, mu = flatten_parameters(net), MU_INIT
     monitor.record(0, mu)
     for epoch in range(1, config.max_epochs + 1):
-        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn)
+        step = lm_step(residual_fn, params, mu, normal_fn=normal_fn)
         if not step.accepted:
             return "mu_max"
         params, mu = step.params, step.mu
