@@ -390,17 +390,8 @@ def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Te
     Jacobian is never written. The same matrices to rounding (``tests/test_learning.py``); the
     parameters in :func:`two_layer_jacobian`'s order.
 
-    Parameters
-    ----------
-    hidden, output : torch.nn.Linear
-        The layers (their shapes; the values come from the flat vector).
-    u : torch.Tensor
-        Inputs as the hidden layer sees them (already scaled), shape (n, k_in).
-
-    Returns
-    -------
-    callable
-        ``(p, r) -> (J^T J, J^T r)`` with ``r`` the residuals, sample-major, shape (n * k_out,).
+    The arguments are :func:`two_layer_jacobian`'s. Returns ``(p, r) -> (J^T J, J^T r)``,
+    with ``r`` the residuals, sample-major, shape (n * k_out,).
     """
     n_hidden, n_in = hidden.weight.shape
     n_out = output.weight.shape[0]
