@@ -38,6 +38,7 @@ from nnems.learning.levenberg_marquardt import (
     lm_step,
     load_flat_parameters,
     model_residuals,
+    two_layer_jacobian,
     two_layer_normal_equations,
 )
 from nnems.learning.models import (
@@ -432,13 +433,20 @@ def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
     x, scaled = monitor.data["train"][0], monitor.scaled["train"]
     residual_fn, _ = model_residuals(net, x, scaled, "forward_scaled")
     with torch.no_grad():
-        # J^T J and J^T r from the closed form of model_residuals' Jacobian, never formed
-        # (tests/test_learning.py): forming J and J^T J took most of an epoch.
-        normal_fn = two_layer_normal_equations(net.hidden, net.output, net.scale_inputs(x))
+        # The closed form of model_residuals' Jacobian (tests/test_learning.py): reverse mode
+        # took most of the training time. With several outputs, J^T J and J^T r come from its
+        # structure without forming it, 2.3-3.5 times faster (central shapes, 9000 rows); with
+        # one output (a decentralised network) the formed Jacobian is 1.4 times faster.
+        u = net.scale_inputs(x)
+        several_outputs = net.output.out_features > 1
+        normal_fn = (
+            two_layer_normal_equations(net.hidden, net.output, u) if several_outputs else None
+        )
+        jacobian_fn = None if several_outputs else two_layer_jacobian(net.hidden, net.output, u)
     params, mu = flatten_parameters(net), MU_INIT
     monitor.record(0, mu)
     for epoch in range(1, config.max_epochs + 1):
-        step = lm_step(residual_fn, params, mu, normal_fn=normal_fn)
+        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn, normal_fn=normal_fn)
         if not step.accepted:
             return "mu_max"
         params, mu = step.params, step.mu
