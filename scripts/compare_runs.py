@@ -1,0 +1,173 @@
+"""How far two runs of one scenario differ: the labels, the learned variants, the closed loop.
+
+    python scripts/compare_runs.py BEFORE AFTER [--floor 1e-12]
+
+BEFORE and AFTER are ``results/{run}/`` folders of the same scenario, from two commits (a
+speed-up that must not change the numbers, say). Prints, without judging:
+
+- per band count K, the largest difference of the OPF labels: set-points and frequencies
+  [p.u.], powers [kW], SoC [%]; whether every status is equal; the reconciliation records;
+- over the learned variants, the largest relative difference of their fits, physics checks and
+  baselines (``metrics.json``), and how many are equal bit for bit;
+- per closed-loop summary, the three largest relative differences of its numbers, values below
+  ``--floor`` in magnitude on both sides left out (an unbalanced energy of 5e-14 kWh against
+  6e-14 is rounding, not a change; the variants' fits, some of 1e-11, have no floor).
+
+Wall-clock fields (``solve_time_s``, ``wall_s``, ``train_seconds``, ...) are never compared.
+Exits 1 when the two folders do not hold the same files to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+# Fields that hold wall-clock time, never compared.
+TIMING = ("solve_time_s", "wall_s", "train_seconds", "seconds", "time_s")
+SUMMARIES = (
+    "sim/cases_summary.json",
+    "sim/month/summary.json",
+    "sim/month/start-imbalanced/summary.json",
+    "sim/month/start-centred/summary.json",
+    "models/fixed_point_K20.json",
+    "models/loop_certificates_K20.json",
+)
+
+
+def _is_timing(key: str) -> bool:
+    return any(key.endswith(name) for name in TIMING)
+
+
+def numbers(value: Any, where: str = "") -> Iterator[tuple[str, float]]:
+    """Every number of a JSON document with its path, timing fields left out."""
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not _is_timing(str(key)):
+                yield from numbers(item, f"{where}.{key}")
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            yield from numbers(item, f"{where}[{i}]")
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        yield where, float(value)
+
+
+def relative_differences(
+    before: Any, after: Any, floor: float
+) -> tuple[list[tuple[float, str]], list[str]]:
+    """Every ``|a - b| / max(|a|, |b|)`` over the numbers both documents hold, largest first.
+
+    Returns the differences with their paths (only those that differ) and the paths found in
+    one document only. Numbers below ``floor`` in magnitude on both sides, and NaN on both
+    sides, are equal; NaN on one side is an infinite difference.
+    """
+    old, new = dict(numbers(before)), dict(numbers(after))
+    found = []
+    for path in old.keys() & new.keys():
+        a, b = old[path], new[path]
+        if (math.isnan(a) and math.isnan(b)) or max(abs(a), abs(b)) < floor or a == b:
+            continue
+        relative = math.inf if math.isnan(a) or math.isnan(b) else abs(a - b) / max(abs(a), abs(b))
+        found.append((relative, path))
+    return sorted(found, reverse=True), sorted(old.keys() ^ new.keys())
+
+
+def label_differences(before: pd.DataFrame, after: pd.DataFrame) -> dict[str, Any]:
+    """The largest absolute differences of one K's OPF dataset, by kind of column."""
+    if list(before.columns) != list(after.columns) or len(before) != len(after):
+        raise ValueError("the datasets differ in their columns or rows")
+    groups = {
+        "f_pu": lambda c: c.startswith("f_n_") or c in ("f", "f_exact"),
+        "power_kW": lambda c: c.startswith(("P_", "Q_")) or c.endswith("_kW"),
+        "soc_pct": lambda c: c.startswith("SoC"),
+    }
+    out: dict[str, Any] = {}
+    for name, member in groups.items():
+        columns = [c for c in before.columns if member(str(c)) and not _is_timing(str(c))]
+        diff = np.abs(before[columns].to_numpy(float) - after[columns].to_numpy(float))
+        out[name] = float(np.nanmax(diff)) if diff.size else 0.0
+    out["status_equal"] = bool((before["status"] == after["status"]).all())
+    return out
+
+
+def compare(before: Path, after: Path, floor: float) -> list[str]:
+    """The report's lines; raises FileNotFoundError when a file of ``before`` is not in
+    ``after``."""
+    lines = []
+    for dataset in sorted(
+        before.glob("opf/K*/dataset.parquet"), key=lambda p: int(p.parent.name[1:])
+    ):
+        k = dataset.parent.name
+        diff = label_differences(
+            pd.read_parquet(dataset), pd.read_parquet(after / dataset.relative_to(before))
+        )
+        lines.append(
+            f"OPF {k}: f_n, f <= {diff['f_pu']:.2e} p.u.; powers <= {diff['power_kW']:.2e} kW; "
+            f"SoC <= {diff['soc_pct']:.2e} %; "
+            f"statuses {'equal' if diff['status_equal'] else 'DIFFER'}"
+        )
+        record = dataset.parent / "reconciliation.json"
+        if record.exists():
+            old = json.loads(record.read_text())
+            new = json.loads((after / record.relative_to(before)).read_text())
+            kept = ("days_kept", "days_shifted", "days_resolved")
+            lines.append(
+                f"OPF {k}: kept / shifted / solved again {'/'.join(str(old[x]) for x in kept)}"
+                f" -> {'/'.join(str(new[x]) for x in kept)}"
+            )
+    identical, worst_variant = [], (0.0, "", "")
+    for metrics in sorted(before.glob("models/*/metrics.json")):
+        variant = metrics.parent.name
+        old = json.loads(metrics.read_text())
+        new = json.loads((after / metrics.relative_to(before)).read_text())
+        keys = ("fit", "physics_test", "baselines")
+        found, _ = relative_differences(
+            {k: old.get(k) for k in keys}, {k: new.get(k) for k in keys}, floor=0.0
+        )
+        if not found:
+            identical.append(variant)
+        elif found[0][0] > worst_variant[0]:
+            worst_variant = (found[0][0], variant, found[0][1])
+    n_variants = len(list(before.glob("models/*/metrics.json")))
+    lines.append(
+        f"learned variants: {len(identical)} of {n_variants} equal bit for bit; largest relative "
+        f"difference {worst_variant[0]:.2e} ({worst_variant[1]} {worst_variant[2]})"
+    )
+    for name in SUMMARIES:
+        if not (before / name).exists():
+            continue
+        found, unmatched = relative_differences(
+            json.loads((before / name).read_text()), json.loads((after / name).read_text()), floor
+        )
+        largest = ", ".join(f"{relative:.2e} {where}" for relative, where in found[:3]) or "-"
+        lines.append(
+            f"{name}: {len(found)} numbers differ, the largest by (of their values) {largest}"
+            f"{f'; in one run only: {len(unmatched)}' if unmatched else ''}"
+        )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("before", type=Path)
+    parser.add_argument("after", type=Path)
+    parser.add_argument("--floor", type=float, default=1e-12)
+    args = parser.parse_args(argv)
+    try:
+        lines = compare(args.before, args.after, args.floor)
+    except (FileNotFoundError, ValueError) as error:
+        print(f"cannot compare {args.before} with {args.after}: {error}", file=sys.stderr)
+        return 1
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
