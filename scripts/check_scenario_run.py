@@ -28,6 +28,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 
@@ -114,19 +115,30 @@ def _band_rule_failures(base: Path) -> list[str]:
     from nnems.learning.formulations import band_lower_pu
 
     failures = []
+    # Every variant of a formulation carries the same rule: each rule is checked against each
+    # label file once (json of the rule as the key), and each file is read once.
+    labels_of: dict[Path, pd.DataFrame] = {}
+    wrong_of: dict[tuple[Path, str], int] = {}
     for model_file in sorted(base.glob("models/*/model.pt")):
         controller = load_controller(model_file)
         if controller.band is None:
             continue
-        k = int(controller.band["steps"])
+        rule = controller.band
+        k = int(rule["steps"])
         for name in ("dataset", "envelope", "envelope_soc", "perturbed"):
             labels_file = base / f"opf/K{k}/{name}.parquet"
             if not labels_file.is_file():
                 continue
-            labels = pd.read_parquet(labels_file, columns=["load_pu", "fn_lower"])
-            rule = controller.band
-            computed = pd.Series([band_lower_pu(load, rule) for load in labels["load_pu"]])
-            wrong = int((computed.to_numpy() != labels["fn_lower"].to_numpy()).sum())
+            if labels_file not in labels_of:
+                labels_of[labels_file] = pd.read_parquet(
+                    labels_file, columns=["load_pu", "fn_lower"]
+                )
+            labels = labels_of[labels_file]
+            key = (labels_file, json.dumps(dict(rule), sort_keys=True))
+            if key not in wrong_of:
+                computed = np.array([band_lower_pu(load, rule) for load in labels["load_pu"]])
+                wrong_of[key] = int((computed != labels["fn_lower"].to_numpy()).sum())
+            wrong = wrong_of[key]
             if wrong:
                 failures.append(
                     f"{model_file}: its band rule gives another fn_lower than the labels in "

@@ -30,20 +30,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-# Fields that hold wall-clock time, never compared.
-TIMING = ("solve_time_s", "wall_s", "train_seconds", "seconds", "time_s")
+# Fields that hold wall-clock time, never compared: by exact name, since physical times
+# (settling_time_s, rebalancing_time_h) end alike and must be compared.
+TIMING = {"solve_time_s", "solve_time_s_total", "opf_solve_time_s", "wall_s", "train_seconds"}
+# The closed-loop summaries, as patterns under results/{run}/.
 SUMMARIES = (
     "sim/cases_summary.json",
     "sim/month/summary.json",
-    "sim/month/start-imbalanced/summary.json",
-    "sim/month/start-centred/summary.json",
-    "models/fixed_point_K20.json",
-    "models/loop_certificates_K20.json",
+    "sim/month/start-*/summary.json",
+    "models/fixed_point_K*.json",
+    "models/loop_certificates_K*.json",
 )
 
 
 def _is_timing(key: str) -> bool:
-    return any(key.endswith(name) for name in TIMING)
+    return key in TIMING
 
 
 def numbers(value: Any, where: str = "") -> Iterator[tuple[str, float]]:
@@ -140,9 +141,10 @@ def compare(before: Path, after: Path, floor: float) -> list[str]:
         f"learned variants: {len(identical)} of {n_variants} equal bit for bit; largest relative "
         f"difference {worst_variant[0]:.2e} ({worst_variant[1]} {worst_variant[2]})"
     )
-    for name in SUMMARIES:
-        if not (before / name).exists():
-            continue
+    summaries = [
+        p.relative_to(before) for pattern in SUMMARIES for p in sorted(before.glob(pattern))
+    ]
+    for name in summaries:
         found, unmatched = relative_differences(
             json.loads((before / name).read_text()), json.loads((after / name).read_text()), floor
         )

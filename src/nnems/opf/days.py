@@ -432,6 +432,16 @@ def assemble_month(
     missing = sorted(set(problems) - set(day_frames))
     if missing:
         raise OpfDayFailed(f"K={steps}: no solution for days {missing}")
+    for day, problem in problems.items():
+        # A job's file holds whole days of these profiles: a day cut short, or solved on other
+        # steps, would otherwise be chained into the month as if complete.
+        solved = pd.DatetimeIndex(day_frames[day]["time"])
+        expected = pd.DatetimeIndex(problem.profiles["time"])
+        if len(solved) != len(expected) or not (solved == expected).all():
+            raise OpfDayFailed(
+                f"K={steps}: day {day} was solved on {len(day_frames[day])} steps that are not "
+                f"the profiles' {len(problem.profiles)} steps of that day"
+            )
     solver: StepSolver | None = None
 
     def resolve(day: str, soc_start: np.ndarray) -> pd.DataFrame:

@@ -286,7 +286,9 @@ def rebalancing_study(
         )
         for index, (start, row) in enumerate(zip(spec.starts, table, strict=True)):
             frame = runs[runs["start"] == index]
-            row = {key: value for key, value in row.items() if key != "start"}
+            row = dict(row)
+            if row.pop("start") != index:
+                raise ValueError(f"{label}: the runs do not hold start {index} ({list(start)})")
             name = f"{label}, from {'/'.join(f'{s:g}' for s in start)} %"
             rows.append(
                 {

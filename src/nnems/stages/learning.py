@@ -188,6 +188,8 @@ def train_models(
         # the month's bands are normalised by its largest load (every month row, before the
         # exclusions), and the envelope's by the same.
         month_load = frame.loc[frame["source"] == "month", "load_pu"]
+        if "fn_lower" in inputs and month_load.empty:
+            raise ValueError(f"{formulation}: no month rows to normalise the band rule's load by")
         band = (
             band_rule(steps, model["opf"]["fn_band"], float(month_load.max()))
             if "fn_lower" in inputs
