@@ -140,6 +140,39 @@ def test_set_point_step_of_one_dg_converges_to_the_power_flow(net: Network) -> N
     assert exact.p_inv_kw[0] - frame.iloc[0]["P_inv_1"] > 3.0
 
 
+@pytest.mark.parametrize(
+    "load_model", [LoadModel(), LoadModel(a_p=1.3, a_q=2.0, k_pf=1.5, k_qf=-0.7)]
+)
+def test_compiled_network_iteration_equals_the_numpy_one(load_model: LoadModel) -> None:
+    # A load step, a set-point step (the frequency moves past the refactorisation threshold)
+    # and an irradiation step: every branch of the load-bus iteration is taken.
+    grid = paper_microgrid(load_model=load_model)
+    events = (
+        Event.load_step(0.2, 15, 5.0, 3.0),
+        Event.controller_enable(0.3),
+        Event.irradiation_step(0.4, 2, 300.0),
+    )
+    case = _quiet_case(0.8, load_scale=1.4, events=events)
+    controller = FixedDroop(np.array([1.0081, 1.0075, 1.0066]))
+    frames = {
+        kernel: simulate(case, controller, grid, SimulationParameters(network_kernel=kernel))
+        for kernel in ("compiled", "numpy")
+    }
+    compiled, reference = frames["compiled"], frames["numpy"]
+    assert list(compiled.columns) == list(reference.columns)
+    # f moved by more than 1e-3 p.u.: Z_0 was refactorised on the way.
+    assert abs(compiled["f"].iloc[-1] - compiled["f"].iloc[0]) > 1e-3
+    numeric = compiled.select_dtypes("number").columns
+    np.testing.assert_allclose(
+        compiled[numeric].to_numpy(), reference[numeric].to_numpy(), rtol=1e-10, atol=1e-10
+    )
+
+
+def test_unknown_network_kernel_is_refused() -> None:
+    with pytest.raises(ValueError, match="network_kernel must be 'compiled' or 'numpy'"):
+        SimulationParameters(network_kernel="fortran")  # type: ignore[arg-type]
+
+
 def test_soc_integrates_the_battery_power_through_a_pv_step(net: Network) -> None:
     tau, capacity_ah, v_bat = 0.1, 5.0, 550.0
     params = SimulationParameters(tau_pv_s=tau)

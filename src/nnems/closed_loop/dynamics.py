@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
+from nnems.closed_loop.load_bus_iteration import solve_load_buses
 from nnems.data.pv import array_power_kw
 from nnems.grid.microgrid import Microgrid
 from nnems.grid.network import Network, incidence
@@ -122,6 +123,9 @@ class SimulationParameters:
         Convergence tolerance of the load-bus voltage iteration, largest change [p.u.].
     network_max_iter : int
         Most fixed-point iterations per network solve.
+    network_kernel : {"compiled", "numpy"}
+        The load-bus iteration used: compiled (:mod:`nnems.closed_loop.load_bus_iteration`),
+        or its numpy reference, about ten times slower; they agree to rounding.
     """
 
     omega_c_rad_s: float = 31.41
@@ -134,6 +138,7 @@ class SimulationParameters:
     method: Literal["rk4", "euler"] = "rk4"
     network_tol_pu: float = 1e-11
     network_max_iter: int = 60
+    network_kernel: Literal["compiled", "numpy"] = "compiled"
 
     def __post_init__(self) -> None:
         for name in ("omega_c_rad_s", "tau_pv_s", "dt_s", "output_interval_s"):
@@ -141,6 +146,10 @@ class SimulationParameters:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.method not in ("rk4", "euler"):
             raise ValueError(f"method must be 'rk4' or 'euler', got {self.method!r}")
+        if self.network_kernel not in ("compiled", "numpy"):
+            raise ValueError(
+                f"network_kernel must be 'compiled' or 'numpy', got {self.network_kernel!r}"
+            )
         ratio = self.output_interval_s / self.dt_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(
@@ -448,6 +457,16 @@ class _AlgebraicNetwork:
         self.tol = params.network_tol_pu
         self.max_iter = params.network_max_iter
         self.v_l = np.array(v_l0, dtype=complex)
+        # For the compiled iteration: branch ends, and each bus's index among the DG buses
+        # or among the others.
+        self.from_bus = np.asarray(net.from_bus, dtype=np.int64)
+        self.to_bus = np.asarray(net.to_bus, dtype=np.int64)
+        self.is_dg = np.zeros(net.n_bus, dtype=bool)
+        self.is_dg[dg] = True
+        self.position = np.empty(net.n_bus, dtype=np.int64)
+        self.position[dg] = np.arange(dg.size)
+        self.position[others] = np.arange(others.size)
+        self.kernel = params.network_kernel
         self._factorise(1.0)
 
     def _factorise(self, f: float) -> None:
@@ -483,6 +502,46 @@ class _AlgebraicNetwork:
         """
         if abs(f - self.f_factor) > self._REFACTOR_DF:
             self._factorise(f)
+        if self.kernel == "numpy":
+            return self._solve_numpy(v_d, f, p0, q0)
+        model = self.load_model
+        lo, dg = self.others, self.dg
+        converged, change, s_dg, v_l = solve_load_buses(
+            self.from_bus,
+            self.to_bus,
+            self.is_dg,
+            self.position,
+            self.r,
+            self.x,
+            float(f),
+            self.z_ll0,
+            self.y_ll0,
+            np.ascontiguousarray(v_d, dtype=np.complex128),
+            self.v_l,
+            np.ascontiguousarray(p0[lo], dtype=float),
+            np.ascontiguousarray(q0[lo], dtype=float),
+            np.ascontiguousarray(p0[dg], dtype=float),
+            np.ascontiguousarray(q0[dg], dtype=float),
+            float(model.a_p),
+            float(model.a_q),
+            float(model.k_pf),
+            float(model.k_qf),
+            self.constant_power,
+            float(self.tol),
+            int(self.max_iter),
+        )
+        if not converged:
+            raise NetworkDidNotConverge(
+                f"load-bus voltages did not converge in {self.max_iter} iterations "
+                f"(last change {change:.3e} p.u., f = {f:.6f} p.u.)"
+            )
+        self.v_l = v_l
+        return s_dg, v_l
+
+    def _solve_numpy(
+        self, v_d: np.ndarray, f: float, p0: np.ndarray, q0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`solve` in numpy, the compiled iteration's reference."""
         y = 1.0 / (self.r + 1j * self.x * f)
         ay_l = self.a_l * y
         # The part of Y_LL(f) not in the factorised Z_0, moved to the right-hand side.

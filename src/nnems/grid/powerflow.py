@@ -25,6 +25,14 @@ from functools import lru_cache
 
 import numpy as np
 
+from nnems.grid.droop_newton import (
+    NEWTON_CONVERGED,
+    NEWTON_NO_CONVERGENCE,
+    NEWTON_NON_POSITIVE_VOLTAGE,
+    NEWTON_NOT_FINITE,
+    NEWTON_SINGULAR,
+    solve_droop_newton,
+)
 from nnems.grid.network import Network, incidence
 
 __all__ = [
@@ -311,6 +319,9 @@ class _Static:
     dg_to_bus: np.ndarray
     # Number of DGs on each bus (more than one DG may share a bus).
     dgs_per_bus: np.ndarray
+    # Each branch's end buses, for the compiled Newton iteration (int64 for numba).
+    from_bus: np.ndarray
+    to_bus: np.ndarray
 
 
 @lru_cache(maxsize=32)
@@ -324,9 +335,43 @@ def _static(net: Network) -> _Static:
         r=np.asarray(net.r_pu, dtype=float),
         x=np.asarray(net.x_pu, dtype=float),
         incidence=incidence(net),
-        dg_bus=np.asarray(net.dg_bus),
+        dg_bus=np.asarray(net.dg_bus, dtype=np.int64),
         dg_to_bus=dg_to_bus,
         dgs_per_bus=dg_to_bus.sum(axis=1),
+        from_bus=np.asarray(net.from_bus, dtype=np.int64),
+        to_bus=np.asarray(net.to_bus, dtype=np.int64),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _DroopArrays:
+    """A ``DroopParams`` laid out for the Newton iteration on one network, computed once."""
+
+    # As _evaluate takes them: floats when every DG has the same slopes, else (n_dg,) arrays.
+    m_p: float | np.ndarray
+    n_q: float | np.ndarray
+    # Per DG, contiguous float64, for the compiled kernel.
+    m_p_per_dg: np.ndarray
+    n_q_per_dg: np.ndarray
+    v_n: np.ndarray
+    # 1/m_p and 1/n_q summed over each bus's DGs (the Jacobian's droop terms).
+    droop_p_bus: np.ndarray
+    droop_q_bus: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _droop_arrays(net: Network, droop: DroopParams) -> _DroopArrays:
+    static = _static(net)
+    m_p, n_q = _slopes(droop, net.n_dg)
+    droop_p_bus, droop_q_bus = _droop_bus_terms(static, m_p, n_q)
+    return _DroopArrays(
+        m_p=m_p,
+        n_q=n_q,
+        m_p_per_dg=per_dg(m_p, net.n_dg, "m_p", copy=True),
+        n_q_per_dg=per_dg(n_q, net.n_dg, "n_q", copy=True),
+        v_n=per_dg(droop.v_n, net.n_dg, "v_n", copy=True),
+        droop_p_bus=droop_p_bus,
+        droop_q_bus=droop_q_bus,
     )
 
 
@@ -356,6 +401,16 @@ def _per_bus(value: np.ndarray | Sequence[float], n_bus: int, what: str) -> np.n
     if array.shape != (n_bus,):
         raise ValueError(f"{what} needs {n_bus} values (one per bus), got shape {array.shape}")
     return array
+
+
+def _droop_bus_terms(
+    static: _Static, m_p: float | np.ndarray, n_q: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The droop lines' derivatives summed per bus, 1/m_p and 1/n_q over the bus's DGs;
+    equal slopes: the count of DGs on the bus over the slope."""
+    if np.ndim(m_p) == 0:
+        return static.dgs_per_bus / m_p, static.dgs_per_bus / n_q
+    return static.dg_to_bus @ (1.0 / m_p), static.dg_to_bus @ (1.0 / n_q)
 
 
 def _evaluate(
@@ -433,11 +488,7 @@ def _evaluate(
     # Load voltage terms; v > 0 in any physical iterate, so V**(a-1) is finite.
     dp_dv[diagonal] += load_model.a_p * p0 * v ** (load_model.a_p - 1.0) * frequency_factor_p
     # Q_inv = (V_n - V_k) / n_q and P_inv = (f_n - f) / m_p enter with a minus sign.
-    # Droop terms summed per bus; equal slopes: the count of DGs on the bus over the slope.
-    if np.ndim(m_p) == 0:
-        droop_p_bus, droop_q_bus = static.dgs_per_bus / m_p, static.dgs_per_bus / n_q
-    else:
-        droop_p_bus, droop_q_bus = static.dg_to_bus @ (1.0 / m_p), static.dg_to_bus @ (1.0 / n_q)
+    droop_p_bus, droop_q_bus = _droop_bus_terms(static, m_p, n_q)
     dq_dv[diagonal] += (
         load_model.a_q * q0 * v ** (load_model.a_q - 1.0) * frequency_factor_q + droop_q_bus
     )
@@ -527,6 +578,114 @@ def droop_mismatch_jacobian(
     return mismatch, jacobian
 
 
+_NEWTON_FAILURES = {
+    NEWTON_NOT_FINITE: "the iterate is not finite",
+    NEWTON_NO_CONVERGENCE: "",
+    NEWTON_SINGULAR: "singular Jacobian",
+    NEWTON_NON_POSITIVE_VOLTAGE: "a voltage magnitude became non-positive",
+}
+
+
+def _newton_numpy(
+    static: _Static,
+    droop: _DroopArrays,
+    f_n: np.ndarray,
+    p0: np.ndarray,
+    q0: np.ndarray,
+    load_model: LoadModel,
+    v: np.ndarray,
+    theta: np.ndarray,
+    f: float,
+    tol: float,
+    max_iter: int,
+) -> tuple[int, int, float, float, np.ndarray, np.ndarray, float, float]:
+    """The Newton iteration on the numpy formulation (:func:`_evaluate`), the reference of
+    the compiled one; same steps, same outcomes (``NEWTON_*``), same return values."""
+    n_bus = static.n_bus
+    iterations = 0
+    status = NEWTON_CONVERGED
+    while True:
+        need_step = iterations < max_iter
+        mismatch, jacobian, s_network, p_load, q_load = _evaluate(
+            static,
+            f,
+            v,
+            theta,
+            f_n,
+            droop.v_n,
+            droop.m_p,
+            droop.n_q,
+            p0,
+            q0,
+            load_model,
+            with_jacobian=need_step,
+        )
+        largest = float(np.abs(mismatch).max())
+        if not np.isfinite(largest):
+            status = NEWTON_NOT_FINITE
+            break
+        if largest < tol:
+            break
+        if not need_step:
+            status = NEWTON_NO_CONVERGENCE
+            break
+        try:
+            step = np.linalg.solve(jacobian, -mismatch)
+        except np.linalg.LinAlgError:
+            status = NEWTON_SINGULAR
+            break
+        theta[1:] += step[: n_bus - 1]
+        v += step[n_bus - 1 : 2 * n_bus - 1]
+        f += float(step[-1])
+        iterations += 1
+        if np.any(v <= 0.0):
+            status = NEWTON_NON_POSITIVE_VOLTAGE
+            break
+    p_loss, q_loss = float(s_network.real.sum()), float(s_network.imag.sum())
+    return status, iterations, largest, f, p_load, q_load, p_loss, q_loss
+
+
+def _newton_compiled(
+    static: _Static,
+    droop: _DroopArrays,
+    f_n: np.ndarray,
+    p0: np.ndarray,
+    q0: np.ndarray,
+    load_model: LoadModel,
+    v: np.ndarray,
+    theta: np.ndarray,
+    f: float,
+    tol: float,
+    max_iter: int,
+) -> tuple[int, int, float, float, np.ndarray, np.ndarray, float, float]:
+    """The Newton iteration compiled (:func:`nnems.grid.droop_newton.solve_droop_newton`)."""
+    status, iterations, largest, f, p_load, q_load, p_loss, q_loss = solve_droop_newton(
+        static.from_bus,
+        static.to_bus,
+        static.r,
+        static.x,
+        static.dg_bus,
+        np.ascontiguousarray(f_n, dtype=float),
+        droop.v_n,
+        droop.m_p_per_dg,
+        droop.n_q_per_dg,
+        np.ascontiguousarray(p0, dtype=float),
+        np.ascontiguousarray(q0, dtype=float),
+        float(load_model.a_p),
+        float(load_model.a_q),
+        float(load_model.k_pf),
+        float(load_model.k_qf),
+        droop.droop_p_bus,
+        droop.droop_q_bus,
+        v,
+        theta,
+        float(f),
+        float(tol),
+        int(max_iter),
+    )
+    return int(status), int(iterations), float(largest), float(f), p_load, q_load, p_loss, q_loss
+
+
 def solve_droop_power_flow(
     net: Network,
     f_n: float | Sequence[float] | np.ndarray,
@@ -539,6 +698,7 @@ def solve_droop_power_flow(
     x0: DroopSolution | None = None,
     tol: float = 1e-10,
     max_iter: int = 20,
+    kernel: str = "compiled",
 ) -> DroopSolution:
     """Solve the islanded droop microgrid's steady state by Newton's method.
 
@@ -565,6 +725,10 @@ def solve_droop_power_flow(
         Largest admissible absolute power mismatch [p.u.].
     max_iter : int
         Most Newton steps.
+    kernel : {"compiled", "numpy"}
+        The Newton iteration used: the compiled one (:mod:`nnems.grid.droop_newton`), or the
+        numpy formulation it is tested against (the reference, about 20 times slower). Both
+        take the same steps; they agree to rounding.
 
     Returns
     -------
@@ -578,8 +742,8 @@ def solve_droop_power_flow(
         being finite, the Jacobian is singular, or a voltage magnitude becomes non-positive.
     """
     static = _static(net)
+    arrays = _droop_arrays(net, droop)
     f_n_array = per_dg(f_n, net.n_dg, "f_n")
-    v_n = per_dg(droop.v_n, net.n_dg, "v_n")
     p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
     n_bus = static.n_bus
 
@@ -596,70 +760,41 @@ def solve_droop_power_flow(
         p_demand = x0.p_loss + float(
             (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
         )
-    m_p, n_q = _slopes(droop, net.n_dg)
+    m_p, n_q = arrays.m_p, arrays.n_q
     if np.ndim(m_p) == 0:
         f = float(f_n_array.mean() - m_p * p_demand / static.n_dg)
     else:
         # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.
         f = float(((f_n_array / m_p).sum() - p_demand) / (1.0 / m_p).sum())
 
-    def fail(iterations: int, mismatch: float, reason: str = "") -> PowerFlowDidNotConverge:
-        return PowerFlowDidNotConverge(
+    if kernel not in ("compiled", "numpy"):
+        raise ValueError(f"kernel must be 'compiled' or 'numpy', got {kernel!r}")
+    newton = _newton_numpy if kernel == "numpy" else _newton_compiled
+    status, iterations, largest, f, p_load, q_load, p_loss, q_loss = newton(
+        static, arrays, f_n_array, p0, q0, load_model, v, theta, f, tol, max_iter
+    )
+    if status != NEWTON_CONVERGED:
+        raise PowerFlowDidNotConverge(
             iterations=iterations,
-            mismatch=mismatch,
+            mismatch=largest,
             tol=tol,
             f_n=f_n_array,
             load_scale=load_scale,
             p_load_total_pu=float(p0.sum()),
             f_last=f,
-            reason=reason,
+            reason=_NEWTON_FAILURES[status],
         )
-
-    iterations = 0
-    while True:
-        need_step = iterations < max_iter
-        mismatch, jacobian, s_network, p_load, q_load = _evaluate(
-            static,
-            f,
-            v,
-            theta,
-            f_n_array,
-            v_n,
-            m_p,
-            n_q,
-            p0,
-            q0,
-            load_model,
-            with_jacobian=need_step,
-        )
-        largest = float(np.abs(mismatch).max())
-        if not np.isfinite(largest):
-            raise fail(iterations, largest, "the iterate is not finite")
-        if largest < tol:
-            break
-        if not need_step:
-            raise fail(iterations, largest)
-        try:
-            step = np.linalg.solve(jacobian, -mismatch)
-        except np.linalg.LinAlgError as error:
-            raise fail(iterations, largest, "singular Jacobian") from error
-        theta[1:] += step[: n_bus - 1]
-        v += step[n_bus - 1 : 2 * n_bus - 1]
-        f += float(step[-1])
-        iterations += 1
-        if np.any(v <= 0.0):
-            raise fail(iterations, largest, "a voltage magnitude became non-positive")
 
     return DroopSolution(
         f=f,
         v=v,
         theta=theta,
         p_inv=(f_n_array - f) / m_p,
-        q_inv=(v_n - v[static.dg_bus]) / n_q,
+        q_inv=(arrays.v_n - v[static.dg_bus]) / n_q,
         p_load=p_load,
         q_load=q_load,
-        p_loss=float(s_network.real.sum()),
-        q_loss=float(s_network.imag.sum()),
+        p_loss=p_loss,
+        q_loss=q_loss,
         iterations=iterations,
         mismatch=largest,
         f_n=f_n_array.copy(),

@@ -2,87 +2,73 @@
 
 Inputs ``P_pv_1..N`` [kW] and ``f`` [p.u.]; outputs ``f_n_1..N`` [p.u.]
 (docs/model/learned_controller.md).
+
+The names below are imported on first use (PEP 562), so that a job which needs one
+submodule (the closed loop reads only the formulations and the exported models) does not
+import the others (scikit-learn, the training stack) at its start.
 """
 
-from nnems.learning.baselines import BASELINES, Baseline, evaluate_baselines, fit_baseline
-from nnems.learning.export import (
-    Controller,
-    export_torchscript,
-    load_controller,
-    write_model_card,
-)
-from nnems.learning.levenberg_marquardt import (
-    LMResult,
-    LMStep,
-    flatten_parameters,
-    levenberg_marquardt,
-    lm_step,
-    load_flat_parameters,
-    model_residuals,
-    residual_jacobian,
-    two_layer_jacobian,
-    two_layer_normal_equations,
-)
-from nnems.learning.metrics import (
-    evaluate_predictor,
-    evaluate_trained,
-    module_predictor,
-    regression_metrics,
-)
-from nnems.learning.models import (
-    M_P_PU,
-    S_BASE_KVA,
-    DecentralisedEMS,
-    NumpyMLP,
-    ScaledMLP,
-    mapminmax_params,
-)
-from nnems.learning.training import (
-    OPTIMAL_STATUSES,
-    TrainedModel,
-    TrainingConfig,
-    input_columns,
-    output_columns,
-    select_optimal,
-    split_indices,
-    train_model,
-)
+from __future__ import annotations
 
-__all__ = [
-    "BASELINES",
-    "M_P_PU",
-    "OPTIMAL_STATUSES",
-    "S_BASE_KVA",
-    "Baseline",
-    "Controller",
-    "DecentralisedEMS",
-    "LMResult",
-    "LMStep",
-    "NumpyMLP",
-    "ScaledMLP",
-    "TrainedModel",
-    "TrainingConfig",
-    "evaluate_baselines",
-    "evaluate_predictor",
-    "evaluate_trained",
-    "export_torchscript",
-    "fit_baseline",
-    "flatten_parameters",
-    "input_columns",
-    "levenberg_marquardt",
-    "lm_step",
-    "load_controller",
-    "load_flat_parameters",
-    "mapminmax_params",
-    "model_residuals",
-    "module_predictor",
-    "output_columns",
-    "regression_metrics",
-    "residual_jacobian",
-    "two_layer_jacobian",
-    "two_layer_normal_equations",
-    "select_optimal",
-    "split_indices",
-    "train_model",
-    "write_model_card",
-]
+import importlib
+from typing import Any
+
+# The one name that is also a submodule's: imported now, so that the package attribute is the
+# function even after another submodule has imported ``nnems.learning.levenberg_marquardt``
+# (which would set the attribute to the module, and ``__getattr__`` would never be asked).
+from nnems.learning.levenberg_marquardt import levenberg_marquardt as levenberg_marquardt
+
+# Each public name and the submodule that defines it.
+_SOURCES = {
+    "BASELINES": "nnems.learning.baselines",
+    "M_P_PU": "nnems.learning.models",
+    "OPTIMAL_STATUSES": "nnems.learning.training",
+    "S_BASE_KVA": "nnems.learning.models",
+    "Baseline": "nnems.learning.baselines",
+    "Controller": "nnems.learning.export",
+    "DecentralisedEMS": "nnems.learning.models",
+    "LMResult": "nnems.learning.levenberg_marquardt",
+    "LMStep": "nnems.learning.levenberg_marquardt",
+    "NumpyMLP": "nnems.learning.models",
+    "ScaledMLP": "nnems.learning.models",
+    "TrainedModel": "nnems.learning.training",
+    "TrainingConfig": "nnems.learning.training",
+    "evaluate_baselines": "nnems.learning.baselines",
+    "evaluate_predictor": "nnems.learning.metrics",
+    "evaluate_trained": "nnems.learning.metrics",
+    "export_torchscript": "nnems.learning.export",
+    "fit_baseline": "nnems.learning.baselines",
+    "flatten_parameters": "nnems.learning.levenberg_marquardt",
+    "input_columns": "nnems.learning.training",
+    "lm_step": "nnems.learning.levenberg_marquardt",
+    "load_controller": "nnems.learning.export",
+    "load_flat_parameters": "nnems.learning.levenberg_marquardt",
+    "mapminmax_params": "nnems.learning.models",
+    "model_residuals": "nnems.learning.levenberg_marquardt",
+    "module_predictor": "nnems.learning.metrics",
+    "output_columns": "nnems.learning.training",
+    "regression_metrics": "nnems.learning.metrics",
+    "residual_jacobian": "nnems.learning.levenberg_marquardt",
+    "two_layer_jacobian": "nnems.learning.levenberg_marquardt",
+    "two_layer_normal_equations": "nnems.learning.levenberg_marquardt",
+    "select_optimal": "nnems.learning.training",
+    "split_indices": "nnems.learning.training",
+    "train_model": "nnems.learning.training",
+    "write_model_card": "nnems.learning.export",
+}
+
+__all__ = sorted([*_SOURCES, "levenberg_marquardt"])
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _SOURCES[name]
+    except KeyError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # the next lookup is a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_SOURCES))
