@@ -7,8 +7,10 @@ Usage::
 
 Two runs of the same case (40,000 RK4 steps of 1 ms): fixed droop throughout, and a
 ``SampledController`` (T_s = 0.1 s, 20 ms delay) around a cheap policy, the SoC-adaptive
-droop, enabled at the case's 6 s. The JSON report holds the wall times, the steps per
-second and the balancing metrics of both runs.
+droop, enabled at the case's 6 s. Each runs with the compiled load-bus iteration (the
+default) and with its numpy reference (``network_kernel="numpy"``), in one process. The JSON
+report holds the wall times, the steps per second and the balancing metrics of every run, the
+ratio of the two iterations' times and the largest difference of their traces.
 """
 
 from __future__ import annotations
@@ -18,9 +20,11 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 from nnems.closed_loop.controllers import (
     Controller,
@@ -42,8 +46,8 @@ from nnems.pipeline.config import scenario_config
 
 def time_case(
     case: Case, controller: Controller, microgrid: Microgrid, params: SimulationParameters
-) -> dict[str, object]:
-    """Simulate ``case`` once; wall time [s], steps per second and the metrics."""
+) -> tuple[dict[str, object], pd.DataFrame]:
+    """Simulate ``case`` once; wall time [s], steps per second and the metrics, and the trace."""
     start = time.perf_counter()
     frame = simulate(case, controller, microgrid, params)
     wall_s = time.perf_counter() - start
@@ -54,7 +58,7 @@ def time_case(
         "steps_per_s": n_steps / wall_s,
         "us_per_step": wall_s / n_steps * 1e6,
         "metrics": balancing_metrics(frame),
-    }
+    }, frame
 
 
 def run_benchmark(*, case_name: str, run: str, out: Path) -> dict[str, object]:
@@ -67,15 +71,33 @@ def run_benchmark(*, case_name: str, run: str, out: Path) -> dict[str, object]:
     params = SimulationParameters()
     f_n_fixed = float(np.mean(case.f_n))
     enable = case.enable_t_s if case.enable_t_s is not None else 0.0
-    controllers: dict[str, Controller] = {
-        "fixed_droop": FixedDroop(f_n_fixed),
-        "sampled_soc_adaptive": SampledController(
-            SocAdaptiveDroop(f_n_fixed, soc_ref_pct=float(np.mean(case.soc_pct))),
-            sample_period_s=0.1,
-            delay_s=0.02,
-            enable_t_s=enable,
-        ),
-    }
+
+    def controllers() -> dict[str, Controller]:
+        """Fresh controllers (a sampled one keeps state between calls)."""
+        return {
+            "fixed_droop": FixedDroop(f_n_fixed),
+            "sampled_soc_adaptive": SampledController(
+                SocAdaptiveDroop(f_n_fixed, soc_ref_pct=float(np.mean(case.soc_pct))),
+                sample_period_s=0.1,
+                delay_s=0.02,
+                enable_t_s=enable,
+            ),
+        }
+
+    runs: dict[str, object] = {}
+    for name in controllers():
+        compiled, compiled_frame = time_case(case, controllers()[name], microgrid, params)
+        reference, reference_frame = time_case(
+            case, controllers()[name], microgrid, replace(params, network_kernel="numpy")
+        )
+        numeric = compiled_frame.select_dtypes("number").columns
+        difference = np.abs(
+            compiled_frame[numeric].to_numpy() - reference_frame[numeric].to_numpy()
+        ).max()
+        runs[name] = compiled
+        runs[f"{name}_numpy"] = reference
+        runs[f"{name}_ratio_numpy_to_compiled"] = reference["wall_s"] / compiled["wall_s"]
+        runs[f"{name}_max_abs_trace_difference"] = float(difference)
     report: dict[str, object] = {
         "case": case.name,
         "duration_s": case.duration_s,
@@ -88,9 +110,7 @@ def run_benchmark(*, case_name: str, run: str, out: Path) -> dict[str, object]:
             "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
         },
-        "runs": {
-            name: time_case(case, ctrl, microgrid, params) for name, ctrl in controllers.items()
-        },
+        "runs": runs,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
@@ -107,6 +127,9 @@ def main() -> None:
     runs = report["runs"]
     assert isinstance(runs, dict)
     for name, run in runs.items():
+        if not isinstance(run, dict):
+            print(f"{name}: {run:.3g}")
+            continue
         metrics = run["metrics"]
         print(
             f"{name}: {run['wall_s']:.2f} s wall for {run['n_steps']} steps "

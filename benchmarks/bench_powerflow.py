@@ -10,7 +10,9 @@ seeded synthetic month (diurnal shape plus noise, 0.85..1.5 p.u.). The set-point
 the load as the OPF's bands do (docs/model/opf.md): ``f_n = 1.01 - 0.02 * load / max(load)`` plus
 per-DG offsets of up to +-1e-4 p.u. Warm-started sequential solves (each from the previous
 step's solution, as in the month's re-solve and the quasi-static simulations) are compared
-with flat starts.
+with flat starts, each with the compiled Newton iteration (the default) and with its numpy
+reference (``kernel="numpy"``), in one run; the report gives their ratio and the largest
+difference of the solved frequencies.
 """
 
 from __future__ import annotations
@@ -58,15 +60,18 @@ def set_points(load_pu: np.ndarray, n_dg: int, seed: int = SEED) -> np.ndarray:
 
 
 def time_solves(
-    load_pu: np.ndarray, f_n: np.ndarray, *, warm: bool
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Solve every step; return per-solve times [s], iterations, and the loop's wall time [s]."""
+    load_pu: np.ndarray, f_n: np.ndarray, *, warm: bool, kernel: str = "compiled"
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Solve every step; return per-solve times [s], iterations, the loop's wall time [s]
+    and the solved frequencies [p.u.]."""
     net = cigre_lv_microgrid()
     droop = DroopParams.from_physical()
     per_solve = np.empty(load_pu.size)
     iterations = np.empty(load_pu.size, dtype=np.int64)
+    frequencies = np.empty(load_pu.size)
     previous: DroopSolution | None = None
-    solve_droop_power_flow(net, f_n[0], droop=droop, load_scale=float(load_pu[0]))  # warm cache
+    # Warm the caches (and load the compiled code) before timing.
+    solve_droop_power_flow(net, f_n[0], droop=droop, load_scale=float(load_pu[0]), kernel=kernel)
     loop_start = time.perf_counter()
     for step in range(load_pu.size):
         start = time.perf_counter()
@@ -76,14 +81,18 @@ def time_solves(
             droop=droop,
             load_scale=float(load_pu[step]),
             x0=previous if warm else None,
+            kernel=kernel,
         )
         per_solve[step] = time.perf_counter() - start
         iterations[step] = solution.iterations
+        frequencies[step] = solution.f
         previous = solution
-    return per_solve, iterations, time.perf_counter() - loop_start
+    return per_solve, iterations, time.perf_counter() - loop_start, frequencies
 
 
-def summarise(per_solve: np.ndarray, iterations: np.ndarray, loop_s: float) -> dict[str, object]:
+def summarise(
+    per_solve: np.ndarray, iterations: np.ndarray, loop_s: float, _frequencies: np.ndarray
+) -> dict[str, object]:
     """Timing statistics [us] and the histogram of Newton iterations."""
     values, counts = np.unique(iterations, return_counts=True)
     return {
@@ -113,9 +122,15 @@ def run_benchmark(*, profiles: Path, out: Path) -> dict[str, object]:
             "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
         },
-        "warm_start": summarise(*time_solves(load_pu, f_n, warm=True)),
-        "cold_start": summarise(*time_solves(load_pu, f_n, warm=False)),
     }
+    for start, warm in (("warm_start", True), ("cold_start", False)):
+        compiled = time_solves(load_pu, f_n, warm=warm)
+        reference = time_solves(load_pu, f_n, warm=warm, kernel="numpy")
+        report[start] = summarise(*compiled)
+        report[f"{start}_numpy"] = summarise(*reference)
+        report[f"{start}_ratio_numpy_to_compiled"] = reference[2] / compiled[2]
+        report[f"{start}_max_abs_f_difference_pu"] = float(np.abs(compiled[3] - reference[3]).max())
+        report[f"{start}_same_iterations"] = bool(np.array_equal(compiled[1], reference[1]))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2) + "\n")
     return report
@@ -130,12 +145,18 @@ def main() -> None:
     arguments = parser.parse_args()
     report = run_benchmark(profiles=arguments.profiles, out=arguments.out)
     for start in ("warm_start", "cold_start"):
-        stats = report[start]
-        assert isinstance(stats, dict)
+        for kernel in ("", "_numpy"):
+            stats = report[start + kernel]
+            assert isinstance(stats, dict)
+            print(
+                f"{start}{kernel or '_compiled'}: mean {stats['mean_us']:.0f} us, median "
+                f"{stats['median_us']:.0f} us, p99 {stats['p99_us']:.0f} us, loop "
+                f"{stats['loop_total_s']:.2f} s, iterations {stats['iterations_histogram']}"
+            )
         print(
-            f"{start}: mean {stats['mean_us']:.0f} us, median {stats['median_us']:.0f} us, "
-            f"p99 {stats['p99_us']:.0f} us, loop {stats['loop_total_s']:.2f} s, "
-            f"iterations {stats['iterations_histogram']}"
+            f"{start}: numpy / compiled {report[start + '_ratio_numpy_to_compiled']:.2f}, "
+            f"largest |f difference| {report[start + '_max_abs_f_difference_pu']:.1e} p.u., "
+            f"same iterations: {report[start + '_same_iterations']}"
         )
     print(f"written to {arguments.out}")
 

@@ -126,6 +126,33 @@ def test_one_lm_step_with_tiny_mu_is_the_normal_equations_solution() -> None:
     torch.testing.assert_close(step.params, expected, rtol=0, atol=1e-10)
 
 
+def test_lm_step_carries_its_residuals_to_the_next_step() -> None:
+    g = torch.Generator().manual_seed(1)
+    a = torch.randn(30, 4, generator=g, dtype=F64)
+    b = torch.randn(30, generator=g, dtype=F64)
+    calls = []
+
+    def residual_fn(p: torch.Tensor) -> torch.Tensor:
+        calls.append(p)
+        return torch.tanh(a @ p) - b
+
+    first = lm_step(residual_fn, torch.zeros(4, dtype=F64), mu=1e-2)
+    assert first.accepted
+    # The accepted step's residuals are those at its parameters.
+    assert torch.equal(first.residuals, residual_fn(first.params))
+    calls.clear()
+    carried = lm_step(residual_fn, first.params, first.mu, residuals=first.residuals)
+    evaluated_at_start = len(calls)
+    calls.clear()
+    fresh = lm_step(residual_fn, first.params, first.mu)
+    # One evaluation fewer, and the same step bit for bit.
+    assert len(calls) == evaluated_at_start + 1
+    assert torch.equal(carried.params, fresh.params) and carried.sse == fresh.sse
+    # A rejected epoch hands on the residuals it started from.
+    stuck = lm_step(lambda p: p - 1.0, torch.ones(2, dtype=F64), mu=1e-3)
+    assert not stuck.accepted and torch.equal(stuck.residuals, torch.zeros(2, dtype=F64))
+
+
 def test_lm_step_divides_mu_by_ten_on_success() -> None:
     step = lm_step(lambda p: p - 1.0, torch.zeros(2, dtype=F64), mu=1e-3)
     assert step.accepted and step.mu == pytest.approx(1e-4)

@@ -73,6 +73,9 @@ class LMStep:
         Linear solves tried (1 + number of rejected steps).
     grad_norm : float
         Norm of the gradient ``J^T r`` at the start of the step.
+    residuals : torch.Tensor
+        The residuals at ``params``, shape (m,): the next step's start, so that it need not
+        evaluate them again.
     """
 
     params: torch.Tensor
@@ -81,6 +84,7 @@ class LMStep:
     accepted: bool
     solves: int
     grad_norm: float
+    residuals: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -136,6 +140,7 @@ def lm_step(
     mu_dec: float = MU_DEC,
     mu_inc: float = MU_INC,
     mu_max: float = MU_MAX,
+    residuals: torch.Tensor | None = None,
 ) -> LMStep:
     """One Levenberg-Marquardt epoch: one Jacobian, solves until a step is accepted.
 
@@ -154,13 +159,18 @@ def lm_step(
         replaces ``jacobian_fn`` when given.
     mu_dec, mu_inc, mu_max : float
         Damping schedule (MATLAB trainlm's defaults).
+    residuals : torch.Tensor, optional
+        ``residual_fn(params)`` when already known (the previous step's ``residuals``): the
+        same values, one model evaluation fewer.
 
     Returns
     -------
     LMStep
     """
-    with torch.no_grad():
-        r = residual_fn(params).reshape(-1)
+    if residuals is None:
+        with torch.no_grad():
+            residuals = residual_fn(params)
+    r = residuals.reshape(-1)
     sse = float(r @ r)
     if normal_fn is not None:
         with torch.no_grad():
@@ -184,10 +194,16 @@ def lm_step(
             sse_new = float(r_new @ r_new)
             if sse_new < sse:
                 return LMStep(
-                    candidate.detach(), sse_new, mu * mu_dec, True, solves, float(grad.norm())
+                    candidate.detach(),
+                    sse_new,
+                    mu * mu_dec,
+                    True,
+                    solves,
+                    float(grad.norm()),
+                    r_new,
                 )
         mu *= mu_inc
-    return LMStep(params, sse, mu, False, solves, float(grad.norm()))
+    return LMStep(params, sse, mu, False, solves, float(grad.norm()), r)
 
 
 def levenberg_marquardt(
@@ -233,10 +249,12 @@ def levenberg_marquardt(
     for iteration in range(1, max_iter + 1):
         if sse <= sse_goal:
             return LMResult(params, sse, mu, iteration - 1, True, "sse_goal")
-        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn, normal_fn=normal_fn)
+        step = lm_step(
+            residual_fn, params, mu, jacobian_fn=jacobian_fn, normal_fn=normal_fn, residuals=r
+        )
         if step.grad_norm < min_grad:
             return LMResult(params, sse, mu, iteration - 1, True, "min_grad")
-        params, sse, mu = step.params, step.sse, step.mu
+        params, sse, mu, r = step.params, step.sse, step.mu, step.residuals
         if not step.accepted:
             return LMResult(params, sse, mu, iteration, False, "mu_max")
     return LMResult(params, sse, mu, max_iter, sse <= sse_goal, "max_iter")

@@ -401,11 +401,17 @@ class _Monitor:
         self.best_params = flatten_parameters(net)
         self.fails = 0
 
-    def record(self, epoch: int, mu: float) -> None:
+    def record(self, epoch: int, mu: float, train_residuals: torch.Tensor | None = None) -> None:
+        """``train_residuals``: ``forward_scaled(x) - scaled`` on the training rows when the
+        optimiser has them (Levenberg-Marquardt's accepted step), in any shape: the same
+        elements, so the same loss, without evaluating the network again."""
         row: dict = {"net": self.label, "epoch": epoch, "mu": mu}
         with torch.no_grad():
             for name, (x, fn) in self.data.items():
-                row[f"{name}_loss"] = _mse(self.net.forward_scaled(x) - self.scaled[name])
+                if name == "train" and train_residuals is not None:
+                    row[f"{name}_loss"] = _mse(train_residuals)
+                else:
+                    row[f"{name}_loss"] = _mse(self.net.forward_scaled(x) - self.scaled[name])
                 row[f"{name}_mse"] = _mse(self.net(x) - fn)
         self.history.append(row)
         val = row["val_loss"]
@@ -443,15 +449,23 @@ def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
             two_layer_normal_equations(net.hidden, net.output, u) if several_outputs else None
         )
         jacobian_fn = None if several_outputs else two_layer_jacobian(net.hidden, net.output, u)
-    params, mu = flatten_parameters(net), MU_INIT
+    params, mu, residuals = flatten_parameters(net), MU_INIT, None
     monitor.record(0, mu)
     for epoch in range(1, config.max_epochs + 1):
-        step = lm_step(residual_fn, params, mu, jacobian_fn=jacobian_fn, normal_fn=normal_fn)
+        step = lm_step(
+            residual_fn,
+            params,
+            mu,
+            jacobian_fn=jacobian_fn,
+            normal_fn=normal_fn,
+            residuals=residuals,
+        )
         if not step.accepted:
             return "mu_max"
-        params, mu = step.params, step.mu
+        # The accepted step's residuals are the next step's start and this epoch's loss.
+        params, mu, residuals = step.params, step.mu, step.residuals
         load_flat_parameters(net, params)
-        monitor.record(epoch, mu)
+        monitor.record(epoch, mu, train_residuals=residuals)
         if monitor.fails >= config.max_fail:
             return "max_fail"
         # The loss is a mean; the LM gradient is of the sum: compare like with like.
