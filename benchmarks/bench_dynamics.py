@@ -84,6 +84,10 @@ def run_benchmark(*, case_name: str, run: str, out: Path) -> dict[str, object]:
             ),
         }
 
+    # Warm-up: the first simulation of a process loads the compiled code and fills caches.
+    for kernel in ("compiled", "numpy"):
+        short = replace(case, duration_s=0.2, events=())
+        simulate(short, FixedDroop(f_n_fixed), microgrid, replace(params, network_kernel=kernel))
     runs: dict[str, object] = {}
     for name in controllers():
         compiled, compiled_frame = time_case(case, controllers()[name], microgrid, params)
