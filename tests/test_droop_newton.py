@@ -77,12 +77,18 @@ def test_compiled_mismatch_and_jacobian_equal_the_numpy_formulation(
 
 @pytest.mark.parametrize("load_model", [LoadModel(), EXPONENTIAL], ids=["constant", "exponential"])
 @pytest.mark.parametrize("droop", [EQUAL, UNEQUAL], ids=["equal_slopes", "per_dg_slopes"])
+@pytest.mark.parametrize("net_name", ["paper_net", "shared_bus_net"])
 def test_compiled_solutions_equal_the_numpy_iterations(
-    paper_net: Network, droop: DroopParams, load_model: LoadModel
+    request: pytest.FixtureRequest, net_name: str, droop: DroopParams, load_model: LoadModel
 ) -> None:
+    paper_net = request.getfixturevalue(net_name)
+    if droop is UNEQUAL and paper_net.n_dg != 3:
+        droop = DroopParams.from_physical(
+            rating_kva=[100.0, 150.0, 80.0, 120.0], rating_ref_kva=100.0
+        )
     rng = np.random.default_rng(3)
     previous = None
-    for _ in range(60):
+    for _ in range(30):
         f_n = rng.uniform(0.995, 1.012) + rng.uniform(-3e-4, 3e-4, paper_net.n_dg)
         load_scale = float(rng.uniform(0.4, 1.8))
         for start in (None, previous):
@@ -125,6 +131,21 @@ def test_compiled_failures_are_the_numpy_ones(
     assert compiled.iterations == reference.iterations
     # The reason (non-finite iterate, singular Jacobian, ...) is the same.
     assert str(compiled).split(":")[0] == str(reference).split(":")[0]
+
+
+def test_a_zero_voltage_in_the_warm_start_fails_alike(paper_net: Network) -> None:
+    # A division by zero must end as the numpy iteration's failure, not as ZeroDivisionError
+    # (which droop_power_flow_batch would not catch).
+    start = solve_droop_power_flow(paper_net, 1.0, droop=EQUAL, load_scale=1.0)
+    start.v[5] = 0.0
+    reasons = []
+    for kernel in ("compiled", "numpy"):
+        with pytest.raises(PowerFlowDidNotConverge) as caught:
+            solve_droop_power_flow(
+                paper_net, 1.0, droop=EQUAL, load_scale=1.0, x0=start, kernel=kernel
+            )
+        reasons.append(str(caught.value).split(":")[0])
+    assert reasons[0] == reasons[1]
 
 
 def test_unknown_kernel_is_refused(paper_net: Network) -> None:

@@ -15,7 +15,9 @@ from nnems.closed_loop.controllers import FixedDroop, Measurement
 from nnems.closed_loop.dynamics import (
     Case,
     Event,
+    NetworkDidNotConverge,
     SimulationParameters,
+    _AlgebraicNetwork,
     charging_case,
     discharging_case,
     simulate,
@@ -166,6 +168,22 @@ def test_compiled_network_iteration_equals_the_numpy_one(load_model: LoadModel) 
     np.testing.assert_allclose(
         compiled[numeric].to_numpy(), reference[numeric].to_numpy(), rtol=1e-10, atol=1e-10
     )
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "numpy"])
+def test_a_nan_dg_voltage_never_converges(net: Network, kernel: str) -> None:
+    # A NaN iterate must raise, not pass as converged and carry NaN into the next step.
+    params = SimulationParameters(network_kernel=kernel, network_max_iter=5)
+    others = np.setdiff1d(np.arange(net.n_bus), net.dg_bus)
+    network = _AlgebraicNetwork(net, LoadModel(), params, np.ones(others.size, dtype=complex))
+    v_d = np.array([1.0, 0.995, np.nan], dtype=complex)
+    with pytest.raises(NetworkDidNotConverge, match="did not converge in 5 iterations"):
+        network.solve(v_d, 1.0, net.p_load_rated_pu, net.q_load_rated_pu)
+
+
+def test_network_iteration_budget_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="network_max_iter must be an integer of at least 1"):
+        SimulationParameters(network_max_iter=0)
 
 
 def test_unknown_network_kernel_is_refused() -> None:

@@ -146,6 +146,10 @@ class SimulationParameters:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.method not in ("rk4", "euler"):
             raise ValueError(f"method must be 'rk4' or 'euler', got {self.method!r}")
+        if not (isinstance(self.network_max_iter, int) and self.network_max_iter >= 1):
+            raise ValueError(
+                f"network_max_iter must be an integer of at least 1, got {self.network_max_iter!r}"
+            )
         if self.network_kernel not in ("compiled", "numpy"):
             raise ValueError(
                 f"network_kernel must be 'compiled' or 'numpy', got {self.network_kernel!r}"

@@ -12,7 +12,9 @@ until the largest change is below the tolerance; then the DG injections
 ``V_D conj(Y_DL V_L + Y_DD V_D)`` plus each DG bus's own load. Written as loops over the
 branches, a solve costs a few microseconds instead of about 36 of numpy calls; a 40 s case
 takes four solves per 1 ms step (RK4), 160,000 in all. IEEE double without fast-math:
-deterministic, and equal to the numpy formulation to rounding.
+deterministic, and equal to the numpy formulation to rounding. ``error_model="numpy"``: a
+division by zero gives inf or NaN, as in numpy, which the iteration then reports as not
+converged, instead of raising ZeroDivisionError.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from numba import njit
 __all__ = ["solve_load_buses"]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def solve_load_buses(
     from_bus, to_bus, is_dg, position, r, x, f, z_ll0, y_ll0, v_d, v_l_start,
     p0_l, q0_l, p0_d, q0_d, a_p, a_q, k_pf, k_qf, constant_power, tol, max_iter,
@@ -117,7 +119,8 @@ def solve_load_buses(
                 total += z_ll0[i, j] * rhs[j]
             v_new[i] = total
             step = abs(total - v_l[i])
-            if step > change:
+            # Written so that a NaN step becomes the change: a NaN iterate never converges.
+            if not step <= change:
                 change = step
         v_l = v_new
         if change < tol:

@@ -11,7 +11,9 @@ step, and the learning stage checks every learned set-point through one.
 The arithmetic is IEEE double without fast-math, so results are deterministic; they equal the
 numpy formulation's to rounding (sums are taken in another order), which the tests bound.
 ``cache=True`` keeps the compiled code in ``__pycache__`` beside this file, so only the first
-process after a change pays the compilation (a few seconds).
+process after a change pays the compilation (a few seconds). ``error_model="numpy"``: a
+division by zero gives inf or NaN as in numpy (a zero voltage in a warm start ends as a
+singular or non-finite iterate, reported as such), instead of raising ZeroDivisionError.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ NEWTON_SINGULAR = 3
 NEWTON_NON_POSITIVE_VOLTAGE = 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mismatch(
     from_bus, to_bus, r, x, dg_bus, f, v, theta, f_n, v_n, m_p, n_q, p0, q0,
     a_p, a_q, k_pf, k_qf, mismatch, v_complex, branch_voltage, y_line, s_network, p_load, q_load,
@@ -67,7 +69,7 @@ def _mismatch(
         mismatch[n_bus + k] -= (v_n[i] - v[k]) / n_q[i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _jacobian(
     from_bus, to_bus, x, f, v, p0, q0, a_p, a_q, k_pf, k_qf, droop_p_bus, droop_q_bus,
     v_complex, branch_voltage, y_line, s_network, jacobian,
@@ -117,7 +119,7 @@ def _jacobian(
         jacobian[n_bus + row, last] = ds_df.imag + q0[row] * v[row] ** a_q * k_qf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_in_place(matrix, rhs):
     """Solve ``matrix @ step = rhs`` by LU with partial pivoting, overwriting both; the
     step is left in ``rhs``. Returns False on an exactly zero pivot (as LAPACK's gesv)."""
@@ -150,7 +152,7 @@ def _solve_in_place(matrix, rhs):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def droop_mismatch_jacobian_compiled(
     from_bus, to_bus, r, x, dg_bus, f, v, theta, f_n, v_n, m_p, n_q, p0, q0,
     a_p, a_q, k_pf, k_qf, droop_p_bus, droop_q_bus,
@@ -179,7 +181,7 @@ def droop_mismatch_jacobian_compiled(
     return mismatch, jacobian
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def solve_droop_newton(
     from_bus, to_bus, r, x, dg_bus, f_n, v_n, m_p, n_q, p0, q0, a_p, a_q, k_pf, k_qf,
     droop_p_bus, droop_q_bus, v, theta, f, tol, max_iter,
@@ -223,16 +225,17 @@ def solve_droop_newton(
             a_p, a_q, k_pf, k_qf, mismatch, v_complex, branch_voltage, y_line, s_network,
             p_load, q_load,
         )  # fmt: skip
+        # The largest |mismatch| as numpy's max gives it: NaN if any entry is NaN, else inf
+        # if any is infinite.
         largest = 0.0
-        finite = True
         for k in range(2 * n_bus):
             magnitude = abs(mismatch[k])
-            if not np.isfinite(magnitude):
-                finite = False
-            elif magnitude > largest:
+            if np.isnan(magnitude):
+                largest = np.nan
+                break
+            if magnitude > largest:
                 largest = magnitude
-        if not finite:
-            largest = np.nan
+        if not np.isfinite(largest):
             status = NEWTON_NOT_FINITE
             break
         if largest < tol:
