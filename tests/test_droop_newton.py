@@ -35,6 +35,15 @@ def shared_bus_net() -> Network:
     return cigre_lv_microgrid(dg_buses=[1, 14, 14, 18])
 
 
+def _for_dg_count(droop: DroopParams, n_dg: int) -> DroopParams:
+    """``UNEQUAL``'s per-DG slopes for a network of four DGs; other droops as they are."""
+    if droop is UNEQUAL and n_dg == 4:
+        return DroopParams.from_physical(
+            rating_kva=[100.0, 150.0, 80.0, 120.0], rating_ref_kva=100.0
+        )
+    return droop
+
+
 def _compiled_at(net, droop, load_model, f, v, theta, f_n, p0, q0):
     static, arrays = _static(net), _droop_arrays(net, droop)
     return droop_mismatch_jacobian_compiled(
@@ -52,10 +61,7 @@ def test_compiled_mismatch_and_jacobian_equal_the_numpy_formulation(
     request: pytest.FixtureRequest, net_name: str, droop: DroopParams, load_model: LoadModel
 ) -> None:
     net = request.getfixturevalue(net_name)
-    if droop is UNEQUAL and net.n_dg != 3:
-        droop = DroopParams.from_physical(
-            rating_kva=[100.0, 150.0, 80.0, 120.0], rating_ref_kva=100.0
-        )
+    droop = _for_dg_count(droop, net.n_dg)
     static, arrays = _static(net), _droop_arrays(net, droop)
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -81,20 +87,17 @@ def test_compiled_mismatch_and_jacobian_equal_the_numpy_formulation(
 def test_compiled_solutions_equal_the_numpy_iterations(
     request: pytest.FixtureRequest, net_name: str, droop: DroopParams, load_model: LoadModel
 ) -> None:
-    paper_net = request.getfixturevalue(net_name)
-    if droop is UNEQUAL and paper_net.n_dg != 3:
-        droop = DroopParams.from_physical(
-            rating_kva=[100.0, 150.0, 80.0, 120.0], rating_ref_kva=100.0
-        )
+    net = request.getfixturevalue(net_name)
+    droop = _for_dg_count(droop, net.n_dg)
     rng = np.random.default_rng(3)
     previous = None
     for _ in range(30):
-        f_n = rng.uniform(0.995, 1.012) + rng.uniform(-3e-4, 3e-4, paper_net.n_dg)
+        f_n = rng.uniform(0.995, 1.012) + rng.uniform(-3e-4, 3e-4, net.n_dg)
         load_scale = float(rng.uniform(0.4, 1.8))
         for start in (None, previous):
             kwargs = dict(droop=droop, load_scale=load_scale, load_model=load_model, x0=start)
-            compiled = solve_droop_power_flow(paper_net, f_n, **kwargs)
-            reference = solve_droop_power_flow(paper_net, f_n, kernel="numpy", **kwargs)
+            compiled = solve_droop_power_flow(net, f_n, **kwargs)
+            reference = solve_droop_power_flow(net, f_n, kernel="numpy", **kwargs)
             # The same Newton steps: rounding of the last step is all that differs.
             assert compiled.iterations == reference.iterations
             assert abs(compiled.f - reference.f) < 1e-14

@@ -125,7 +125,8 @@ class SimulationParameters:
         Most fixed-point iterations per network solve.
     network_kernel : {"compiled", "numpy"}
         The load-bus iteration used: compiled (:mod:`nnems.closed_loop.load_bus_iteration`),
-        or its numpy reference, about ten times slower; they agree to rounding.
+        or its numpy reference (a 40 s case takes 1.8-2.8 times as long with it,
+        ``benchmarks/bench_dynamics.py``); they agree to rounding.
     """
 
     omega_c_rad_s: float = 31.41
@@ -509,7 +510,6 @@ class _AlgebraicNetwork:
         if self.kernel == "numpy":
             return self._solve_numpy(v_d, f, p0, q0)
         model = self.load_model
-        lo, dg = self.others, self.dg
         converged, change, s_dg, v_l = solve_load_buses(
             self.from_bus,
             self.to_bus,
@@ -522,10 +522,10 @@ class _AlgebraicNetwork:
             self.y_ll0,
             np.ascontiguousarray(v_d, dtype=np.complex128),
             self.v_l,
-            np.ascontiguousarray(p0[lo], dtype=float),
-            np.ascontiguousarray(q0[lo], dtype=float),
-            np.ascontiguousarray(p0[dg], dtype=float),
-            np.ascontiguousarray(q0[dg], dtype=float),
+            self.others,
+            self.dg,
+            np.ascontiguousarray(p0, dtype=float),
+            np.ascontiguousarray(q0, dtype=float),
             float(model.a_p),
             float(model.a_q),
             float(model.k_pf),
@@ -535,12 +535,15 @@ class _AlgebraicNetwork:
             int(self.max_iter),
         )
         if not converged:
-            raise NetworkDidNotConverge(
-                f"load-bus voltages did not converge in {self.max_iter} iterations "
-                f"(last change {change:.3e} p.u., f = {f:.6f} p.u.)"
-            )
+            raise self._not_converged(change, f)
         self.v_l = v_l
         return s_dg, v_l
+
+    def _not_converged(self, change: float, f: float) -> NetworkDidNotConverge:
+        return NetworkDidNotConverge(
+            f"load-bus voltages did not converge in {self.max_iter} iterations "
+            f"(last change {change:.3e} p.u., f = {f:.6f} p.u.)"
+        )
 
     def _solve_numpy(
         self, v_d: np.ndarray, f: float, p0: np.ndarray, q0: np.ndarray
@@ -571,10 +574,7 @@ class _AlgebraicNetwork:
             if change < self.tol:
                 break
         else:
-            raise NetworkDidNotConverge(
-                f"load-bus voltages did not converge in {self.max_iter} iterations "
-                f"(last change {change:.3e} p.u., f = {f:.6f} p.u.)"
-            )
+            raise self._not_converged(change, f)
         self.v_l = v_l
         # DG current from the lines: rows D of A diag(y) A^T V.
         branch = y * (self.a_l.T @ v_l + self.a_d.T @ v_d)

@@ -10,7 +10,7 @@ at a nearby frequency,
 
 until the largest change is below the tolerance; then the DG injections
 ``V_D conj(Y_DL V_L + Y_DD V_D)`` plus each DG bus's own load. Written as loops over the
-branches, a solve costs a few microseconds instead of about 36 of numpy calls; a 40 s case
+branches, a solve takes a fraction of the numpy formulation's time; a 40 s case
 takes four solves per 1 ms step (RK4), 160,000 in all. IEEE double without fast-math:
 deterministic, and equal to the numpy formulation to rounding. ``error_model="numpy"``: a
 division by zero gives inf or NaN, as in numpy, which the iteration then reports as not
@@ -28,7 +28,7 @@ __all__ = ["solve_load_buses"]
 @njit(cache=True, error_model="numpy")
 def solve_load_buses(
     from_bus, to_bus, is_dg, position, r, x, f, z_ll0, y_ll0, v_d, v_l_start,
-    p0_l, q0_l, p0_d, q0_d, a_p, a_q, k_pf, k_qf, constant_power, tol, max_iter,
+    others, dg_bus, p0, q0, a_p, a_q, k_pf, k_qf, constant_power, tol, max_iter,
 ):  # fmt: skip
     """One solve of the load buses.
 
@@ -50,8 +50,11 @@ def solve_load_buses(
         DG bus voltages [p.u.].
     v_l_start : numpy.ndarray of complex, shape (n_l,)
         Warm start [p.u.]; not modified.
-    p0_l, q0_l, p0_d, q0_d : numpy.ndarray
-        Nominal loads of the other buses and of the DG buses [p.u.].
+    others, dg_bus : numpy.ndarray of int64
+        The buses that are not DG buses, and the DG buses, in the order of ``v_l`` and ``v_d``.
+    p0, q0 : numpy.ndarray, shape (n_bus,)
+        Nominal loads of every bus [p.u.]; read through ``others`` and ``dg_bus``, so that a
+        solve (four per RK4 step) copies nothing.
     a_p, a_q, k_pf, k_qf : float
         The exponential load model.
     constant_power : bool
@@ -103,10 +106,12 @@ def solve_load_buses(
     for _ in range(max_iter):
         for i in range(n_l):
             if constant_power:
-                s_l = complex(p0_l[i] * ff_p, q0_l[i] * ff_q)
+                s_l = complex(p0[others[i]] * ff_p, q0[others[i]] * ff_q)
             else:
                 magnitude = abs(v_l[i])
-                s_l = complex(p0_l[i] * ff_p * magnitude**a_p, q0_l[i] * ff_q * magnitude**a_q)
+                s_l = complex(
+                    p0[others[i]] * ff_p * magnitude**a_p, q0[others[i]] * ff_q * magnitude**a_q
+                )
             total = b[i] - np.conj(s_l / v_l[i])
             for j in range(n_l):
                 total -= dy_ll[i, j] * v_l[j]
@@ -140,6 +145,8 @@ def solve_load_buses(
     s_dg = np.empty(n_dg, dtype=np.complex128)
     for i in range(n_dg):
         magnitude = abs(v_d[i])
-        s_load = complex(p0_d[i] * ff_p * magnitude**a_p, q0_d[i] * ff_q * magnitude**a_q)
+        s_load = complex(
+            p0[dg_bus[i]] * ff_p * magnitude**a_p, q0[dg_bus[i]] * ff_q * magnitude**a_q
+        )
         s_dg[i] = v_d[i] * np.conj(i_dg[i]) + s_load
     return converged, change, s_dg, v_l

@@ -3,10 +3,11 @@
 The same equations as :func:`nnems.grid.powerflow._evaluate`, the numpy formulation that
 stays the tested reference: the power mismatch ``S_network + S_load - S_inverter`` of every
 bus, active rows first, and its analytic Jacobian with respect to ``[theta[1:], v, f]``. Here
-they are written as loops over the branches and buses of one network, so that a solve of the
-CIGRE feeder (18 buses, 36 unknowns) costs a few microseconds instead of about 80 of numpy
-calls per Newton step. Why it matters: the closed-loop month solves about 7.5 power flows a
-step, and the learning stage checks every learned set-point through one.
+they are written as loops over the branches and buses of one network, without numpy's
+per-call overhead: a warm-started solve of the CIGRE feeder (18 buses, 36 unknowns) took
+107 us against 679 us (``benchmarks/bench_powerflow.py``, both in one run). Why it matters:
+the closed-loop month solves about 7.5 power flows a step, and the learning stage checks
+every learned set-point through one.
 
 The arithmetic is IEEE double without fast-math, so results are deterministic; they equal the
 numpy formulation's to rounding (sums are taken in another order), which the tests bound.
@@ -153,6 +154,22 @@ def _solve_in_place(matrix, rhs):
 
 
 @njit(cache=True, error_model="numpy")
+def _work_arrays(n_bus, n_line):
+    """The arrays ``_mismatch`` and ``_jacobian`` fill: mismatch, Jacobian, complex bus
+    voltages, branch voltages, branch admittances, network injections, P and Q loads."""
+    return (
+        np.empty(2 * n_bus),
+        np.empty((2 * n_bus, 2 * n_bus)),
+        np.empty(n_bus, dtype=np.complex128),
+        np.empty(n_line, dtype=np.complex128),
+        np.empty(n_line, dtype=np.complex128),
+        np.empty(n_bus, dtype=np.complex128),
+        np.empty(n_bus),
+        np.empty(n_bus),
+    )
+
+
+@njit(cache=True, error_model="numpy")
 def droop_mismatch_jacobian_compiled(
     from_bus, to_bus, r, x, dg_bus, f, v, theta, f_n, v_n, m_p, n_q, p0, q0,
     a_p, a_q, k_pf, k_qf, droop_p_bus, droop_q_bus,
@@ -160,15 +177,9 @@ def droop_mismatch_jacobian_compiled(
     """Mismatch (2 n_bus,) and Jacobian (2 n_bus, 2 n_bus) at one iterate, as
     :func:`nnems.grid.powerflow._evaluate` returns them (for the tests' comparison)."""
     n_bus = v.shape[0]
-    n_line = r.shape[0]
-    mismatch = np.empty(2 * n_bus)
-    jacobian = np.empty((2 * n_bus, 2 * n_bus))
-    v_complex = np.empty(n_bus, dtype=np.complex128)
-    branch_voltage = np.empty(n_line, dtype=np.complex128)
-    y_line = np.empty(n_line, dtype=np.complex128)
-    s_network = np.empty(n_bus, dtype=np.complex128)
-    p_load = np.empty(n_bus)
-    q_load = np.empty(n_bus)
+    mismatch, jacobian, v_complex, branch_voltage, y_line, s_network, p_load, q_load = _work_arrays(
+        n_bus, r.shape[0]
+    )
     _mismatch(
         from_bus, to_bus, r, x, dg_bus, f, v, theta, f_n, v_n, m_p, n_q, p0, q0,
         a_p, a_q, k_pf, k_qf, mismatch, v_complex, branch_voltage, y_line, s_network,
@@ -208,15 +219,9 @@ def solve_droop_newton(
         Sums of the network injections there [p.u.].
     """
     n_bus = v.shape[0]
-    n_line = r.shape[0]
-    mismatch = np.empty(2 * n_bus)
-    jacobian = np.empty((2 * n_bus, 2 * n_bus))
-    v_complex = np.empty(n_bus, dtype=np.complex128)
-    branch_voltage = np.empty(n_line, dtype=np.complex128)
-    y_line = np.empty(n_line, dtype=np.complex128)
-    s_network = np.empty(n_bus, dtype=np.complex128)
-    p_load = np.empty(n_bus)
-    q_load = np.empty(n_bus)
+    mismatch, jacobian, v_complex, branch_voltage, y_line, s_network, p_load, q_load = _work_arrays(
+        n_bus, r.shape[0]
+    )
     iterations = 0
     status = NEWTON_CONVERGED
     while True:

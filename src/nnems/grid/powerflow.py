@@ -560,6 +560,7 @@ def droop_mismatch_jacobian(
         Derivative of ``mismatch`` with respect to the state ``[theta[1:], v, f]``.
     """
     static = _static(net)
+    arrays = _droop_arrays(net, droop)
     p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
     mismatch, jacobian, _, _, _ = _evaluate(
         static,
@@ -567,8 +568,9 @@ def droop_mismatch_jacobian(
         np.asarray(v, dtype=float),
         np.asarray(theta, dtype=float),
         per_dg(f_n, net.n_dg, "f_n"),
-        per_dg(droop.v_n, net.n_dg, "v_n"),
-        *_slopes(droop, net.n_dg),
+        arrays.v_n,
+        arrays.m_p,
+        arrays.n_q,
         p0,
         q0,
         load_model,
@@ -727,8 +729,8 @@ def solve_droop_power_flow(
         Most Newton steps.
     kernel : {"compiled", "numpy"}
         The Newton iteration used: the compiled one (:mod:`nnems.grid.droop_newton`), or the
-        numpy formulation it is tested against (the reference, about 20 times slower). Both
-        take the same steps; they agree to rounding.
+        numpy formulation it is tested against (the reference; a solve takes 5-6 times as long,
+        ``benchmarks/bench_powerflow.py``). Both take the same steps; they agree to rounding.
 
     Returns
     -------
