@@ -7,10 +7,11 @@ Usage::
 
 Two runs of the same case (40,000 RK4 steps of 1 ms): fixed droop throughout, and a
 ``SampledController`` (T_s = 0.1 s, 20 ms delay) around a cheap policy, the SoC-adaptive
-droop, enabled at the case's 6 s. Each runs with the compiled load-bus iteration (the
-default) and with its numpy reference (``network_kernel="numpy"``), in one process. The JSON
+droop, enabled at the case's 6 s. Each runs with the compiled integration step (the
+default: the RK4 stages and their load-bus solves in one call) and with the numpy reference
+(``network_kernel="numpy"``), in one process. The JSON
 report holds the wall times, the steps per second and the balancing metrics of every run, the
-ratio of the two iterations' times and the largest difference of their traces.
+ratio of the two implementations' times and the largest difference of their traces.
 """
 
 from __future__ import annotations

@@ -11,7 +11,9 @@ import pandas as pd
 import pytest
 from paper_microgrid import DROOP, paper_battery, paper_microgrid
 
+from nnems.closed_loop import dynamics
 from nnems.closed_loop.controllers import FixedDroop, Measurement
+from nnems.closed_loop.droop_inverter_step import MAX_DG, numpy_sum
 from nnems.closed_loop.dynamics import (
     Case,
     Event,
@@ -168,6 +170,80 @@ def test_compiled_network_iteration_equals_the_numpy_one(load_model: LoadModel) 
     np.testing.assert_allclose(
         compiled[numeric].to_numpy(), reference[numeric].to_numpy(), rtol=1e-10, atol=1e-10
     )
+
+
+@pytest.mark.parametrize("method", ["rk4", "euler"])
+def test_compiled_step_refactorising_at_every_stage_equals_the_numpy_one(
+    method: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # With a threshold of 1e-12 p.u. every stage of a transient refactorises Z_0: the
+    # compiled step stops before the stage's solve and resumes after it, at stages 1-3 too.
+    monkeypatch.setattr(_AlgebraicNetwork, "refactor_df", 1e-12)
+    factorised: dict[str, list[float]] = {}
+    original = _AlgebraicNetwork._factorise
+
+    def counting(self: _AlgebraicNetwork, f: float) -> None:
+        factorised.setdefault(self.kernel, []).append(f)
+        original(self, f)
+
+    monkeypatch.setattr(_AlgebraicNetwork, "_factorise", counting)
+    case = _quiet_case(0.05, events=(Event.load_step(0.01, 15, 5.0, 3.0),))
+    frames = {
+        kernel: simulate(
+            case,
+            FixedDroop(1.005),
+            MICROGRID,
+            SimulationParameters(network_kernel=kernel, method=method),  # type: ignore[arg-type]
+        )
+        for kernel in ("compiled", "numpy")
+    }
+    stages = 4 if method == "rk4" else 1
+    # More refactorisations than steps with a moving f: later stages refactorised too.
+    assert len(factorised["compiled"]) > 40 * stages
+    # At the same places: the same count, the same frequencies to the iterations' rounding.
+    assert len(factorised["compiled"]) == len(factorised["numpy"])
+    np.testing.assert_allclose(factorised["compiled"], factorised["numpy"], rtol=1e-12)
+    numeric = frames["numpy"].select_dtypes("number").columns
+    np.testing.assert_allclose(
+        frames["compiled"][numeric].to_numpy(),
+        frames["numpy"][numeric].to_numpy(),
+        rtol=1e-10,
+        atol=1e-10,
+    )
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "numpy"])
+def test_a_load_step_beyond_the_iteration_budget_fails_in_both_kernels(kernel: str) -> None:
+    # One iteration cannot follow a 5 kW step to 1e-11 p.u.: the run stops, naming it.
+    case = _quiet_case(0.05, events=(Event.load_step(0.01, 15, 5.0, 3.0),))
+    params = SimulationParameters(network_kernel=kernel, network_max_iter=1)  # type: ignore[arg-type]
+    with pytest.raises(NetworkDidNotConverge, match="did not converge in 1 iterations"):
+        simulate(case, FixedDroop(1.005), MICROGRID, params)
+
+
+def test_the_compiled_step_sums_as_numpy_does() -> None:
+    # The common frequency is a mean: summed in numpy's (pairwise) order, it is numpy's to
+    # the last bit, for every DG count the compiled step takes.
+    rng = np.random.default_rng(3)
+    for n in range(1, MAX_DG + 1):
+        for _ in range(20):
+            values = 1.0 + 1e-3 * rng.normal(size=n)
+            assert numpy_sum(values, n) == values.sum(), n
+
+
+def test_the_compiled_step_refuses_more_dgs_than_it_sums_exactly(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(dynamics, "MAX_DG", 2)
+    with pytest.raises(ValueError, match="at most 2 DGs, the network has 3"):
+        simulate(_quiet_case(0.01), FixedDroop(1.005), MICROGRID, SimulationParameters())
+    frame = simulate(
+        _quiet_case(0.01),
+        FixedDroop(1.005),
+        MICROGRID,
+        SimulationParameters(network_kernel="numpy"),
+    )
+    assert len(frame) == 2
 
 
 @pytest.mark.parametrize("kernel", ["compiled", "numpy"])

@@ -40,7 +40,8 @@ few during transients.
 Integration: classical fixed-step RK4 (default) or forward Euler, ``dt = 1 ms``; the
 set-points ``f_n`` and the irradiation are held over a step (the controller and the events
 act at step boundaries). The fastest filter pole is ``omega_c = 31.4 rad/s``, so
-``omega_c dt = 0.03``.
+``omega_c dt = 0.03``. A step runs compiled by default (``_Plant.step``); the right-hand side
+``_Plant.rhs`` is the numpy reference the compiled step is tested against.
 """
 
 from __future__ import annotations
@@ -54,6 +55,12 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
+from nnems.closed_loop.droop_inverter_step import (
+    MAX_DG,
+    STEP_DONE,
+    STEP_NOT_CONVERGED,
+    plant_step,
+)
 from nnems.closed_loop.load_bus_iteration import solve_load_buses
 from nnems.data.pv import array_power_kw
 from nnems.grid.microgrid import Microgrid
@@ -124,8 +131,10 @@ class SimulationParameters:
     network_max_iter : int
         Most fixed-point iterations per network solve.
     network_kernel : {"compiled", "numpy"}
-        The load-bus iteration used: compiled (:mod:`nnems.closed_loop.load_bus_iteration`),
-        or its numpy reference (a 40 s case takes 1.8-2.8 times as long with it,
+        How a step is computed: compiled, the whole RK4 step in one call
+        (:mod:`nnems.closed_loop.droop_inverter_step`, with the load-bus iteration of
+        :mod:`nnems.closed_loop.load_bus_iteration`), or the numpy reference, ``_Plant.rhs``
+        per stage with the numpy iteration (a 40 s case takes about 10 times as long,
         ``benchmarks/bench_dynamics.py``); they agree to rounding.
     """
 
@@ -437,7 +446,7 @@ class _AlgebraicNetwork:
 
     # Refactorise Z_0 when f has moved this far from the factorised frequency [p.u.]: the
     # correction term then contributes at most about 1e-3 to the contraction factor.
-    _REFACTOR_DF = 1e-3
+    refactor_df = 1e-3
 
     def __init__(
         self,
@@ -505,7 +514,7 @@ class _AlgebraicNetwork:
         v_l : numpy.ndarray of complex, shape (n_bus - n_dg,)
             Voltages of the other buses [p.u.].
         """
-        if abs(f - self.f_factor) > self._REFACTOR_DF:
+        if abs(f - self.f_factor) > self.refactor_df:
             self._factorise(f)
         if self.kernel == "numpy":
             return self._solve_numpy(v_d, f, p0, q0)
@@ -596,6 +605,11 @@ class _Plant:
     def __init__(self, microgrid: Microgrid, params: SimulationParameters) -> None:
         net, droop = microgrid.network, microgrid.droop
         self.n_dg = net.n_dg
+        if params.network_kernel == "compiled" and net.n_dg > MAX_DG:
+            raise ValueError(
+                f"the compiled dynamic model takes at most {MAX_DG} DGs, the network has "
+                f"{net.n_dg}: use SimulationParameters(network_kernel='numpy')"
+            )
         self.s_base_kva = net.s_base_kva
         self.omega_base = 2.0 * np.pi * net.f_base_hz
         self.m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(net.n_dg)
@@ -606,6 +620,10 @@ class _Plant:
         # The SoC law of every stage (nnems.grid.battery), in its rate form.
         self.battery = microgrid.battery
         self.network: _AlgebraicNetwork | None = None
+        # Work arrays and fixed arguments of the compiled step.
+        self._stage_rates = np.zeros((4, 5, self.n_dg))
+        self._stage_f = np.zeros(4)
+        self._kernel_constants: tuple[Any, ...] | None = None
 
     def frequencies(self, x: np.ndarray, f_n: np.ndarray) -> tuple[np.ndarray, float]:
         """Each inverter's frequency and the common one, ``mean_i omega_i`` [p.u.]."""
@@ -646,6 +664,102 @@ class _Plant:
         dx[3] = (p_mppt_kw - x[3]) / self.tau_pv
         dx[4] = self.battery.soc_rate_pct_per_s(p_bat_kw)
         return dx, s_dg, f, v_l
+
+    def step(
+        self,
+        x: np.ndarray,
+        f_n: np.ndarray,
+        p_mppt_kw: np.ndarray,
+        p0: np.ndarray,
+        q0: np.ndarray,
+        dt: float,
+        *,
+        rk4: bool,
+        advance: bool,
+    ) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+        """One integration step from ``x`` with the inputs held.
+
+        Returns the first stage's DG powers ``s_dg`` [p.u.], common frequency ``f`` [p.u.]
+        and load-bus voltages ``v_l`` [p.u.] (the sample at the step's start), and the state
+        at the step's end (``x`` itself when not ``advance``: the last sample).
+
+        With the compiled network kernel the whole step is one call of
+        :func:`nnems.closed_loop.droop_inverter_step.plant_step`; with ``"numpy"`` it is
+        :meth:`rhs` per stage, the reference.
+        """
+        network = self.network
+        assert network is not None
+        if network.kernel == "numpy":
+            k1, s_dg, f, v_l = self.rhs(x, f_n, p_mppt_kw, p0, q0)
+            if not advance:
+                return s_dg, f, v_l, x
+            if not rk4:
+                return s_dg, f, v_l, x + dt * k1
+            k2 = self.rhs(x + 0.5 * dt * k1, f_n, p_mppt_kw, p0, q0)[0]
+            k3 = self.rhs(x + 0.5 * dt * k2, f_n, p_mppt_kw, p0, q0)[0]
+            k4 = self.rhs(x + dt * k3, f_n, p_mppt_kw, p0, q0)[0]
+            return s_dg, f, v_l, x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if self._kernel_constants is None:
+            self._kernel_constants = self._constants_of(network)
+        n_stages = 4 if rk4 and advance else 1
+        s_dg = np.empty(self.n_dg, dtype=np.complex128)
+        v_l = np.empty_like(network.v_l)
+        x_next = np.empty_like(x) if advance else x
+        f_n = np.ascontiguousarray(f_n, dtype=float)
+        p_mppt_kw = np.ascontiguousarray(p_mppt_kw, dtype=float)
+        p0 = np.ascontiguousarray(p0, dtype=float)
+        q0 = np.ascontiguousarray(q0, dtype=float)
+        stage = 0
+        while True:
+            status, stage, change = plant_step(
+                x, f_n, p_mppt_kw, p0, q0, dt, n_stages, advance, stage,
+                self._stage_rates, self._stage_f, network.v_l, network.z_ll0, network.y_ll0,
+                network.f_factor, network.refactor_df, s_dg, v_l, x_next,
+                *self._kernel_constants,
+            )  # fmt: skip
+            if status == STEP_DONE:
+                return s_dg, float(self._stage_f[0]), v_l, x_next
+            f = float(self._stage_f[stage])
+            if status == STEP_NOT_CONVERGED:
+                raise network._not_converged(change, f)
+            # The reference refactorises in the same place: before this stage's solve.
+            network._factorise(f)
+
+    def _constants_of(self, network: _AlgebraicNetwork) -> tuple[Any, ...]:
+        """The arguments of ``plant_step`` that do not change during a run, in its order."""
+        n_dg = self.n_dg
+
+        def per_dg_array(value: Any) -> np.ndarray:
+            return np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), (n_dg,)))
+
+        battery, model = self.battery, network.load_model
+        return (
+            per_dg_array(self.m_p),
+            per_dg_array(self.n_q),
+            per_dg_array(self.v_n),
+            float(self.omega_base),
+            float(self.omega_c),
+            float(self.tau_pv),
+            float(self.s_base_kva),
+            per_dg_array(battery._rate_per_cell_kw),
+            float(battery.eta_charge),
+            float(battery.eta_discharge),
+            network.from_bus,
+            network.to_bus,
+            network.is_dg,
+            network.position,
+            network.r,
+            network.x,
+            network.others,
+            network.dg,
+            float(model.a_p),
+            float(model.a_q),
+            float(model.k_pf),
+            float(model.k_qf),
+            network.constant_power,
+            float(network.tol),
+            int(network.max_iter),
+        )
 
 
 def _columns(n_dg: int) -> list[str]:
@@ -852,12 +966,14 @@ def simulate(
                     f"controller returned set-points of shape {new_f_n.shape}, expected ({n_dg},)"
                 )
             f_n = new_f_n
-        p_mppt, p0, q0 = inputs.p_mppt_kw, inputs.p0, inputs.q0
-        k1, s_dg, f, v_l = plant.rhs(x, f_n, p_mppt, p0, q0)
+        last = k == n_steps  # sampled, not advanced
+        s_dg, f, v_l, x_next = plant.step(
+            x, f_n, inputs.p_mppt_kw, inputs.p0, inputs.q0, dt, rk4=rk4, advance=not last
+        )
         if k % stride == 0:
             out[row] = _output_row(t, f, f_n, x, s_dg, v_l, inputs.irr, plant)
             row += 1
-        if k == n_steps:
+        if last:
             break
         if k and k % progress_stride == 0:
             elapsed = time.perf_counter() - started
@@ -869,13 +985,7 @@ def simulate(
                 elapsed,
                 elapsed * (n_steps - k) / k,
             )
-        if rk4:
-            k2 = plant.rhs(x + 0.5 * dt * k1, f_n, p_mppt, p0, q0)[0]
-            k3 = plant.rhs(x + 0.5 * dt * k2, f_n, p_mppt, p0, q0)[0]
-            k4 = plant.rhs(x + dt * k3, f_n, p_mppt, p0, q0)[0]
-            x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        else:
-            x = x + dt * k1
+        x = x_next
 
     frame = pd.DataFrame(out[:row], columns=columns)
     frame.attrs["case"] = case.name

@@ -11,7 +11,8 @@ at a nearby frequency,
 until the largest change is below the tolerance; then the DG injections
 ``V_D conj(Y_DL V_L + Y_DD V_D)`` plus each DG bus's own load. Written as loops over the
 branches, a solve takes a fraction of the numpy formulation's time; a 40 s case
-takes four solves per 1 ms step (RK4), 160,000 in all. IEEE double without fast-math:
+takes four solves per 1 ms step (RK4), 160,000 in all, each called from the compiled
+integration step (:mod:`nnems.closed_loop.droop_inverter_step`). IEEE double without fast-math:
 deterministic, and equal to the numpy formulation to rounding. ``error_model="numpy"``: a
 division by zero gives inf or NaN, as in numpy, which the iteration then reports as not
 converged, instead of raising ZeroDivisionError.
