@@ -222,6 +222,32 @@ def test_a_logged_model_lands_in_the_runs_experiment_under_the_artifact_root(
     mlflow.set_tracking_uri(None)
 
 
+def test_each_logged_model_lists_its_own_metrics_only(parent, tmp_path, monkeypatch):
+    # The order train_models logs in: every model, then each model's metrics with its id.
+    # MLflow links a run's unlinked metrics to each model it logs; metrics logged first would
+    # make the second model list the first one's too.
+    monkeypatch.chdir(tmp_path)
+    out, _, client = parent
+    frames = _torchscript_model(tmp_path / "model.pt")
+    with tracked_run(
+        parent=out, rule="train_models", wildcards={"run": "paper"}, params={}, config_hash="x"
+    ) as run:
+        uris = {
+            name: run.log_model(tmp_path / "model.pt", name=name, signature_frames=frames)
+            for name in ("h5_s0", "h10_s0")
+        }
+        for name, uri in uris.items():
+            mse = 0.5 if name == "h5_s0" else 0.25
+            run.log_metrics({f"{name}.test.mse": mse}, model_id=uri.removeprefix("models:/"))
+    for name, uri in uris.items():
+        model = client.get_logged_model(uri.removeprefix("models:/"))
+        assert {m.key for m in model.metrics} == {f"{name}.test.mse"}
+    assert client.get_run(run.run_id).data.metrics == {
+        "h5_s0.test.mse": 0.5,
+        "h10_s0.test.mse": 0.25,
+    }
+
+
 # --- killed jobs ----------------------------------------------------------------------------
 
 # A job that opens its tracked run through the public API, says so, and blocks until killed.

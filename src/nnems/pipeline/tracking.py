@@ -592,11 +592,19 @@ class TrackedRun:
         for start in range(0, len(flat), 100):  # MLflow takes at most 100 params per batch
             self._write("log_batch", params=flat[start : start + 100])
 
-    def log_metrics(self, metrics: Mapping[str, float], step: int = 0) -> None:
+    def log_metrics(
+        self, metrics: Mapping[str, float], step: int = 0, *, model_id: str | None = None
+    ) -> None:
+        """Log metrics to the run; with ``model_id`` (a model :meth:`log_model` logged in this
+        run) they are also the logged model's metrics in MLflow's model view."""
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        batch = [Metric(k, float(v), now, step) for k, v in metrics.items() if v is not None]
+        batch = [
+            Metric(k, float(v), now, step, model_id=model_id)
+            for k, v in metrics.items()
+            if v is not None
+        ]
         for start in range(0, len(batch), 1000):
             self._write("log_batch", metrics=batch[start : start + 1000])
 
@@ -640,7 +648,16 @@ class TrackedRun:
         Returns
         -------
         str or None
-            The model's URI, ``None`` when tracking is off.
+            The model's URI, ``models:/<model id>``; ``None`` when tracking is off.
+
+        Notes
+        -----
+        MLflow links every metric the run holds at the model's step (0) and has not linked
+        yet to the model it logs, and reads the history of every metric of the run to find
+        them. A job that logs several models therefore logs them before their metrics, and
+        each model's own metrics with ``log_metrics(..., model_id=...)``: otherwise each model
+        would list the metrics of every variant logged before it, at a cost that grows with
+        their number.
         """
         if not self.active:
             return None

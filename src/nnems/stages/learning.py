@@ -199,6 +199,7 @@ def train_models(
         m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg)
         references = {}
         rows = []
+        variant_metrics_to_log: list[tuple[dict[str, float], str | None]] = []
         for (hidden, seed), model_path in zip(grid, out_models, strict=True):
             name = variant_name(formulation, steps, hidden, seed)
             folder = Path(model_path).parent
@@ -282,15 +283,16 @@ def train_models(
                 reference=reference,
             )
             rows.append(row)
-            run.log_metrics(flatten_metrics(row, f"{name}."))
             run.log_artifact(folder / "metrics.json", artifact_path=name)
             run.log_artifact(folder / "model_card.md", artifact_path=name)
-            run.log_model(
+            model_uri = run.log_model(
                 model_path,
                 name=name,
                 signature_frames=_signature_frames(trained, x_test[:5]),
                 params={k: v for k, v in facts.items() if not isinstance(v, Mapping)},
             )
+            # Logged after every model, each linked to its own (TrackedRun.log_model).
+            variant_metrics_to_log.append((flatten_metrics(row, f"{name}."), model_uri))
             phys = evaluation.physics
             logger.info(
                 "%s: test MSE %.3e p.u.^2, R %.6f, P_bat spread %.3g kW (labels %.3g kW), "
@@ -302,6 +304,9 @@ def train_models(
                 phys["p_bat_spread_kW"]["label_mean"],
                 phys["p_bat_abs_err_kW"]["mean"],
             )
+        for metrics, model_uri in variant_metrics_to_log:
+            model_id = model_uri.removeprefix("models:/") if model_uri else None
+            run.log_metrics(metrics, model_id=model_id)
         result = pd.DataFrame(rows)
         with atomic_path(out_table) as tmp:
             result.to_csv(tmp, index=False)
