@@ -39,3 +39,23 @@ def test_every_imported_name_exists():
     assert len(imports) > 300  # the walk found the tree
     missing = [f"{p}:{line}: {m} has no {n}" for p, line, m, n in imports if _missing(m, n)]
     assert not missing, "\n".join(missing)
+
+
+def test_the_stage_modules_leave_the_slow_optional_imports_to_the_jobs_that_use_them():
+    # A job's start is most of a short job: scikit-learn (about 0.7 s, the training's
+    # baselines) and pvlib (about 0.5 s, the CEC cross-check of the panel fit) are imported
+    # where they are used, not by every stage module. A fresh interpreter, so that what
+    # other tests imported does not count.
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "import nnems.stages.inputs, nnems.stages.learning, nnems.stages.opf\n"
+        "import nnems.stages.simulation, nnems.stages.figures, nnems.closed_loop.dynamics\n"
+        "print(sorted(m for m in ('sklearn', 'pvlib') if m in sys.modules))\n"
+    )
+    loaded = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert loaded == "[]"

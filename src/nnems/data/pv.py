@@ -15,7 +15,6 @@ from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
-import pvlib
 
 from nnems.data.readers import InputDataError, read_text_lines
 
@@ -210,6 +209,8 @@ def cec_crosscheck(
     KeyError
         ``module`` not in the database; the message lists similar keys.
     """
+    import pvlib  # the cross-check alone needs it: pvlib takes about 0.5 s to import
+
     database = pvlib.pvsystem.retrieve_sam("CECMod")
     if module not in database.columns:
         stem = module.split("_")[1] if "_" in module else module

@@ -19,7 +19,6 @@ import numpy as np
 import pandas as pd
 
 from nnems.grid.microgrid import Microgrid
-from nnems.learning.baselines import fit_baseline
 from nnems.learning.export import write_model_card
 from nnems.learning.formulations import input_units
 from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
@@ -102,6 +101,10 @@ def seed_reference(
     label_physics = evaluate_set_points(microgrid, y_all[split["test"]], test_rows)
     # The validation rows' labels too: the best decentralised variant is chosen there.
     label_physics_val = evaluate_set_points(microgrid, y_all[split["val"]], kept.iloc[split["val"]])
+    # Imported here: scikit-learn takes about 0.7 s to import, and of the jobs that import
+    # this module only the training fits baselines.
+    from nnems.learning.baselines import fit_baseline
+
     results = {}
     for base in baselines:
         predictor = fit_baseline(base, kept, split["train"], kind, inputs)
