@@ -23,7 +23,7 @@ envelope cheaply (docs/stages/learning.md).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -74,13 +74,16 @@ def _stat(values: np.ndarray, how: str, *args: Any) -> float | None:
 
 
 def row_controller(
-    controller: Callable[[np.ndarray], np.ndarray], input_names: Sequence[str], row: pd.Series
+    controller: Callable[[np.ndarray], np.ndarray],
+    input_names: Sequence[str],
+    row_inputs: np.ndarray,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The controller at one row as :func:`nnems.closed_loop.loop.loop_map` calls it:
     ``[P_pv_1..N, f] -> f_n``, every input but ``f`` (and ``P_pv_i``, which the loop passes)
-    held at the row's value. A network without an ``f`` input ignores the loop's ``f``."""
+    held at the row's value (``row_inputs``, the row's values of ``input_names`` in their
+    order). A network without an ``f`` input ignores the loop's ``f``."""
     names = list(input_names)
-    base = row[names].to_numpy(dtype=float)
+    base = np.array(row_inputs, dtype=float)
     f_at = names.index("f") if "f" in names else None
     pv_at = [k for k, name in enumerate(names) if name.startswith("P_pv_")]
 
@@ -94,10 +97,10 @@ def row_controller(
     return call
 
 
-def start_set_points(row: pd.Series, start: str, n_dg: int, top_pu: float) -> np.ndarray:
+def start_set_points(row: Mapping[str, float], start: str, n_dg: int, top_pu: float) -> np.ndarray:
     """The set-points a start holds before the loop: ``band_centre``, ``neighbouring_band``
-    or ``fixed_<f_n>`` (module docstring) [p.u.]; ``top_pu`` is the highest band's upper
-    bound."""
+    or ``fixed_<f_n>`` (module docstring) [p.u.]; ``row`` holds the row's band, ``fn_lower``
+    and ``fn_upper`` [p.u.]; ``top_pu`` is the highest band's upper bound."""
     lower, upper = float(row["fn_lower"]), float(row["fn_upper"])
     centre, width = 0.5 * (lower + upper), upper - lower
     if start == "band_centre":
@@ -121,18 +124,28 @@ def gain_at_labels(
 ) -> np.ndarray:
     """The loop gain ``|g'(f)|`` at every row's label frequency [-] (two power flows a row):
     the gain near the fixed point, where a well-fitted network settles."""
-    n_dg = microgrid.n_dg
-    p_pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+    columns = _row_columns(rows, input_names, microgrid.n_dg)
     gains = np.empty(len(rows))
-    for k, ((_, row), scale) in enumerate(
-        zip(rows.iterrows(), served_load_scale(rows), strict=True)
-    ):
+    for k, scale in enumerate(served_load_scale(rows)):
         plant = row_plant(microgrid, float(scale))
-        g = loop_map(
-            row_controller(controller, input_names, row), plant, row[p_pv_cols].to_numpy(float)
-        )
-        gains[k] = loop_gain(g, float(row["f"]), fd_step_pu)
+        at_row = row_controller(controller, input_names, columns["inputs"][k])
+        g = loop_map(at_row, plant, columns["p_pv"][k])
+        gains[k] = loop_gain(g, float(columns["f"][k]), fd_step_pu)
     return gains
+
+
+def _row_columns(rows: pd.DataFrame, input_names: Sequence[str], n_dg: int) -> dict[str, Any]:
+    """The columns the per-row loops read, as arrays: a row's ``Series`` and its indexing by
+    a list of names cost about as much as the row's power flows."""
+    columns = {
+        "inputs": rows[list(input_names)].to_numpy(dtype=float),
+        "p_pv": rows[[f"P_pv_{i}" for i in range(1, n_dg + 1)]].to_numpy(dtype=float),
+        "f": rows["f"].to_numpy(),
+    }
+    for band in ("fn_lower", "fn_upper"):  # the starts' band; the gains need none
+        if band in rows.columns:
+            columns[band] = rows[band].to_numpy(dtype=float)
+    return columns
 
 
 def _summary(values: np.ndarray) -> dict[str, float | None]:
@@ -236,13 +249,14 @@ def _study_from(
     top_pu: float,
 ) -> dict[str, Any]:
     n_dg = microgrid.n_dg
-    p_pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+    columns = _row_columns(rows, names, n_dg)
     records = []
-    for (_, row), scale in zip(rows.iterrows(), served_load_scale(rows), strict=True):
+    for k, scale in enumerate(served_load_scale(rows)):
         plant = row_plant(microgrid, float(scale))
-        f0 = plant(start_set_points(row, start, n_dg, top_pu))
-        p_pv = row[p_pv_cols].to_numpy(float)
-        at_row = row_controller(controller, names, row)
+        band = {"fn_lower": columns["fn_lower"][k], "fn_upper": columns["fn_upper"][k]}
+        f0 = plant(start_set_points(band, start, n_dg, top_pu))
+        p_pv = columns["p_pv"][k]
+        at_row = row_controller(controller, names, columns["inputs"][k])
         # The first step of the loop: with the gain, the iterations a contraction needs.
         step0 = abs(loop_map(at_row, plant, p_pv)(f0) - f0)
         result = iterate_fixed_point(
@@ -256,7 +270,7 @@ def _study_from(
                 "iterations": result.iterations,
                 "converged": result.converged,
                 "loop_gain": result.loop_gain,
-                "f_label": row["f"],
+                "f_label": columns["f"][k],
                 **{f"f_n_star_{i + 1}": v for i, v in enumerate(result.f_n_star)},
             }
         )
