@@ -2,9 +2,10 @@
 
 :func:`nnems.closed_loop.dynamics.simulate` advances the model by fixed steps; each RK4 step
 evaluates the right-hand side four times, and each evaluation solves the load buses. In
-Python that is four calls of ``_Plant.rhs`` with their array temporaries, about 120 us a step
-of which the load-bus iteration itself is a small part. :func:`plant_step` does the whole
-step in one call: the stages' states, each stage's frequencies, DG voltages, load-bus solve
+Python that is four calls of ``_Plant.rhs`` with their array temporaries, 102-108 us a step
+(``benchmarks/bench_dynamics.py``), of which the load-bus iteration itself is a small part.
+:func:`plant_step` does the whole step in one call: the stages' states, each stage's
+frequencies, DG voltages, load-bus solve
 (:func:`nnems.closed_loop.load_bus_iteration.solve_load_buses`) and derivatives, and their
 combination. ``_Plant.rhs`` with the numpy load-bus iteration stays the tested reference
 (``SimulationParameters(network_kernel="numpy")``).
@@ -130,7 +131,9 @@ def plant_step(
         ``2 pi f_base`` [rad/s], the measurement filters' cut-off [rad/s], the PV time
         constant [s], the power base [kVA].
     rate_per_cell_kw : numpy.ndarray, shape (n_dg,)
-        SoC rate per kW drawn from the cells [%/s per kW].
+        SoC rate per kW drawn from the cells (``Battery.soc_rate_per_cell_kw``) [%/s per kW];
+        the cells give ``P_bat / eta_discharge`` when ``P_bat > 0`` (discharging) and take
+        ``P_bat eta_charge`` when charging, as ``Battery.cell_power_kw``.
     eta_charge, eta_discharge : float
         Converter efficiencies.
     from_bus ... max_iter

@@ -741,7 +741,7 @@ class _Plant:
             float(self.omega_c),
             float(self.tau_pv),
             float(self.s_base_kva),
-            per_dg_array(battery._rate_per_cell_kw),
+            per_dg_array(battery.soc_rate_per_cell_kw),
             float(battery.eta_charge),
             float(battery.eta_discharge),
             network.from_bus,

@@ -140,7 +140,7 @@ def _row_columns(rows: pd.DataFrame, input_names: Sequence[str], n_dg: int) -> d
     columns = {
         "inputs": rows[list(input_names)].to_numpy(dtype=float),
         "p_pv": rows[[f"P_pv_{i}" for i in range(1, n_dg + 1)]].to_numpy(dtype=float),
-        "f": rows["f"].to_numpy(),
+        "f": rows["f"].to_numpy(dtype=float),
     }
     for band in ("fn_lower", "fn_upper"):  # the starts' band; the gains need none
         if band in rows.columns:

@@ -147,6 +147,12 @@ class Battery:
         discharges), per DG [%]; ``p_bat_kw`` of shape (n_dg,) or (n_steps, n_dg)."""
         return -100.0 * hours * self.cell_power_kw(p_bat_kw) / self.energy_kwh
 
+    @property
+    def soc_rate_per_cell_kw(self) -> np.ndarray:
+        """``dSoC/dt`` per kW drawn from the cells, ``100 / (3600 E)`` [%/s per kW], per DG;
+        the coefficient of :meth:`soc_rate_pct_per_s` (and of the compiled dynamic model's)."""
+        return self._rate_per_cell_kw
+
     def soc_rate_pct_per_s(self, p_bat_kw: np.ndarray) -> np.ndarray:
         """The rate form of :meth:`soc_change_pct`, ``dSoC/dt`` [%/s], for the dynamic model."""
         return -self._rate_per_cell_kw * self.cell_power_kw(p_bat_kw)
