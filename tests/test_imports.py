@@ -59,3 +59,22 @@ def test_the_stage_modules_leave_the_slow_optional_imports_to_the_jobs_that_use_
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     ).stdout.strip()
     assert loaded == "[]"
+
+
+def test_the_workflow_reads_the_formulations_without_importing_torch():
+    # Snakemake imports nnems.learning.formulations to build the DAG (common.smk), at every
+    # invocation, a single figure's target too: torch is about 1.3 s of that start. The
+    # package imports its submodules on first use, and the formulations need none of torch.
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "import nnems.learning, nnems.learning.formulations\n"
+        "from nnems.learning.formulations import FORMULATIONS\n"
+        "print('torch' in sys.modules)\n"
+    )
+    loaded = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert loaded == "False"

@@ -22,7 +22,6 @@ from nnems.learning import (
     export_torchscript,
     fit_baseline,
     flatten_parameters,
-    levenberg_marquardt,
     lm_step,
     load_controller,
     model_residuals,
@@ -33,6 +32,7 @@ from nnems.learning import (
     two_layer_normal_equations,
     write_model_card,
 )
+from nnems.learning.levenberg_marquardt import levenberg_marquardt
 from nnems.learning.training import select_optimal
 
 F64 = torch.float64

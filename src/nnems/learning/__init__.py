@@ -13,10 +13,12 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-# The one name that is also a submodule's: imported now, so that the package attribute is the
-# function even after another submodule has imported ``nnems.learning.levenberg_marquardt``
-# (which would set the attribute to the module, and ``__getattr__`` would never be asked).
-from nnems.learning.levenberg_marquardt import levenberg_marquardt as levenberg_marquardt
+# ``levenberg_marquardt`` the function is not among them: it shares its name with its submodule,
+# and once any submodule has imported ``nnems.learning.levenberg_marquardt`` the package
+# attribute of that name is the module. Importing the function here would import torch (about
+# 1.3 s) with every submodule, the formulations too, which Snakemake reads to build the DAG.
+# It is imported from its submodule: ``from nnems.learning.levenberg_marquardt import
+# levenberg_marquardt``.
 
 # Each public name and the submodule that defines it.
 _SOURCES = {
@@ -57,7 +59,7 @@ _SOURCES = {
     "write_model_card": "nnems.learning.export",
 }
 
-__all__ = sorted([*_SOURCES, "levenberg_marquardt"])
+__all__ = sorted(_SOURCES)
 
 
 def __getattr__(name: str) -> Any:
