@@ -46,18 +46,13 @@ def test_the_stage_modules_leave_the_slow_optional_imports_to_the_jobs_that_use_
     # baselines) and pvlib (about 0.5 s, the CEC cross-check of the panel fit) are imported
     # where they are used, not by every stage module. A fresh interpreter, so that what
     # other tests imported does not count.
-    import subprocess
-    import sys
-
     probe = (
         "import sys\n"
         "import nnems.stages.inputs, nnems.stages.learning, nnems.stages.opf\n"
         "import nnems.stages.simulation, nnems.stages.figures, nnems.closed_loop.dynamics\n"
         "print(sorted(m for m in ('sklearn', 'pvlib') if m in sys.modules))\n"
     )
-    loaded = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
-    ).stdout.strip()
+    loaded = _printed_by_fresh_interpreter(probe)
     assert loaded == "[]"
 
 
@@ -65,16 +60,21 @@ def test_the_workflow_reads_the_formulations_without_importing_torch():
     # Snakemake imports nnems.learning.formulations to build the DAG (common.smk), at every
     # invocation, a single figure's target too: torch is about 1.3 s of that start. The
     # package imports its submodules on first use, and the formulations need none of torch.
-    import subprocess
-    import sys
-
     probe = (
         "import sys\n"
         "import nnems.learning, nnems.learning.formulations\n"
         "from nnems.learning.formulations import FORMULATIONS\n"
         "print('torch' in sys.modules)\n"
     )
-    loaded = subprocess.run(
+    loaded = _printed_by_fresh_interpreter(probe)
+    assert loaded == "False"
+
+
+def _printed_by_fresh_interpreter(probe: str) -> str:
+    """What ``probe`` prints in a new Python process (what other tests imported does not count)."""
+    import subprocess
+    import sys
+
+    return subprocess.run(
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     ).stdout.strip()
-    assert loaded == "False"
