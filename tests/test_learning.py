@@ -207,6 +207,26 @@ def test_normal_equations_equal_those_of_the_closed_form_jacobian(n_in, n_hidden
     torch.testing.assert_close(jtj, jtj.T, rtol=0, atol=0)  # symmetric by construction
 
 
+def test_the_normal_equations_reuse_their_buffers_without_carrying_values_between_calls() -> None:
+    """The products are written into buffers allocated once per training set: each call's
+    matrices depend on its own parameters and residuals only, bit for bit as from a fresh
+    function, and what a call returned is not overwritten by the next."""
+    generator = torch.Generator().manual_seed(3)
+    hidden, output = torch.nn.Linear(4, 10).double(), torch.nn.Linear(10, 3).double()
+    u = torch.rand(200, 4, dtype=F64, generator=generator) * 2 - 1
+    n_params = 10 * 5 + 3 * 11
+    p1, p2 = (torch.randn(n_params, dtype=F64, generator=generator) for _ in range(2))
+    r1, r2 = (torch.randn(600, dtype=F64, generator=generator) for _ in range(2))
+    reused = two_layer_normal_equations(hidden, output, u)
+    first = reused(p1, r1)
+    kept = [t.clone() for t in first]
+    reused(p2, r2)
+    again = reused(p1, r1)
+    fresh = two_layer_normal_equations(hidden, output, u)(p1, r1)
+    for a, b, c, d in zip(first, kept, again, fresh, strict=True):
+        assert torch.equal(a, b) and torch.equal(c, d) and torch.equal(a, d)
+
+
 def test_an_lm_step_on_the_normal_equations_equals_the_step_on_the_jacobian() -> None:
     net = fitted_central()
     x = raw_inputs(64)

@@ -435,6 +435,12 @@ def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Te
     )
     order_t = torch.as_tensor(order, device=u.device)
     block = torch.ones(width, width, dtype=u.dtype, device=u.device)
+    # The two (n, H, I + 1) products are written into buffers allocated once, and the
+    # gradient's factor (r W2)_j is broadcast over c instead of repeated: the same products,
+    # summed by the same reduction, so the same bits as fresh tensors, at about half the time
+    # of those two lines (a buffer of n H (I + 1) values is tens of MB for the month).
+    z_buffer = torch.empty(n, n_hidden, width, dtype=u.dtype, device=u.device)
+    grad_buffer = torch.empty_like(z_buffer)
 
     def normal_fn(p: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         w1, b1, w2, _ = torch.split(p, sizes)
@@ -442,7 +448,7 @@ def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Te
         h = torch.tanh(u @ w1.T + b1)  # (n, H)
         s = 1.0 - h * h
         h_hat = torch.cat([h, ones], dim=1)  # (n, H + 1)
-        z = (s[:, :, None] * u_tilde[:, None, :]).reshape(n, n_hid)  # (n, H (I + 1))
+        z = torch.mul(s[:, :, None], u_tilde[:, None, :], out=z_buffer).view(n, n_hid)
         residual = r.reshape(n, n_out)
         full = torch.empty(n_params, n_params, dtype=u.dtype, device=u.device)
         full[:n_hid, :n_hid] = torch.kron(w2.T @ w2, block) * (z.T @ z)
@@ -457,7 +463,9 @@ def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Te
         )
         grad = torch.cat(
             [
-                (z * (residual @ w2).repeat_interleave(width, dim=1)).sum(dim=0),
+                torch.mul(z_buffer, (residual @ w2)[:, :, None], out=grad_buffer)
+                .view(n, n_hid)
+                .sum(dim=0),
                 (residual.T @ h_hat).reshape(-1),
             ]
         )
