@@ -365,6 +365,40 @@ def test_training_is_deterministic_by_seed() -> None:
     assert torch.equal(flatten_parameters(first.module), flatten_parameters(second.module))
 
 
+def test_training_runs_with_deterministic_kernels_and_without_loading_torch_compile() -> None:
+    """Deterministic algorithms are on while a model trains and off again after it; setting
+    them does not import torch.compile's stack (torch._dynamo, about 1.5 s of a job's start).
+    A fresh interpreter, so that what other tests imported does not count."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys, torch\n"
+        "from nnems.learning.training import TrainingConfig, train_model\n"
+        "import nnems.learning.training as training\n"
+        "import pandas as pd, numpy as np\n"
+        "seen = []\n"
+        "original = training._fit_network\n"
+        "def spy(*args, **kwargs):\n"
+        "    seen.append(torch.are_deterministic_algorithms_enabled())\n"
+        "    return original(*args, **kwargs)\n"
+        "training._fit_network = spy\n"
+        "rng = np.random.default_rng(0)\n"
+        "frame = pd.DataFrame({f'P_pv_{i}': rng.uniform(0, 80, 200) for i in (1, 2, 3)})\n"
+        "frame['f'] = rng.uniform(0.99, 1.01, 200)\n"
+        "for i in (1, 2, 3):\n"
+        "    frame[f'f_n_{i}'] = frame['f'] + 1e-4 * frame[f'P_pv_{i}']\n"
+        "frame['status'] = 'optimal'\n"
+        "train_model(frame, config=TrainingConfig(hidden=3, max_epochs=2, seed=0))\n"
+        "after = torch.are_deterministic_algorithms_enabled()\n"
+        "print(seen, after, 'torch._dynamo' in sys.modules)\n"
+    )
+    printed = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert printed == "[True] False False"
+
+
 def test_different_seeds_give_different_weights() -> None:
     frame = synthetic_frame(300)
     first = train_model(frame, config=TrainingConfig(hidden=5, max_epochs=5, seed=1))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -350,18 +351,34 @@ def nguyen_widrow_(net: ScaledMLP, generator: torch.Generator) -> None:
         )
 
 
+def set_deterministic_algorithms(mode: bool) -> None:
+    """``torch.use_deterministic_algorithms(mode)`` without importing ``torch._inductor``.
+
+    The public function sets two flags: the kernels' (ATen's, which the training's tensors
+    run on) and torch.compile's inductor's, importing inductor and with it ``torch._dynamo``
+    to set it: about 1.5 s of every training job's start, for a compiler the training never
+    uses. The kernels' flag is set here through the function's own call; inductor's only
+    where inductor is already loaded (``torch.are_deterministic_algorithms_enabled`` reads
+    the kernels' flag, as before).
+    """
+    inductor = sys.modules.get("torch._inductor.config")
+    if inductor is not None:
+        inductor.deterministic = mode
+    torch._C._set_deterministic_algorithms(mode, warn_only=False)
+
+
 @contextmanager
 def _deterministic(seed: int, threads: int) -> Iterator[None]:
     """Seed torch, switch on deterministic algorithms, set threads; restore the globals."""
     previous = torch.are_deterministic_algorithms_enabled()
     previous_threads = torch.get_num_threads()
     torch.manual_seed(seed)
-    torch.use_deterministic_algorithms(True)
+    set_deterministic_algorithms(True)
     torch.set_num_threads(threads)
     try:
         yield
     finally:
-        torch.use_deterministic_algorithms(previous)
+        set_deterministic_algorithms(previous)
         torch.set_num_threads(previous_threads)
 
 
