@@ -38,6 +38,10 @@ tracking:
   # again by every job: "error" stops (naming the store and the problem); "warn" logs a
   # warning and the job runs untracked, writing its files as usual.
   on_unreachable: error
+  # One process (the tracking relay) holds the MLflow client for every job of an invocation,
+  # so that a job does not import MLflow (about 2 s of its start); false: each job opens its
+  # own client. What is logged is the same.
+  relay: true
 
 # Seed of the per-DG irradiance gains. (The splits and network weights use learning.seeds,
 # the envelope opf.envelope.seed, HiGHS opf.solver.random_seed.)

@@ -19,3 +19,33 @@ rule start_tracking:
         "Opening the MLflow parent run of scenario {wildcards.run}"
     script:
         "../scripts/start_tracking.py"
+
+
+# The tracking relay (nnems.pipeline.tracking_relay): one process holds the MLflow client for
+# every job of this invocation, so that a job does not import MLflow (about 2 s of its start).
+# Started when the jobs start (not for a dry run), stopped when they end; a job that cannot
+# reach it (another host, --no-hooks) opens its own client.
+def _relay_wanted():
+    return any(
+        cfg["tracking"]["enabled"] and cfg["tracking"].get("relay", True)
+        for cfg in SCENARIOS.values()
+    )
+
+
+onstart:
+    if _relay_wanted():
+        from nnems.pipeline.tracking_relay import start as start_relay
+
+        start_relay("results/mlflow/tracking_relay.log")
+
+
+onsuccess:
+    from nnems.pipeline.tracking_relay import stop as stop_relay
+
+    stop_relay()
+
+
+onerror:
+    from nnems.pipeline.tracking_relay import stop as stop_relay
+
+    stop_relay()

@@ -160,6 +160,11 @@ properties:
           or while a job runs: error stops; warn logs a warning and the job goes on untracked,
           still writing its files."
         enum: [error, warn]
+      relay:
+        description: "true (default): one process (the tracking relay) holds the MLflow client
+          for every job of an invocation, which then does not import MLflow; false: each job
+          opens its own client. What is logged is the same."
+        type: boolean
   seed:
     description: "Seed of the random per-DG irradiance gains (profiles.gains); also recorded as a
       tag of every tracked run."

@@ -42,6 +42,8 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 PARENT_RUN_TAG = "mlflow.parentRunId"
+REPLACES_TAG = "replaces_run_id"
+REPLACED_BY_TAG = "replaced_by_run_id"
 MAX_PARAM_LENGTH = 6000  # MLflow's limit on a parameter value
 
 
@@ -58,6 +60,8 @@ class TrackingSettings:
     artifact_root: str
     experiment: str
     on_unreachable: str = "error"
+    # One process holds the MLflow client for the jobs of an invocation (tracking_relay).
+    relay: bool = True
 
     @classmethod
     def from_config(cls, section: Mapping[str, Any]) -> TrackingSettings:
@@ -542,6 +546,140 @@ def _params(flat: Mapping[str, str]) -> list:
     return [Param(k, v) for k, v in flat.items()]
 
 
+# --- the store's operations -------------------------------------------------------------------
+#
+# Everything a job writes to the store goes through store_operation: plain data in (names,
+# numbers, paths, frames), plain data out, MLflow's entities built inside. So the operations can
+# run in the job itself or in the invocation's tracking relay (nnems.pipeline.tracking_relay),
+# which holds one MLflow client for all the jobs: a job that reaches the relay never imports
+# MLflow (about 2 s of every job's start, as much as a short job's work).
+
+
+def _operation_log_batch(
+    *, uri: str, run_id: str, params: list | None = None, metrics: list | None = None
+) -> None:
+    """``params`` as (key, value) pairs, ``metrics`` as (key, value, timestamp, step,
+    model id) tuples."""
+    from mlflow.entities import Metric, Param
+
+    with _using_store(uri):
+        _client(uri).log_batch(
+            run_id,
+            params=[Param(k, v) for k, v in params or ()],
+            metrics=[
+                Metric(k, v, timestamp, step, model_id=model_id)
+                for k, v, timestamp, step, model_id in metrics or ()
+            ],
+        )
+
+
+def _operation_client_call(*, uri: str, run_id: str, method: str, args: tuple) -> None:
+    """``MlflowClient.<method>(run_id, *args)``: set_tag, log_artifact, log_artifacts."""
+    if method not in ("set_tag", "log_artifact", "log_artifacts"):
+        raise ValueError(f"not a run's write: MlflowClient.{method}")
+    with _using_store(uri):
+        getattr(_client(uri), method)(run_id, *args)
+
+
+def _operation_end_run(*, uri: str, run_id: str, status: str) -> None:
+    with _using_store(uri):
+        _end_run(_client(uri), run_id, status)
+
+
+def _operation_log_model(
+    *,
+    uri: str,
+    run_id: str,
+    torchscript_file: str,
+    name: str,
+    signature_frames: tuple[Any, Any],
+    params: Mapping[str, Any],
+) -> str:
+    """:meth:`TrackedRun.log_model`'s work; returns the model's URI."""
+    import warnings
+
+    import mlflow
+    import mlflow.pytorch
+    import torch
+    from mlflow.models import infer_signature
+
+    signature = infer_signature(*signature_frames)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scripted = torch.jit.load(torchscript_file, map_location="cpu")
+    flat = flatten_params(params)
+    quiet = logging.getLogger("mlflow.pytorch")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # the warning about pickle applies to eager models
+    try:
+        with _using_store(uri):
+            client = _client(uri)
+            run = client.get_run(run_id)
+            model = client.create_logged_model(
+                experiment_id=run.info.experiment_id,
+                name=name,
+                source_run_id=run_id,
+                params={**flat, **run.data.params},
+            )
+            with _fluent_tracking_uri(uri):
+                info = mlflow.pytorch.log_model(
+                    scripted,
+                    name=name,
+                    signature=signature,
+                    pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"],
+                    serialization_format="pickle",
+                    model_id=model.model_id,
+                    run_id=run_id,
+                )
+            return info.model_uri
+    finally:
+        quiet.setLevel(level)
+
+
+def _operation_open_child_run(
+    *, identity: Mapping[str, Any], uri: str, run_name: str, tags: dict[str, str]
+) -> dict[str, Any]:
+    """Check the store, end this job's stale runs, create its run (RUNNING); returns the
+    run's id and the stale runs' ids."""
+    experiment_id = identity["experiment_id"]
+    with _using_store(uri, probe=True):
+        experiment = _client(uri).get_experiment(experiment_id)
+    if uri == identity["tracking_uri"]:  # the root is the one configured for this store
+        _check_artifact_location(experiment, identity.get("artifact_root"), uri)
+    with _using_store(uri):
+        client = _client(uri)
+        stale = end_stale_runs(client, experiment_id=experiment_id, tags=tags)
+        if stale:
+            tags = {**tags, REPLACES_TAG: ",".join(stale)}
+        created = client.create_run(experiment_id, run_name=run_name, tags=tags)
+        for run_id in stale:
+            client.set_tag(run_id, REPLACED_BY_TAG, created.info.run_id)
+    return {"run_id": created.info.run_id, "stale": stale}
+
+
+STORE_OPERATIONS = {
+    "open_child_run": _operation_open_child_run,
+    "log_batch": _operation_log_batch,
+    "client_call": _operation_client_call,
+    "end_run": _operation_end_run,
+    "log_model": _operation_log_model,
+}
+
+
+def store_operation(operation: str, /, **kwargs: Any) -> Any:
+    """Run one of :data:`STORE_OPERATIONS`: in the invocation's tracking relay where one
+    answers (``NNEMS_TRACKING_RELAY``), in this process otherwise.
+
+    The store's failures are :class:`TrackingUnavailable` either way, with the same message.
+    """
+    from nnems.pipeline import tracking_relay
+
+    answered, result = tracking_relay.request(operation, kwargs)
+    if answered:
+        return result
+    return STORE_OPERATIONS[operation](**kwargs)
+
+
 class TrackedRun:
     """A child run of the scenario's parent, or a no-op when tracking is off.
 
@@ -561,9 +699,9 @@ class TrackedRun:
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[None]:
+        # The operations hold the store's lock and name its failures themselves.
         try:
-            with _using_store(self.uri):
-                yield
+            yield
         except TrackingUnavailable as error:
             if self.on_unreachable == "error":
                 raise
@@ -574,21 +712,18 @@ class TrackedRun:
             )
             self.run_id = None
 
-    def _write(self, method: str, *args: Any, **kwargs: Any) -> None:
+    def _write(self, operation: str, **kwargs: Any) -> None:
         if not self.active:
             return
         with self._writing():
-            getattr(_client(self.uri), method)(self.run_id, *args, **kwargs)
+            store_operation(operation, uri=self.uri, run_id=self.run_id, **kwargs)
 
     def end(self, status: str) -> None:
         """End the run with ``status`` (FINISHED, FAILED, KILLED)."""
-        if not self.active:
-            return
-        with self._writing():
-            _end_run(_client(self.uri), self.run_id, status)
+        self._write("end_run", status=status)
 
     def log_params(self, params: Mapping[str, Any]) -> None:
-        flat = _params(flatten_params(params))
+        flat = list(flatten_params(params).items())
         for start in range(0, len(flat), 100):  # MLflow takes at most 100 params per batch
             self._write("log_batch", params=flat[start : start + 100])
 
@@ -597,26 +732,27 @@ class TrackedRun:
     ) -> None:
         """Log metrics to the run; with ``model_id`` (a model :meth:`log_model` logged in this
         run) they are also the logged model's metrics in MLflow's model view."""
-        from mlflow.entities import Metric
-
         now = int(time.time() * 1000)
-        batch = [
-            Metric(k, float(v), now, step, model_id=model_id)
-            for k, v in metrics.items()
-            if v is not None
-        ]
+        batch = [(k, float(v), now, step, model_id) for k, v in metrics.items() if v is not None]
         for start in range(0, len(batch), 1000):
             self._write("log_batch", metrics=batch[start : start + 1000])
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
         for key, value in tags.items():
-            self._write("set_tag", key, str(value)[:MAX_PARAM_LENGTH])
+            self._write("client_call", method="set_tag", args=(key, str(value)[:MAX_PARAM_LENGTH]))
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        self._write("log_artifact", str(path), artifact_path)
+        # Absolute: the relay that may carry it out works in its own directory.
+        self._write(
+            "client_call", method="log_artifact", args=(str(Path(path).resolve()), artifact_path)
+        )
 
     def log_artifacts(self, directory: str | Path, artifact_path: str | None = None) -> None:
-        self._write("log_artifacts", str(directory), artifact_path)
+        self._write(
+            "client_call",
+            method="log_artifacts",
+            args=(str(Path(directory).resolve()), artifact_path),
+        )
 
     def log_model(
         self,
@@ -661,51 +797,20 @@ class TrackedRun:
         """
         if not self.active:
             return None
-        import warnings
-
-        import mlflow
-        import mlflow.pytorch
-        import torch
-        from mlflow.models import infer_signature
-
-        signature = infer_signature(*signature_frames)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            scripted = torch.jit.load(str(torchscript_file), map_location="cpu")
-        flat = flatten_params(params or {})
-        quiet = logging.getLogger("mlflow.pytorch")
-        level = quiet.level
-        quiet.setLevel(logging.ERROR)  # the warning about pickle applies to eager models
-        try:
-            with self._writing():
-                client = _client(self.uri)
-                run = client.get_run(self.run_id)
-                model = client.create_logged_model(
-                    experiment_id=run.info.experiment_id,
-                    name=name,
-                    source_run_id=self.run_id,
-                    params={**flat, **run.data.params},
-                )
-                with _fluent_tracking_uri(self.uri):
-                    info = mlflow.pytorch.log_model(
-                        scripted,
-                        name=name,
-                        signature=signature,
-                        pip_requirements=[f"torch=={torch.__version__.split('+')[0]}"],
-                        serialization_format="pickle",
-                        model_id=model.model_id,
-                        run_id=self.run_id,
-                    )
-                return info.model_uri
-        finally:
-            quiet.setLevel(level)
+        with self._writing():
+            return store_operation(
+                "log_model",
+                uri=self.uri,
+                run_id=self.run_id,
+                torchscript_file=str(Path(torchscript_file).resolve()),
+                name=name,
+                signature_frames=signature_frames,
+                params=dict(params or {}),
+            )
         return None  # the store failed under on_unreachable: warn
 
 
 # --- the job's run ----------------------------------------------------------------------------
-
-REPLACES_TAG = "replaces_run_id"
-REPLACED_BY_TAG = "replaced_by_run_id"
 
 
 class JobTerminated(SystemExit):
@@ -740,27 +845,17 @@ def _open_child_run(
     *, identity: Mapping[str, Any], uri: str, run_name: str, tags: dict[str, str]
 ) -> TrackedRun:
     """Check the store, end this job's stale runs and create its run (RUNNING)."""
-    experiment_id = identity["experiment_id"]
-    with _using_store(uri, probe=True):
-        experiment = _client(uri).get_experiment(experiment_id)
-    if uri == identity["tracking_uri"]:  # the root is the one configured for this store
-        _check_artifact_location(experiment, identity.get("artifact_root"), uri)
-    with _using_store(uri):
-        client = _client(uri)
-        stale = end_stale_runs(client, experiment_id=experiment_id, tags=tags)
-        if stale:
-            tags = {**tags, REPLACES_TAG: ",".join(stale)}
-        created = client.create_run(experiment_id, run_name=run_name, tags=tags)
-        for run_id in stale:
-            client.set_tag(run_id, REPLACED_BY_TAG, created.info.run_id)
-    for run_id in stale:
+    opened = store_operation(
+        "open_child_run", identity=identity, uri=uri, run_name=run_name, tags=tags
+    )
+    for run_id in opened["stale"]:
         logger.warning(
             "Run %s of %s was left RUNNING by a killed job; it ends KILLED, replaced by run %s.",
             run_id,
             run_name,
-            created.info.run_id,
+            opened["run_id"],
         )
-    return TrackedRun(uri, created.info.run_id, identity.get("on_unreachable", "error"))
+    return TrackedRun(uri, opened["run_id"], identity.get("on_unreachable", "error"))
 
 
 @contextlib.contextmanager

@@ -1,0 +1,260 @@
+"""The tracking relay: one process that holds the MLflow client for the jobs of an invocation.
+
+A job's start paid about 2 s for MLflow alone: importing it (1.3 s), importing its SQLAlchemy
+store (0.8 s), and for a training job ``mlflow.pytorch`` (1.4 s more), before any of its own
+work; for most of the pipeline's 130 jobs that was as much as the work itself. The relay pays
+it once. Snakemake starts it when the workflow starts (``onstart`` in the Snakefile, under
+``tracking.relay: true``) and stops it when the workflow ends; the jobs find it through the
+environment variable :data:`ENV_SOCKET` and send it :mod:`nnems.pipeline.tracking`'s store
+operations (plain data: names, numbers, paths, frames) over a Unix socket, one connection a
+request, and wait for each answer.
+
+What a job sees is the same as when it logs itself: each request is carried out before the
+job goes on (its run is RUNNING while it runs, ends FINISHED, FAILED or KILLED with it), and a
+store that fails gives :class:`~nnems.pipeline.tracking.TrackingUnavailable` with the same
+message, which the job's ``on_unreachable`` policy handles. The relay carries out one request
+at a time, so SQLite's single writer is never contended by the jobs (the file lock stays, for
+writers outside the relay).
+
+Where no relay answers (no variable, a job on another host than the relay, a relay that has
+gone), the job opens its own client, as before; a relay that stops in the middle of a request
+is an error of that request, not retried (it may have been carried out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import pickle
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from nnems.pipeline.tracking import TrackingUnavailable
+
+logger = logging.getLogger(__name__)
+
+ENV_SOCKET = "NNEMS_TRACKING_RELAY"
+# The longest a job waits for one answer: a request queues behind the others' (logging a
+# model takes about 0.3 s), never minutes, unless the store itself hangs.
+ANSWER_TIMEOUT_S = 600.0
+_HEADER = struct.Struct("!Q")
+
+
+class RelayFailed(TrackingUnavailable):
+    """The relay took a request and did not answer it (it stopped, or timed out): the job's
+    ``on_unreachable`` policy applies, as to a store that fails."""
+
+
+# --- the wire: length-prefixed pickles over a Unix socket (the user's own, mode 0700) ---------
+
+
+def _send(sock: socket.socket, message: Any) -> None:
+    payload = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    sock.sendall(_HEADER.pack(len(payload)) + payload)
+
+
+def _receive(sock: socket.socket) -> Any:
+    header = _read_exactly(sock, _HEADER.size)
+    return pickle.loads(_read_exactly(sock, _HEADER.unpack(header)[0]))
+
+
+def _read_exactly(sock: socket.socket, size: int) -> bytes:
+    chunks, remaining = [], size
+    while remaining:
+        chunk = sock.recv(min(remaining, 1 << 20))
+        if not chunk:
+            raise ConnectionError("the connection closed in the middle of a message")
+        chunks.append(chunk)
+        remaining -= len(chunk)
+    return b"".join(chunks)
+
+
+# --- the job's side -------------------------------------------------------------------------
+
+
+def request(operation: str, kwargs: dict[str, Any]) -> tuple[bool, Any]:
+    """Send one store operation to the relay; ``(False, None)`` when no relay answers.
+
+    Returns ``(True, result)`` when the relay carried it out. Raises
+    :class:`~nnems.pipeline.tracking.TrackingUnavailable` when the store failed (the relay's
+    message), :class:`RelayFailed` (one) when the relay took the request and gave no answer,
+    and ``RuntimeError`` naming the relay's exception for any other failure of the operation.
+    """
+    path = os.environ.get(ENV_SOCKET)
+    if not path:
+        return False, None
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        try:
+            sock.settimeout(5.0)
+            sock.connect(path)
+        except OSError as error:
+            # Nothing was sent: the job logs itself (a job on another host, a relay gone).
+            logger.debug("No tracking relay at %s (%s); the job logs itself.", path, error)
+            return False, None
+        sock.settimeout(ANSWER_TIMEOUT_S)
+        try:
+            _send(sock, (operation, kwargs))
+            status, payload = _receive(sock)
+        except (OSError, ConnectionError) as error:
+            raise RelayFailed(
+                f"the tracking relay at {path} took {operation} and gave no answer ({error})"
+            ) from None
+    finally:
+        sock.close()
+    if status == "ok":
+        return True, payload
+    if status == "unavailable":
+        raise TrackingUnavailable(payload)
+    raise RuntimeError(f"the tracking relay's {operation} failed: {payload}")
+
+
+# --- the relay's side -----------------------------------------------------------------------
+
+
+def _answer(operation: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
+    from nnems.pipeline.tracking import STORE_OPERATIONS
+
+    try:
+        return "ok", STORE_OPERATIONS[operation](**kwargs)
+    except TrackingUnavailable as error:
+        return "unavailable", str(error)
+    except Exception as error:  # noqa: BLE001 - the job reports it; the relay serves on
+        logger.exception("%s failed", operation)
+        return "error", f"{type(error).__name__}: {error}\n{traceback.format_exc()}"
+
+
+def serve(path: str | Path, *, parent_pid: int | None = None, idle_check_s: float = 1.0) -> None:
+    """Answer requests at ``path`` until asked to stop or until ``parent_pid`` has gone.
+
+    The socket is bound before MLflow is imported (on the first request), so a job that
+    starts at once finds the relay and queues behind the import rather than logging itself.
+    """
+    path = Path(path)
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(path))
+    server.listen(64)
+    server.settimeout(idle_check_s)
+    logger.info("Tracking relay listening at %s (parent %s)", path, parent_pid)
+    served = 0
+    try:
+        while True:
+            try:
+                connection, _ = server.accept()
+            except TimeoutError:
+                if parent_pid is not None and not _alive(parent_pid):
+                    logger.info("The workflow (%s) has gone; the relay stops.", parent_pid)
+                    return
+                continue
+            with connection:
+                connection.settimeout(ANSWER_TIMEOUT_S)
+                try:
+                    operation, kwargs = _receive(connection)
+                except (OSError, ConnectionError, pickle.UnpicklingError) as error:
+                    logger.warning("A request could not be read: %s", error)
+                    continue
+                if operation == "stop":
+                    _send(connection, ("ok", served))
+                    return
+                answer = ("ok", served) if operation == "ping" else _answer(operation, kwargs)
+                served += operation != "ping"
+                with contextlib.suppress(OSError):
+                    _send(connection, answer)
+    finally:
+        server.close()
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+        logger.info("Tracking relay stopped after %d requests", served)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _control(path: str, operation: str, timeout_s: float) -> Any:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.settimeout(timeout_s)
+        sock.connect(path)
+        _send(sock, (operation, {}))
+        return _receive(sock)[1]
+    finally:
+        sock.close()
+
+
+def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: float = 30.0) -> str:
+    """Start a relay for this process's jobs; set :data:`ENV_SOCKET`; return the socket path.
+
+    The socket lives in a new private directory under the system's temporary directory (a
+    Unix socket's path is limited to about 100 characters). The relay stops when asked
+    (:func:`stop`) or when ``parent_pid`` (default: this process) ends.
+    """
+    folder = Path(tempfile.mkdtemp(prefix="nnems-relay-"))
+    path = str(folder / "relay.sock")
+    log_file = Path(log_file)
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_file, "w") as log:
+        subprocess.Popen(
+            [sys.executable, "-m", "nnems.pipeline.tracking_relay", "serve", "--socket", path,
+             "--parent", str(parent_pid or os.getpid())],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True,  # Ctrl-C in the terminal reaches the workflow, not the relay
+        )  # fmt: skip
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            _control(path, "ping", timeout_s=5.0)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"the tracking relay did not start within {timeout_s:.0f} s (see {log_file})"
+                ) from None
+            time.sleep(0.05)
+    os.environ[ENV_SOCKET] = path
+    return path
+
+
+def stop() -> int | None:
+    """Stop this process's relay (:data:`ENV_SOCKET`); the number of requests it answered."""
+    path = os.environ.pop(ENV_SOCKET, None)
+    if not path:
+        return None
+    try:
+        served = _control(path, "stop", timeout_s=ANSWER_TIMEOUT_S)
+    except OSError:
+        served = None  # it had gone already
+    with contextlib.suppress(OSError):
+        Path(path).parent.rmdir()
+    return served
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("serve", help="answer the jobs' store operations")
+    run.add_argument("--socket", required=True)
+    run.add_argument("--parent", type=int, help="stop when this process ends")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    serve(args.socket, parent_pid=args.parent)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
