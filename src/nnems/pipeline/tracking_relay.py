@@ -47,6 +47,7 @@ ENV_SOCKET = "NNEMS_TRACKING_RELAY"
 # model takes about 0.3 s), never minutes, unless the store itself hangs.
 ANSWER_TIMEOUT_S = 600.0
 _HEADER = struct.Struct("!Q")
+_FOLDER_PREFIX = "nnems-relay-"
 
 
 class RelayFailed(TrackingUnavailable):
@@ -173,6 +174,9 @@ def serve(path: str | Path, *, parent_pid: int | None = None, idle_check_s: floa
         server.close()
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
+        if path.parent.name.startswith(_FOLDER_PREFIX):  # made by start(), for this relay
+            with contextlib.suppress(OSError):
+                path.parent.rmdir()
         logger.info("Tracking relay stopped after %d requests", served)
 
 
@@ -204,7 +208,7 @@ def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: flo
     Unix socket's path is limited to about 100 characters). The relay stops when asked
     (:func:`stop`) or when ``parent_pid`` (default: this process) ends.
     """
-    folder = Path(tempfile.mkdtemp(prefix="nnems-relay-"))
+    folder = Path(tempfile.mkdtemp(prefix=_FOLDER_PREFIX))
     path = str(folder / "relay.sock")
     log_file = Path(log_file)
     log_file.parent.mkdir(parents=True, exist_ok=True)
@@ -239,6 +243,12 @@ def stop() -> int | None:
         served = _control(path, "stop", timeout_s=ANSWER_TIMEOUT_S)
     except OSError:
         served = None  # it had gone already
+    # The relay removes its socket after its answer: wait for it, then for the directory.
+    deadline = time.monotonic() + 10.0
+    while Path(path).exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with contextlib.suppress(FileNotFoundError):
+        Path(path).unlink()
     with contextlib.suppress(OSError):
         Path(path).parent.rmdir()
     return served
