@@ -16,6 +16,10 @@ moved store gives :class:`TrackingUnavailable` naming the store and the problem,
 untracked job. A run ends FAILED when its job fails and KILLED on SIGTERM; a run that a
 SIGKILL left RUNNING ends KILLED when the same job starts again. A store moved with
 ``results/`` is re-pointed by :func:`repoint_store` (``scripts/repoint_mlflow_store.py``).
+
+What a job writes goes through :func:`store_operation`, carried out by the invocation's
+tracking relay where one answers (:mod:`nnems.pipeline.tracking_relay`: one process holds the
+MLflow client for all the jobs, so that none imports MLflow), in the job itself otherwise.
 """
 
 from __future__ import annotations

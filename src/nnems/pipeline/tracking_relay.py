@@ -1,8 +1,8 @@
 """The tracking relay: one process that holds the MLflow client for the jobs of an invocation.
 
-A job's start paid about 2 s for MLflow alone: importing it (1.3 s), importing its SQLAlchemy
-store (0.8 s), and for a training job ``mlflow.pytorch`` (1.4 s more), before any of its own
-work; for most of the pipeline's 130 jobs that was as much as the work itself. The relay pays
+A job's start paid about 2 s for MLflow alone, importing it (about 1.3 s) and its SQLAlchemy
+store (0.7-0.8 s), before any of its own work; for most of the pipeline's 130 jobs that was as
+much as the work itself. The relay pays
 it once. Snakemake starts it when the workflow starts (``onstart`` in the Snakefile, under
 ``tracking.relay: true``) and stops it when the workflow ends; the jobs find it through the
 environment variable :data:`ENV_SOCKET` and send it :mod:`nnems.pipeline.tracking`'s store
