@@ -56,18 +56,21 @@ def savefig_atomic(figure: Any, path: str | Path, dpi: int = 150) -> None:
         figure.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
 
 
-def link_or_copy(source: str | Path, target: str | Path) -> None:
-    """Hard-link ``source`` to ``target`` (a scenario's view of a shared input); copy where
-    the file system cannot link. Atomic like every other output."""
+def copy_shared_input(source: str | Path, target: str | Path) -> None:
+    """Copy a shared input (``results/shared/inputs-*/``) to a scenario's ``target``, atomic
+    like every other output.
+
+    A copy, not a hard link: Snakemake touches a job's outputs one after the other and then
+    requires each to be newer than every input. A hard-linked output shares its inode, hence
+    its modification time, with its source, so touching the last output also made its source
+    (an input) newer than the outputs touched before it, and the job failed with "Output ...
+    has older modification time than input ..." whenever the touches straddled a tick of the
+    file system's clock. The files are small (about 0.5 MB a scenario).
+    """
     import logging
     import shutil
 
     target = Path(target)
     with atomic_path(target) as tmp:
-        try:
-            os.link(source, tmp)
-            how = "linked"
-        except OSError:
-            shutil.copy2(source, tmp)
-            how = "copied"
-    logging.getLogger(__name__).info("%s %s -> %s", how, source, target)
+        shutil.copyfile(source, tmp)
+    logging.getLogger(__name__).info("copied %s -> %s", source, target)
