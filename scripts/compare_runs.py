@@ -13,6 +13,13 @@ speed-up that must not change the numbers, say). Prints, without judging:
   ``--floor`` in magnitude on both sides left out (an unbalanced energy of 5e-14 kWh against
   6e-14 is rounding, not a change; the variants' fits, some of 1e-11, have no floor).
 
+With ``--stores BEFORE_DB AFTER_DB`` (the runs' ``results/mlflow/mlflow.db``) it also compares
+what the two MLflow stores hold for the scenario: the same child runs (by name) with the same
+status, params, tags, artefacts and metrics, and the same logged models with the same params
+and metrics. Provenance that names the commit or the configuration file (``git_commit``,
+``src_hash``, ``config_hash``), MLflow's own ``mlflow.*`` tags and wall-clock values are left
+out.
+
 Wall-clock fields (``solve_time_s``, ``wall_s``, ``train_seconds``, ...) are never compared.
 Exits 1 when the two folders do not hold the same files to compare.
 """
@@ -156,14 +163,103 @@ def compare(before: Path, after: Path, floor: float) -> list[str]:
     return lines
 
 
+# Tags that name the code, the configuration file or the run's own lineage: they differ
+# between two commits by design (a new configuration key that changes no result, such as
+# tracking.relay, changes the configuration's hash).
+_PROVENANCE_TAGS = {
+    "git_commit",
+    "src_hash",
+    "config_hash",
+    "replaces_run_id",
+    "replaced_by_run_id",
+}
+
+
+def _metric_is_timing(key: str) -> bool:
+    # A flattened key (solve_time_s.total, h10_s0.train_seconds) is timing if any part is.
+    return any(_is_timing(part) for part in key.split("."))
+
+
+def store_records(uri: str, scenario: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """What an MLflow store holds for ``scenario``: its child runs by name and its logged
+    models by name, each as comparable plain data."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    experiments = [e.experiment_id for e in client.search_experiments()]
+    runs = client.search_runs(
+        experiments, filter_string=f"tags.scenario = '{scenario}'", max_results=50000
+    )
+    records: dict[str, Any] = {}
+    for run in runs:
+        tags = {
+            k: v
+            for k, v in run.data.tags.items()
+            if not k.startswith("mlflow.") and k not in _PROVENANCE_TAGS
+        }
+        records[run.info.run_name] = {
+            "status": run.info.status,
+            "params": dict(run.data.params),
+            "tags": tags,
+            "metrics": {k: v for k, v in run.data.metrics.items() if not _metric_is_timing(k)},
+            "artifacts": sorted(a.path for a in client.list_artifacts(run.info.run_id)),
+        }
+    ids = {run.info.run_id for run in runs}
+    models: dict[str, Any] = {}
+    for model in client.search_logged_models(experiment_ids=experiments, max_results=50000):
+        if model.source_run_id not in ids:
+            continue
+        models[model.name] = {
+            "status": str(model.status),
+            "params": {
+                k: v
+                for k, v in model.params.items()
+                if k not in _PROVENANCE_TAGS and not _metric_is_timing(k)
+            },
+            "metrics": {
+                m.key: m.value for m in model.metrics or () if not _metric_is_timing(m.key)
+            },
+        }
+    return records, models
+
+
+def compare_stores(before_uri: str, after_uri: str, scenario: str) -> list[str]:
+    """The report's lines on the two stores' records of ``scenario``."""
+    old_runs, old_models = store_records(before_uri, scenario)
+    new_runs, new_models = store_records(after_uri, scenario)
+    lines = []
+    for kind, old, new in (("runs", old_runs, new_runs), ("logged models", old_models, new_models)):
+        only = sorted(old.keys() ^ new.keys())
+        differing = sorted(k for k in old.keys() & new.keys() if old[k] != new[k])
+        named = [
+            f"{k}: {'/'.join(f for f in old[k] if old[k][f] != new[k][f])}" for k in differing[:3]
+        ]
+        lines.append(
+            f"store {kind}: {len(old)} -> {len(new)}; {len(differing)} differ"
+            + (f" ({', '.join(named)}{', ...' if len(differing) > 3 else ''})" if named else "")
+            + (f"; in one store only: {', '.join(only[:3])}" if only else "")
+        )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("before", type=Path)
     parser.add_argument("after", type=Path)
     parser.add_argument("--floor", type=float, default=1e-12)
+    parser.add_argument(
+        "--stores", nargs=2, type=Path, metavar=("BEFORE_DB", "AFTER_DB"),
+        help="the two runs' MLflow SQLite stores (results/mlflow/mlflow.db)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     try:
         lines = compare(args.before, args.after, args.floor)
+        if args.stores:
+            for db in args.stores:
+                if not db.is_file():
+                    raise FileNotFoundError(f"no MLflow store {db}")
+            uris = [f"sqlite:///{db.resolve()}" for db in args.stores]
+            lines += compare_stores(*uris, scenario=args.before.resolve().name)
     except (FileNotFoundError, ValueError) as error:
         print(f"cannot compare {args.before} with {args.after}: {error}", file=sys.stderr)
         return 1

@@ -73,3 +73,47 @@ def test_a_file_of_one_run_missing_in_the_other_is_named(compare_runs, tmp_path,
     after.mkdir()
     assert compare_runs.main([str(before), str(after)]) == 1
     assert "opf/K20/dataset.parquet" in capsys.readouterr().err
+
+
+def _store(root, *, cut_pct, wall_s, commit):
+    """A store with one scenario's parent and one job's run, as the pipeline writes them."""
+    from nnems.pipeline.tracking import TrackingSettings, start_parent_run, tracked_run
+
+    settings = TrackingSettings(
+        enabled=True,
+        tracking_uri=f"sqlite:///{root}/mlflow.db",
+        artifact_root=str(root / "artifacts"),
+        experiment="test",
+    )
+    parent = root / "parent_run.json"
+    start_parent_run(
+        settings=settings, scenario="paper", scenario_config={"seed": 7}, out=str(parent)
+    )
+    with tracked_run(
+        parent=parent,
+        rule="simulate_case",
+        wildcards={"run": "paper", "case": "charging", "controller": "nn_central"},
+        params={"dt_s": 0.001},
+        config_hash=commit,  # another configuration file: provenance, not compared
+    ) as run:
+        run.log_metrics({"spread_reduction_pct": cut_pct, "wall_s": wall_s})
+    return settings.tracking_uri
+
+
+def test_two_stores_are_compared_run_by_run_without_times_and_provenance(
+    compare_runs, tmp_path, monkeypatch
+):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    monkeypatch.delenv("NNEMS_TRACKING_RELAY", raising=False)
+    for name in ("a", "b", "c"):
+        (tmp_path / name).mkdir()
+    same_a = _store(tmp_path / "a", cut_pct=96.1, wall_s=1.0, commit="one")
+    same_b = _store(tmp_path / "b", cut_pct=96.1, wall_s=9.0, commit="two")
+    other = _store(tmp_path / "c", cut_pct=95.0, wall_s=1.0, commit="one")
+    assert compare_runs.compare_stores(same_a, same_b, "paper") == [
+        "store runs: 2 -> 2; 0 differ",
+        "store logged models: 0 -> 0; 0 differ",
+    ]
+    assert compare_runs.compare_stores(same_a, other, "paper")[0] == (
+        "store runs: 2 -> 2; 1 differ (simulate_case[case=charging,controller=nn_central]: metrics)"
+    )
