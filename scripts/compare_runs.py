@@ -1,6 +1,6 @@
 """How far two runs of one scenario differ: the labels, the learned variants, the closed loop.
 
-    python scripts/compare_runs.py BEFORE AFTER [--floor 1e-12]
+    python scripts/compare_runs.py BEFORE AFTER [--floor 1e-12] [--stores BEFORE_DB AFTER_DB]
 
 BEFORE and AFTER are ``results/{run}/`` folders of the same scenario, from two commits (a
 speed-up that must not change the numbers, say). Prints, without judging:
