@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -168,3 +169,16 @@ def test_relay_started_for_a_workflow_stops_when_asked_or_when_the_workflow_ends
         assert time.monotonic() < deadline, "the relay outlived its workflow"
         time.sleep(0.1)
     assert "has gone; the relay stops" in (tmp_path / "relay2.log").read_text()
+
+
+def test_relay_that_cannot_start_is_named_at_once(tmp_path, monkeypatch):
+    # The Snakefile logs this as a warning, and the jobs open their own clients.
+    monkeypatch.delenv(ENV_SOCKET, raising=False)
+    monkeypatch.setattr(tracking_relay.sys, "executable", "/bin/false")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where start() makes its folder
+    started = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"exited with status 1 at its start \(see .*r\.log\)"):
+        tracking_relay.start(tmp_path / "r.log", timeout_s=60)
+    assert time.monotonic() - started < 30  # not the whole timeout
+    assert ENV_SOCKET not in os.environ
+    assert not list(tmp_path.glob("nnems-relay-*"))  # its folder removed

@@ -36,7 +36,11 @@ onstart:
     if _relay_wanted():
         from nnems.pipeline.tracking_relay import start as start_relay
 
-        start_relay("results/mlflow/tracking_relay.log")
+        try:
+            start_relay("results/mlflow/tracking_relay.log")
+        except RuntimeError as error:
+            # The relay only saves time: without it every job opens its own client.
+            logger.warning(f"{error}; every job opens its own MLflow client")
 
 
 onsuccess:

@@ -2,12 +2,12 @@
 
 A job's start paid about 2 s for MLflow alone, importing it (about 1.3 s) and its SQLAlchemy
 store (0.7-0.8 s), before any of its own work; for most of the pipeline's 130 jobs that was as
-much as the work itself. The relay pays
-it once. Snakemake starts it when the workflow starts (``onstart`` in the Snakefile, under
-``tracking.relay: true``) and stops it when the workflow ends; the jobs find it through the
-environment variable :data:`ENV_SOCKET` and send it :mod:`nnems.pipeline.tracking`'s store
-operations (plain data: names, numbers, paths, frames) over a Unix socket, one connection a
-request, and wait for each answer.
+much as the work itself. The relay pays it once. Snakemake starts it when the workflow starts
+(``onstart`` in the Snakefile, under ``tracking.relay: true``) and stops it when the workflow
+ends; the jobs find it through the environment variable :data:`ENV_SOCKET` and send it
+:mod:`nnems.pipeline.tracking`'s store operations (plain data: names, numbers, paths, frames)
+over a Unix socket, one connection a request, and wait for each answer. The socket lives in a
+directory only its user can enter (the messages are pickles).
 
 What a job sees is the same as when it logs itself: each request is carried out before the
 job goes on (its run is RUNNING while it runs, ends FINISHED, FAILED or KILLED with it), and a
@@ -207,13 +207,18 @@ def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: flo
     The socket lives in a new private directory under the system's temporary directory (a
     Unix socket's path is limited to about 100 characters). The relay stops when asked
     (:func:`stop`) or when ``parent_pid`` (default: this process) ends.
+
+    Raises
+    ------
+    RuntimeError
+        The relay exited at its start, or did not answer within ``timeout_s``; its log says why.
     """
     folder = Path(tempfile.mkdtemp(prefix=_FOLDER_PREFIX))
     path = str(folder / "relay.sock")
     log_file = Path(log_file)
     log_file.parent.mkdir(parents=True, exist_ok=True)
     with open(log_file, "w") as log:
-        subprocess.Popen(
+        process = subprocess.Popen(
             [sys.executable, "-m", "nnems.pipeline.tracking_relay", "serve", "--socket", path,
              "--parent", str(parent_pid or os.getpid())],
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -225,7 +230,15 @@ def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: flo
             _control(path, "ping", timeout_s=5.0)
             break
         except OSError:
+            if process.poll() is not None:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+                raise RuntimeError(
+                    f"the tracking relay exited with status {process.returncode} at its start "
+                    f"(see {log_file})"
+                ) from None
             if time.monotonic() > deadline:
+                process.kill()
                 raise RuntimeError(
                     f"the tracking relay did not start within {timeout_s:.0f} s (see {log_file})"
                 ) from None
