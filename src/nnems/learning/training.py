@@ -356,10 +356,10 @@ def set_deterministic_algorithms(mode: bool) -> None:
 
     The public function sets two flags: the kernels' (ATen's, which the training's tensors
     run on) and torch.compile's inductor's, importing inductor and with it ``torch._dynamo``
-    to set it: about 1.5 s of every training job's start, for a compiler the training never
-    uses. The kernels' flag is set here through the function's own call; inductor's only
-    where inductor is already loaded (``torch.are_deterministic_algorithms_enabled`` reads
-    the kernels' flag, as before).
+    to set it: 0.9-1.1 s of every training job's start, for a compiler the training never
+    uses. The kernels' flag is set here through the function's own call (``torch._C``'s
+    setter in the pinned torch 2.13; ``tests/test_learning.py`` checks the flag while a model
+    trains); inductor's only where inductor is already loaded.
     """
     inductor = sys.modules.get("torch._inductor.config")
     if inductor is not None:
