@@ -176,7 +176,7 @@ _PROVENANCE_TAGS = {
 
 
 def _metric_is_timing(key: str) -> bool:
-    # A flattened key (solve_time_s.total, h10_s0.train_seconds) is timing if any part is.
+    # A flattened metric or param (solve_time_s.total, train_seconds) is timing if a part is.
     return any(_is_timing(part) for part in key.split("."))
 
 
@@ -211,11 +211,7 @@ def store_records(uri: str, scenario: str) -> tuple[dict[str, Any], dict[str, An
             continue
         models[model.name] = {
             "status": str(model.status),
-            "params": {
-                k: v
-                for k, v in model.params.items()
-                if k not in _PROVENANCE_TAGS and not _metric_is_timing(k)
-            },
+            "params": {k: v for k, v in model.params.items() if not _metric_is_timing(k)},
             "metrics": {
                 m.key: m.value for m in model.metrics or () if not _metric_is_timing(m.key)
             },

@@ -26,10 +26,10 @@ rule start_tracking:
 # Started when the jobs start (not for a dry run), stopped when they end; a job that cannot
 # reach it (another host, --no-hooks) opens its own client.
 def _relay_wanted():
-    return any(
-        cfg["tracking"]["enabled"] and cfg["tracking"].get("relay", True)
-        for cfg in SCENARIOS.values()
-    )
+    from nnems.pipeline.tracking import TrackingSettings
+
+    settings = [TrackingSettings.from_config(cfg["tracking"]) for cfg in SCENARIOS.values()]
+    return any(s.enabled and s.relay for s in settings)
 
 
 onstart:

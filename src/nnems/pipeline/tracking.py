@@ -564,12 +564,12 @@ def _operation_log_batch(
 ) -> None:
     """``params`` as (key, value) pairs, ``metrics`` as (key, value, timestamp, step,
     model id) tuples."""
-    from mlflow.entities import Metric, Param
+    from mlflow.entities import Metric
 
     with _using_store(uri):
         _client(uri).log_batch(
             run_id,
-            params=[Param(k, v) for k, v in params or ()],
+            params=_params(dict(params or ())),
             metrics=[
                 Metric(k, v, timestamp, step, model_id=model_id)
                 for k, v, timestamp, step, model_id in metrics or ()
