@@ -32,7 +32,11 @@ SOC_NAMES = ["P_pv_1", "P_pv_2", "P_pv_3", "f", "SoC_dev_1", "SoC_dev_2", "SoC_d
 
 
 def test_names_expand_per_dg_in_order():
-    assert expand_names(FORMULATIONS["central-soc"].inputs, 3) == SOC_NAMES
+    assert expand_names(FORMULATIONS["decentral-soc"].inputs, 3) == SOC_NAMES
+    # central-soc learns the set-point, which converts back with f: f comes last
+    assert expand_names(FORMULATIONS["central-soc"].inputs, 3) == [
+        "P_pv_1", "P_pv_2", "P_pv_3", "SoC_dev_1", "SoC_dev_2", "SoC_dev_3", "f",
+    ]  # fmt: skip
     assert expand_names(FORMULATIONS["central-load"].inputs, 2) == [
         "P_pv_1", "P_pv_2", "P_load", "fn_lower", "SoC_dev_1", "SoC_dev_2",
     ]  # fmt: skip
@@ -190,6 +194,33 @@ def test_a_network_trains_on_named_inputs_and_learns_the_soc_term():
         train_model(frame, target="power_setpoint", inputs=SOC_NAMES)
     with pytest.raises(ValueError, match="lack the columns"):
         train_model(frame, inputs=["P_pv_1", "P_pv_2", "P_pv_3", "P_load"])
+
+
+def test_central_soc_learns_the_set_point_and_exports_it_by_name(tmp_path):
+    spec = FORMULATIONS["central-soc"]
+    names = expand_names(spec.inputs, 3)
+    frame = add_input_columns(_rows(), names)
+    trained = train_model(
+        frame, kind=spec.kind, target=spec.target, inputs=names,
+        config=TrainingConfig(hidden=4, max_epochs=30),
+    )  # fmt: skip
+    x = frame[names].to_numpy()
+    labels = frame[["f_n_1", "f_n_2", "f_n_3"]].to_numpy()
+    predicted = trained.module(torch.from_numpy(x)).detach().numpy()
+    # The module converts the set-point back with the last input, f: the f_n level is right
+    # (an f taken from another column would be off by up to 1e-2 p.u.), and so is the
+    # spread between DGs, the 1e-4 p.u./pp SoC term.
+    assert np.sqrt(np.mean((predicted - labels) ** 2)) < 2e-5
+    spread = labels - labels.mean(axis=1, keepdims=True)
+    spread_error = predicted - predicted.mean(axis=1, keepdims=True) - spread
+    assert np.sqrt(np.mean(spread_error**2)) < 0.02 * np.sqrt(np.mean(spread**2))
+    loaded = load_controller(export_torchscript(trained.module, tmp_path / "soc.pt", inputs=names))
+    assert loaded.input_names == names
+    assert np.max(np.abs(loaded(x) - predicted)) < 1e-12
+    # The certificate's folded network carries the set-point's direct f term on f's column.
+    folded = NumpyMLP.from_module(trained.module)
+    assert np.all(folded.f_coeff == 1.0)
+    assert np.max(np.abs(folded(x) - predicted)) < 1e-12
 
 
 def test_a_day_blocked_split_keeps_every_day_in_one_part():

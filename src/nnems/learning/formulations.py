@@ -21,8 +21,13 @@ inputs), what the network learns (``f_n`` or the droop power set-point) and its 
 
 - ``central``, ``decentral``, ``central-pset``, ``decentral-pset``: the paper's
   ``(P_pv_i, f) -> f_n_i`` and its set-point forms;
-- ``central-soc``: ``(P_pv_1..N, f, SoC_dev_1..N) -> f_n_1..N``, the paper's network with
-  the SoC balance it is asked to restore as an input;
+- ``central-soc``: ``(P_pv_1..N, SoC_dev_1..N, f) -> f_n_1..N``, the paper's network with
+  the SoC balance it is asked to restore as an input. It learns the droop power set-point
+  (like ``central-pset``; ``f`` last, which the conversion back needs): the labels with
+  imbalance spread the set-points by tens of kW, and learned as f_n those spreads are
+  differences of about 1e-4 p.u. between nearly equal outputs, so the loss that fits them
+  left the small spreads of equal SoCs about 1e-5 p.u. off, enough to spread P_bat by about
+  a kW in the discharging case (docs/model/learned_controller.md, "Formulations");
 - ``central-load``: ``(P_pv_1..N, P_load, fn_lower, SoC_dev_1..N) -> f_n_1..N``,
   loop-conditioned: with the measured load and its band in place of f no input passes back
   through the network's own output, so the loop f -> NN -> f_n -> f has no gain to settle.
@@ -123,7 +128,7 @@ FORMULATIONS: dict[str, Formulation] = {
             "none (local P_pv and f)",
         ),
         Formulation(
-            "central-soc", "central", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
+            "central-soc", "central", "power_setpoint", ("P_pv_i", "SoC_dev_i", "f"),
             "every DG's P_pv and SoC and the frequency to the EMS, every f_n back",
         ),
         Formulation(
