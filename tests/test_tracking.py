@@ -432,15 +432,19 @@ def test_a_store_that_breaks_during_a_job_under_warn_stops_tracking_it(
     assert "database is corrupt" in caplog.text
 
 
-def _read_only_uri(database):
-    # SQLite's read-only open: refuses writes even to root, unlike a chmod.
-    return f"sqlite:///file:{database}?mode=ro&uri=true"
+def _use_read_only_store(monkeypatch, database):
+    """Point MLflow at ``database`` through SQLite's read-only open, which refuses writes even
+    to root, unlike a chmod. MLflow creates the parent folders of the path after
+    ``sqlite:///`` as written, so ``file:/...`` becomes a folder in the working directory:
+    the test's own."""
+    monkeypatch.chdir(database.parent)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///file:{database}?mode=ro&uri=true")
 
 
 def test_a_read_only_store_fails_the_job_under_error(tmp_path, monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     out, _ = _parent(tmp_path)
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", _read_only_uri(tmp_path / "mlflow.db"))
+    _use_read_only_store(monkeypatch, tmp_path / "mlflow.db")
     with pytest.raises(TrackingUnavailable, match=r"mode=ro.*is unusable: read-only \(attempt"):
         with tracked_run(
             parent=out, rule="summarise_opf", wildcards={"run": "paper"}, params={}, config_hash="x"
@@ -451,7 +455,7 @@ def test_a_read_only_store_fails_the_job_under_error(tmp_path, monkeypatch):
 def test_a_read_only_store_under_warn_runs_the_job_untracked(tmp_path, monkeypatch, caplog):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     out, _ = _parent(tmp_path, on_unreachable="warn")
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", _read_only_uri(tmp_path / "mlflow.db"))
+    _use_read_only_store(monkeypatch, tmp_path / "mlflow.db")
     with caplog.at_level("WARNING", logger="nnems.pipeline.tracking"):
         with tracked_run(
             parent=out, rule="summarise_opf", wildcards={"run": "paper"}, params={}, config_hash="x"
@@ -465,7 +469,7 @@ def test_a_read_only_store_under_warn_runs_the_job_untracked(tmp_path, monkeypat
 def test_start_tracking_on_a_read_only_store_under_warn_turns_tracking_off(tmp_path, monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     _parent(tmp_path)  # the database exists
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", _read_only_uri(tmp_path / "mlflow.db"))
+    _use_read_only_store(monkeypatch, tmp_path / "mlflow.db")
     out = tmp_path / "second_parent.json"
     start_parent_run(
         settings=settings(tmp_path, on_unreachable="warn"),
