@@ -2,10 +2,12 @@
 
 Usage::
 
-    python scripts/case_seed_spread.py [--run paper] [--steps 20] [--out spread.json]
+    python scripts/case_seed_spread.py [--run paper] [--steps 20] [--formulation central]
+                                       [--out spread.json]
 
-Runs each ``central_K{K}_h{hidden}_s{seed}`` of the ablation grid (``learning.hidden`` x
-``learning.seeds``) as the NN-EMS of the ``charging`` and ``discharging`` cases, with the
+Runs each ``{formulation}_K{K}_h{hidden}_s{seed}`` of the ablation grid (``learning.hidden`` x
+``learning.seeds``) as the NN-EMS of the ``charging`` and ``discharging`` cases (as its
+closed-loop controller: ``nn_central``, ``nn_central_soc`` or ``nn_central_load``), with the
 case settings of the scenario ``--run`` (``config.yaml`` with its overrides), and prints the
 P_bat spread cut against the case's fixed droop trace
 (``results/{run}/sim/{case}/fixed_droop.metrics.json``, written by ``snakemake -c2 simulate``).
@@ -26,14 +28,26 @@ from nnems.closed_loop.dynamics import Case, SimulationParameters, simulate
 from nnems.closed_loop.metrics import case_metrics
 from nnems.closed_loop.registry import CaseContext, build_case_controller
 from nnems.grid.microgrid import Microgrid
-from nnems.pipeline.config import scenario_config
+from nnems.pipeline.config import SOC_AWARE_CONTROLLERS, scenario_config
 
 CASES = ("charging", "discharging")
 MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
 
 
-def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, dict]:
-    case_name, variant, run, cfg = job
+# The central formulations and the closed-loop controller that runs each.
+CONTROLLERS = {
+    "central": "nn_central",
+    "central-pset": "nn_central",
+    **{
+        formulation: controller
+        for controller, formulation in SOC_AWARE_CONTROLLERS.items()
+        if not formulation.startswith("decentral")
+    },
+}
+
+
+def _one(job: tuple[str, str, str, str, dict]) -> tuple[str, str, dict]:
+    case_name, variant, controller_name, run, cfg = job
     model = {k: cfg[k] for k in MODEL_SECTIONS}
     sim = cfg["simulation"]
     network = f"results/{run}/network/network.json"
@@ -44,7 +58,7 @@ def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, dict]:
     microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
     model_file = f"results/{run}/models/{variant}/model.pt"
     controller = build_case_controller(
-        "nn_central", CaseContext(case, microgrid, sim["controllers"], model_file, model)
+        controller_name, CaseContext(case, microgrid, sim["controllers"], model_file, model)
     )
     frame = simulate(case, controller, microgrid, params)
     return case_name, variant, case_metrics(frame, metrics_cfg=sim["metrics"])
@@ -54,13 +68,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", default="paper")
     parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--formulation", default="central", choices=sorted(CONTROLLERS))
     parser.add_argument("--config", default="config.yaml")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     cfg = scenario_config(yaml.safe_load(Path(args.config).read_text()), args.run)
     learning = cfg["learning"]
     variants = [
-        f"central_K{args.steps}_h{h}_s{s}" for h in learning["hidden"] for s in learning["seeds"]
+        f"{args.formulation}_K{args.steps}_h{h}_s{s}"
+        for h in learning["hidden"]
+        for s in learning["seeds"]
     ]
     fixed = {
         case: json.loads(
@@ -68,7 +85,8 @@ def main() -> None:
         )
         for case in CASES
     }
-    jobs = [(case, variant, args.run, cfg) for case in CASES for variant in variants]
+    controller = CONTROLLERS[args.formulation]
+    jobs = [(case, variant, controller, args.run, cfg) for case in CASES for variant in variants]
     with Pool(2) as pool:
         results = pool.map(_one, jobs)
     report: dict[str, dict[str, dict[str, float | None]]] = {}
@@ -87,7 +105,7 @@ def main() -> None:
             "settling_time_s": metrics["settling_time_s"],
         }
         step = "" if after_step is None else f", after the load step {after_step:.1f} %"
-        print(f"{case:12s} {variant:22s} cut {cut:6.1f} %{step}")
+        print(f"{case:12s} {variant:26s} cut {cut:6.1f} %{step}")
     if args.out:
         Path(args.out).write_text(json.dumps(report, indent=1))
 

@@ -810,8 +810,9 @@ properties:
           all P_pv and f to all f_n), decentral (one network per DG, (P_pv_i, f) to f_n_i), and
           their -pset forms, which learn the droop power set-point (f_n - f) / m_p [kW]. The
           SoC-aware ones, trained at the K of opf.imbalance.steps only, on the labels with
-          imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i, P_load,
-          fn_lower, SoC_dev_i; loop-conditioned), decentral-soc (per DG P_pv_i, f, SoC_dev_i)."
+          imbalance too: central-soc (P_pv_i, SoC_dev_i, f; it learns the set-point),
+          central-load (P_pv_i, P_load, fn_lower, SoC_dev_i; loop-conditioned), decentral-soc
+          (per DG P_pv_i, f, SoC_dev_i)."
         type: array
         minItems: 1
         uniqueItems: true

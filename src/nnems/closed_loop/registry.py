@@ -316,8 +316,9 @@ REGISTRY: dict[str, ControllerEntry] = {
     ),
     "nn_central_soc": _nn_entry(
         "nn_central_soc",
-        "a central-soc network (P_pv_i, f, SoC_dev_i) -> f_n_i, sampled every T_s "
-        "with the communication delay: the paper's EMS that also sees the SoC balance",
+        "a central-soc network (P_pv_i, SoC_dev_i, f) -> f_n_i (learned as the droop "
+        "set-point), sampled every T_s with the communication delay: the paper's EMS that "
+        "also sees the SoC balance",
         local=False,
     ),
     "nn_central_load": _nn_entry(
