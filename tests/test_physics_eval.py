@@ -138,3 +138,15 @@ def test_balancing_spread_scales_powers_to_the_batteries_energy(rows: pd.DataFra
     assert spread[0] == pytest.approx(0.0, abs=1e-12)
     assert spread[1] > 1.0
     np.testing.assert_array_equal(balancing_spread_kw(p_bat, paper_battery()), [2.0, 0.0])
+
+
+def test_the_fixed_point_study_names_the_columns_its_rows_lack():
+    from nnems.closed_loop.fixed_point_study import fixed_point_study
+
+    rows = pd.DataFrame({"P_pv_1": [1.0], "P_pv_2": [1.0], "P_pv_3": [1.0], "f": [1.0]})
+    with pytest.raises(ValueError, match=r"lack the columns \['f_n_1', 'f_n_2', 'f_n_3', "
+                       r"'load_pu', 'fn_lower', 'fn_upper'\]"):  # fmt: skip
+        fixed_point_study(
+            rows, lambda x: x[:3], paper_microgrid(),
+            limits=PhysicsLimits(), tol_pu=1e-9, max_iter=10, fd_step_pu=1e-6,
+        )  # fmt: skip

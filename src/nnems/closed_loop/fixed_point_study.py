@@ -206,6 +206,12 @@ def fixed_point_study(
         ``iterations_needed_at_loop_gain``, ``samples_to_settle`` (``no_delay``,
         ``with_delay``), ``f_star_minus_label_pu``, ``f_n_star_minus_label_pu``,
         ``physics_at_fixed_point``; plus ``n_test``, ``delay_samples`` and the settings.
+
+    Raises
+    ------
+    ValueError
+        ``rows`` lacks a column the study reads (the controller's inputs, the band, the
+        labels); every missing one is named.
     """
     n_dg = microgrid.n_dg
     names = (
@@ -213,6 +219,14 @@ def fixed_point_study(
         if input_names is not None
         else ([f"P_pv_{i}" for i in range(1, n_dg + 1)] + ["f"])
     )
+    dg_columns = [f"{kind}_{i}" for kind in ("P_pv", "f_n") for i in range(1, n_dg + 1)]
+    needed = dict.fromkeys([*names, *dg_columns, "f", "load_pu", "fn_lower", "fn_upper"])
+    missing = [column for column in needed if column not in rows.columns]
+    if missing:
+        raise ValueError(
+            f"the fixed-point study's rows lack the columns {missing} (the controller's "
+            "inputs, the f_n band and the labels of an OPF dataset)"
+        )
     per_start = {
         start: _study_from(
             rows, controller, microgrid, names, start,
