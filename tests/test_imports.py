@@ -70,6 +70,19 @@ def test_the_workflow_reads_the_formulations_without_importing_torch():
     assert loaded == "False"
 
 
+def test_the_learning_stage_imports_neither_the_opf_solver_nor_scipy_stats():
+    # 21 learning jobs a run (training, the fixed-point study, the certificates, the
+    # selection) read OPF datasets but solve none: cvxpy with HiGHS (about 0.3 s) and the
+    # envelope's Latin hypercube, scipy.stats (about 0.4 s), belong to the OPF jobs.
+    probe = (
+        "import sys\n"
+        "import nnems.stages.learning\n"
+        "print(sorted(m for m in ('cvxpy', 'highspy', 'scipy.stats') if m in sys.modules))\n"
+    )
+    loaded = _printed_by_fresh_interpreter(probe)
+    assert loaded == "[]"
+
+
 def _printed_by_fresh_interpreter(probe: str) -> str:
     """What ``probe`` prints in a new Python process (what other tests imported does not count)."""
     import subprocess

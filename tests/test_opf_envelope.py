@@ -8,9 +8,9 @@ import pytest
 from paper_microgrid import paper_microgrid
 
 from nnems.data.pv import panel_power
+from nnems.learning.dataset import combine_training_data
 from nnems.opf.envelope import (
     EnvelopeSpec,
-    combine_training_data,
     sample_envelope,
     solve_envelope,
 )

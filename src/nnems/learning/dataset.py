@@ -23,11 +23,39 @@ from nnems.learning.training import TrainingConfig, split_positions
 
 __all__ = [
     "FORMULATIONS",
+    "combine_training_data",
     "training_config",
     "training_rows",
     "variant_name",
     "variant_split",
 ]
+
+
+def combine_training_data(
+    month: pd.DataFrame,
+    envelope: pd.DataFrame | None,
+    extra: Sequence[pd.DataFrame] = (),
+) -> pd.DataFrame:
+    """The month's rows (``source = "month"``), then the envelope's
+    (:mod:`nnems.opf.envelope`), then each of ``extra`` (labels with imbalance,
+    :mod:`nnems.opf.imbalance`), with the month's columns.
+
+    Raises
+    ------
+    ValueError
+        A frame lacks one of the month's columns or has no ``source``, named.
+    """
+    month = month.assign(source="month")
+    frames = [month]
+    for frame in ([envelope] if envelope is not None else []) + list(extra):
+        if frame.empty:
+            continue
+        missing = sorted(set(month.columns) - set(frame.columns))
+        if missing:
+            name = frame["source"].iloc[0] if "source" in frame else "an extra"
+            raise ValueError(f"the {name} dataset lacks the month dataset's columns {missing}")
+        frames.append(frame[month.columns])
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else month
 
 
 def variant_name(formulation: str, steps: int, hidden: int, seed: int) -> str:

@@ -22,6 +22,7 @@ import pandas as pd
 from nnems.grid.microgrid import Microgrid
 from nnems.learning import export_torchscript, load_controller, module_predictor, train_model
 from nnems.learning.dataset import (
+    combine_training_data,
     training_config,
     training_rows,
     variant_name,
@@ -45,7 +46,6 @@ from nnems.learning.formulations import (
 )
 from nnems.learning.physics import PhysicsLimits
 from nnems.learning.training import TrainedModel
-from nnems.opf.envelope import combine_training_data
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import atomic_path, write_json_atomic
 from nnems.pipeline.tracking import flatten_metrics
@@ -130,7 +130,8 @@ def train_models(
         ``results/{run}/opf/K{K}/dataset.parquet``.
     envelope : str, optional
         ``results/{run}/opf/K{K}/envelope.parquet`` (``learning.envelope``): its rows join
-        the month's before the exclusions and the split (:mod:`nnems.opf.envelope`).
+        the month's before the exclusions and the split
+        (:func:`nnems.learning.dataset.combine_training_data`).
     imbalance : sequence of str
         The labels with imbalance (``envelope_soc.parquet``, ``perturbed.parquet`` of
         :mod:`nnems.opf.imbalance`) for an SoC-aware formulation; they join likewise.
