@@ -60,6 +60,33 @@ def test_the_binaries_patterns_reach_the_milps_optimum(both):
         assert np.all(np.minimum(charge, discharge) <= 1e-9)
 
 
+def test_the_patterns_load_the_lp_of_the_current_parameters_when_it_is_not_there():
+    """The patterns change only the selectors' bounds of the LP HiGHS holds; called without
+    the relaxation at the same parameters, they pass the current parameters' LP first."""
+    from nnems.opf.highs_model import HighsStep
+    from nnems.opf.step import LinearisationPoint
+
+    lin = LinearisationPoint.no_load(MICROGRID.network)
+    first, second = _steps(2, seed=4)  # unequal SoCs, then equal: different optima
+
+    def patterns(*, after: StepInputs | None) -> float:
+        opf = StepSolver(MICROGRID, OpfSettings(backend="highs")).relaxed
+        highs = HighsStep(opf.problem, opf.var, opf.var["charging"], {"threads": 1})
+        if after is not None:
+            opf.set_parameters(after, lin)
+            highs.solve_relaxation()  # HiGHS now holds that step's LP
+        opf.set_parameters(second, lin)
+        return highs.solve_milp_by_patterns().objective
+
+    fresh = patterns(after=None)
+    assert patterns(after=first) == fresh
+    assert patterns(after=second) == fresh  # the LP already there is used as it is
+    opf = StepSolver(MICROGRID, OpfSettings(backend="cvxpy")).opf  # the MILP, by cvxpy
+    opf.set_parameters(second, lin)
+    opf.solve_milp()
+    assert fresh == pytest.approx(opf.problem.value, abs=1e-6)
+
+
 def test_a_warm_start_does_not_change_the_label():
     """The same step solved cold and after other steps (from their bases) agrees."""
     steps = _steps(12, seed=1)

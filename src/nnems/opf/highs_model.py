@@ -140,6 +140,10 @@ class HighsStep:
         lp.a_matrix_.start_ = np.asarray(indptr[: n + 1], dtype=np.int32)
         lp.a_matrix_.index_ = np.asarray(indices[: self._a_end], dtype=np.int32)
         self._lp = lp
+        # The parameters of the LP HiGHS holds and its objective's constant: the patterns of
+        # the binaries change only the selectors' bounds of that LP.
+        self._loaded_theta: np.ndarray | None = None
+        self._loaded_offset = 0.0
         self._basis = None
         self._highspy = highspy
 
@@ -171,7 +175,9 @@ class HighsStep:
         lp.row_lower_ = row_lower
         lp.row_upper_ = b
         self._highs.passModel(lp)
-        return float(cost[self.n_col])
+        self._loaded_theta = theta.copy()
+        self._loaded_offset = float(cost[self.n_col])
+        return self._loaded_offset
 
     def _limit_this_run(self) -> None:
         """The time limit of the next run alone (see ``__init__``)."""
@@ -232,15 +238,25 @@ class HighsStep:
         Patterns are tried in a fixed order (all charging first); a strictly better objective
         replaces the best, so ties keep the first pattern found. The variables take the best
         pattern's solution.
+
+        The LP of the current parameters is passed to HiGHS once (it is already there after
+        :meth:`solve_relaxation` at the same parameters); each pattern then changes only the
+        selectors' bounds. Passing the whole LP again for every pattern cost about as much as
+        the pattern's solve (0.28 ms against 0.22 ms), and gave the same labels: bit for bit
+        over the default month, to 4e-14 kW in one step of the small-battery month (HiGHS's
+        own rounding from another starting state).
         """
         n_dg = self._charging_cols.size
+        theta = self._parameter_vector()
+        if self._loaded_theta is None or not np.array_equal(theta, self._loaded_theta):
+            self._load(self._col_lower, self._col_upper)
+        offset = self._loaded_offset
+        columns = self._charging_cols.astype(np.int32)
         best: tuple[float, np.ndarray] | None = None
         total_time, solves, last_status = 0.0, 0, "infeasible"
         for pattern in itertools.product((1.0, 0.0), repeat=n_dg):
-            lower, upper = self._col_lower.copy(), self._col_upper.copy()
-            lower[self._charging_cols] = pattern
-            upper[self._charging_cols] = pattern
-            offset = self._load(lower, upper)
+            fixed = np.asarray(pattern)
+            self._highs.changeColsBounds(columns.size, columns, fixed, fixed)
             status, objective, run_time, x = self._run(offset)
             total_time += run_time
             solves += 1
