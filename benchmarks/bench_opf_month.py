@@ -11,7 +11,9 @@ A month where the SoC limits bind on most days (the batteries a fifth of the def
     python benchmarks/bench_opf_month.py --configfile config/run_small_battery.yaml \
         --run small_battery
 
-Removes ``results/{run}/opf/K{K}/`` (the day files, the dataset and its summary), runs
+Removes the month's OPF outputs of that K (``results/{run}/opf/K{K}/days/``, the dataset, its
+reconciliation record and its summary; the envelope's and the imbalance's labels and the
+rebalancing study in the same folder are kept, not deleted with them), runs
 ``snakemake -c{cores} results/{run}/opf/K{K}/dataset.parquet`` and records its wall time,
 then reads the rules' own benchmark files and the dataset:
 
@@ -60,7 +62,10 @@ def main() -> int:
         str(base / "profiles/profiles_5min.parquet"),
     ]
     subprocess.run([*snakemake, "--", *prerequisites], check=True)
-    shutil.rmtree(base / f"opf/K{args.steps}", ignore_errors=True)
+    month = base / f"opf/K{args.steps}"
+    shutil.rmtree(month / "days", ignore_errors=True)
+    for name in ("dataset.parquet", "reconciliation.json", "summary.json"):
+        (month / name).unlink(missing_ok=True)
     for old in (base / "benchmarks").glob(f"*/K{args.steps}_*.tsv"):
         old.unlink()
     target = str(base / f"opf/K{args.steps}/dataset.parquet")
