@@ -217,7 +217,9 @@ def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: flo
     path = str(folder / "relay.sock")
     log_file = Path(log_file)
     log_file.parent.mkdir(parents=True, exist_ok=True)
-    with open(log_file, "w") as log:
+    # Appended to: a later invocation (a single figure's target, say) keeps the log of the
+    # run before it.
+    with open(log_file, "a") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "nnems.pipeline.tracking_relay", "serve", "--socket", path,
              "--parent", str(parent_pid or os.getpid())],
