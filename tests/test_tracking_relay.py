@@ -162,7 +162,7 @@ def test_relay_started_for_a_workflow_stops_when_asked_or_when_the_workflow_ends
     tracking_relay.start(tmp_path / "relay.log")
     assert tracking_relay.stop() == 0
     log = (tmp_path / "relay.log").read_text()
-    assert log.count("listening at") == 2 and log.count("stopped after 0 requests") == 2
+    assert log.count("listening at") == 2 and log.count("stops after 0 requests") == 2
     # A workflow killed without its onerror handler: the relay notices its parent has gone.
     workflow = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     path = tracking_relay.start(tmp_path / "relay2.log", parent_pid=workflow.pid)

@@ -171,13 +171,15 @@ def serve(path: str | Path, *, parent_pid: int | None = None, idle_check_s: floa
                 with contextlib.suppress(OSError):
                     _send(connection, answer)
     finally:
+        # Logged before the socket goes: stop() returns once it has gone, and the log is
+        # then complete.
+        logger.info("Tracking relay stops after %d requests", served)
         server.close()
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
         if path.parent.name.startswith(_FOLDER_PREFIX):  # made by start(), for this relay
             with contextlib.suppress(OSError):
                 path.parent.rmdir()
-        logger.info("Tracking relay stopped after %d requests", served)
 
 
 def _alive(pid: int) -> bool:
