@@ -4,10 +4,11 @@ are named (docs/stages/learning.md).
 A variant is ``{formulation}_K{K}_h{hidden}_s{seed}``, the formulation one of
 :data:`nnems.learning.formulations.FORMULATIONS` (``central`` and ``decentral`` learn f_n,
 the paper's formulation; ``-pset`` learns the droop power set-point
-``(f_n - f) / m_p * S_base`` [kW] and converts back; ``-soc`` and ``central-load`` see the
-SoC deviations). Rows with load shedding or PV curtailment are left out of training and
-evaluation by default (``learning.exclude``): there the droop relation between ``(P_pv, f)`` and f_n
-includes the unserved load or the unused PV, which are not inputs of the network.
+``(f_n - f) / m_p * S_base`` [kW] and converts back, as ``central-soc`` does; ``-soc`` and
+``central-load`` see the SoC deviations). Rows with load shedding or PV curtailment are left
+out of training and evaluation by default (``learning.exclude``): there the droop relation
+between ``(P_pv, f)`` and f_n includes the unserved load or the unused PV, which are not inputs
+of the network.
 """
 
 from __future__ import annotations
