@@ -54,8 +54,7 @@ def _one(job: tuple[str, str, str, str, dict]) -> tuple[str, str, dict]:
     case = Case.from_config(case_name, sim["cases"][case_name])
     pv_line = json.loads(Path(f"results/{run}/pv/pv_fit.json").read_text())
     params = SimulationParameters.from_config(sim["dynamics"], pv_line, cfg["pv"]["n_panels"])
-    microgrid = Microgrid.from_config(model, network)
-    microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
+    microgrid = case.microgrid_of(Microgrid.from_config(model, network))
     model_file = f"results/{run}/models/{variant}/model.pt"
     controller = build_case_controller(
         controller_name, CaseContext(case, microgrid, sim["controllers"], model_file, model)

@@ -491,3 +491,11 @@ def test_missing_enable_time_is_an_error() -> None:
     frame.attrs.clear()
     with pytest.raises(ValueError, match="enable"):
         balancing_metrics(frame)
+
+
+def test_a_case_sets_its_battery_capacity_only_where_it_names_one():
+    microgrid = paper_microgrid()
+    small = Case("small", 1.0, 600.0, 1.0, 50.0, 1.0, capacity_ah=(5.0, 6.0, 7.0))
+    np.testing.assert_array_equal(small.microgrid_of(microgrid).battery.capacity_ah, [5, 6, 7])
+    plain = Case("plain", 1.0, 600.0, 1.0, 50.0, 1.0)
+    assert plain.microgrid_of(microgrid) is microgrid

@@ -282,6 +282,16 @@ def learning_params(wildcards):
     return {k: v for k, v in learning.items() if k not in downstream}
 
 
+def formulation_definition(wildcards):
+    """What the formulation learns and on which inputs (nnems.learning.formulations): defined
+    in code, not in the configuration, so a param, that a change of it retrains its variants
+    (and only its) instead of leaving the old networks in place."""
+    from nnems.learning.formulations import FORMULATIONS
+
+    spec = FORMULATIONS[wildcards.formulation]
+    return {"kind": spec.kind, "target": spec.target, "inputs": list(spec.inputs)}
+
+
 def learning_model_params(wildcards):
     """The microgrid and the operating limits the physics evaluation reads; the f_n band's
     range and direction too for a formulation with an fn_lower input, which exports the band

@@ -8,6 +8,7 @@ rule train_models:
     params:
         learning=learning_params,
         model=learning_model_params,
+        formulation=formulation_definition,
     input:
         unpack(training_data),
         network="results/{run}/network/network.json",

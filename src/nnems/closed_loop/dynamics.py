@@ -334,6 +334,13 @@ class Case:
             capacity_ah=spec["capacity_ah"],
         )
 
+    def microgrid_of(self, microgrid: Microgrid) -> Microgrid:
+        """``microgrid`` with the case's battery capacity where the case sets one: the plant
+        :func:`simulate` runs, and what a controller of the case must be built on."""
+        if self.capacity_ah is None:
+            return microgrid
+        return microgrid.with_battery(microgrid.battery.with_capacity(self.capacity_ah))
+
     @property
     def enable_t_s(self) -> float | None:
         """Time of the first ``"enable"`` event [s], or None."""
@@ -907,8 +914,7 @@ def simulate(
     from nnems.closed_loop.controllers import Measurement
 
     params = SimulationParameters() if params is None else params
-    if case.capacity_ah is not None:
-        microgrid = microgrid.with_battery(microgrid.battery.with_capacity(case.capacity_ah))
+    microgrid = case.microgrid_of(microgrid)
     net = microgrid.network
     n_dg, s_base = net.n_dg, net.s_base_kva
     f_n_fixed = per_dg(case.f_n, n_dg, f"case {case.name}: f_n", copy=True)

@@ -113,6 +113,7 @@ class HighsStep:
             name: (var, prog.var_id_to_col[var.id], var.size) for name, var in variables.items()
         }
         self._charging_cols = prog.var_id_to_col[charging.id] + np.arange(charging.size)
+        self._charging_cols_i32 = self._charging_cols.astype(np.int32)  # changeColsBounds'
 
         self._highs = highspy.Highs()
         self._highs.setOptionValue("output_flag", False)
@@ -251,7 +252,7 @@ class HighsStep:
         if self._loaded_theta is None or not np.array_equal(theta, self._loaded_theta):
             self._load(self._col_lower, self._col_upper)
         offset = self._loaded_offset
-        columns = self._charging_cols.astype(np.int32)
+        columns = self._charging_cols_i32
         best: tuple[float, np.ndarray] | None = None
         total_time, solves, last_status = 0.0, 0, "infeasible"
         for pattern in itertools.product((1.0, 0.0), repeat=n_dg):

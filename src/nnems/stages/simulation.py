@@ -75,11 +75,7 @@ def simulate_case(
     with job.tracked() as run:
         the_case = Case.from_config(case, case_spec)
         pv_line = json.loads(Path(pv_fit).read_text()) if pv_fit is not None else None
-        microgrid = Microgrid.from_config(model, network)
-        if the_case.capacity_ah is not None:
-            microgrid = microgrid.with_battery(
-                microgrid.battery.with_capacity(the_case.capacity_ah)
-            )
+        microgrid = the_case.microgrid_of(Microgrid.from_config(model, network))
         ctrl = build_case_controller(
             controller,
             CaseContext(the_case, microgrid, controllers, model_file, model),
