@@ -15,6 +15,7 @@ from nnems.closed_loop.controllers import Measurement, NamedInputPolicy
 from nnems.learning.export import export_torchscript, load_controller
 from nnems.learning.formulations import (
     FORMULATIONS,
+    InputVector,
     add_input_columns,
     band_lower_pu,
     band_rule,
@@ -97,6 +98,31 @@ def test_a_measurement_gives_the_vector_in_the_networks_order():
     with pytest.raises(ValueError, match="load measurement"):
         local_values(["P_load"], p_pv_kw=np.zeros(3), f=1.0, soc_pct=np.zeros(3),
                      p_inv_kw=np.zeros(3), p_load_kw=None)  # fmt: skip
+
+
+def test_the_vector_holds_the_measured_values_to_the_bit():
+    """Assembled by index arrays, the vector has exactly the values a name-by-name fill
+    gives: SoC_dev_i is SoC_i minus numpy's mean, to the last bit, for SoCs whose mean is not
+    exact in binary."""
+    rng = np.random.default_rng(7)
+    names = ["SoC_dev_3", "P_pv_2", "f", "SoC_dev_1", "SoC_2", "P_inv_3", "fn_lower"]
+    vector = InputVector(names)
+    for _ in range(200):
+        soc, p_pv, p_inv = rng.uniform(10, 90, 3), rng.uniform(0, 60, 3), rng.normal(0, 30, 3)
+        f = float(rng.uniform(0.98, 1.02))
+        values = vector(p_pv_kw=p_pv, f=f, soc_pct=soc, p_inv_kw=p_inv, p_load_kw=None,
+                        fn_lower_pu=0.995)  # fmt: skip
+        mean = float(soc.mean())
+        expected = [soc[2] - mean, p_pv[1], f, soc[0] - mean, soc[1], p_inv[2], 0.995]
+        assert values.tolist() == expected
+    with pytest.raises(ValueError, match="f_n band rule"):
+        vector(p_pv_kw=p_pv, f=f, soc_pct=soc, p_inv_kw=p_inv, p_load_kw=None)
+
+
+def test_a_local_policy_needs_one_frequency_per_dg():
+    policy = NamedInputPolicy(lambda x: np.atleast_2d(x)[:, :3], SOC_NAMES, local=True)
+    with pytest.raises(ValueError, match="2 local frequencies measured for 3 DGs"):
+        policy(_measurement(f_local=(0.999, 0.998)))
 
 
 def _measurement(f_local=(0.999, 0.998, 0.997)) -> Measurement:

@@ -30,6 +30,7 @@ from nnems.learning import (
     train_model,
     two_layer_jacobian,
     two_layer_normal_equations,
+    two_layer_residuals,
     write_model_card,
 )
 from nnems.learning.levenberg_marquardt import levenberg_marquardt
@@ -189,6 +190,27 @@ def test_closed_form_jacobian_equals_the_autodiff_jacobian() -> None:
     torch.testing.assert_close(closed(p), jacobian_fn(p), rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize(("n_in", "n_out"), [(4, 3), (2, 1)])
+def test_closed_form_residuals_equal_the_modules_bit_for_bit(n_in, n_out) -> None:
+    """The training loop's residuals without functional_call: the same values to the last bit
+    as the module's own forward_scaled, so the fits (and every trained network) are unchanged,
+    at parameters away from the module's and for a one-output (decentralised) network."""
+    generator = torch.Generator().manual_seed(n_in)
+    net = ScaledMLP(n_in, n_out, hidden=7)
+    x = torch.rand(50, n_in, dtype=F64, generator=generator) * 100
+    net.fit_scaling(x, torch.rand(50, n_out, dtype=F64, generator=generator) * 0.02 + 0.99)
+    y = torch.rand(50, n_out, dtype=F64, generator=generator) * 2 - 1
+    reference, _ = model_residuals(net, x, y, "forward_scaled")
+    closed = two_layer_residuals(net.hidden, net.output, net.scale_inputs(x).detach(), y)
+    p0 = flatten_parameters(net).detach()
+    for p in (p0, p0 + 0.3 * torch.randn(p0.shape, dtype=F64, generator=generator)):
+        with torch.no_grad():
+            assert torch.equal(closed(p), reference(p))
+    # And not by accident: another target gives other residuals.
+    other = two_layer_residuals(net.hidden, net.output, net.scale_inputs(x).detach(), y + 1e-9)
+    assert not torch.equal(other(p0), reference(p0))
+
+
 @pytest.mark.parametrize(("n_in", "n_hidden", "n_out"), [(4, 10, 3), (7, 20, 3), (2, 5, 1)])
 def test_normal_equations_equal_those_of_the_closed_form_jacobian(n_in, n_hidden, n_out) -> None:
     """J^T J and J^T r from the Jacobian's structure, in the parameters' order, against the
@@ -204,7 +226,10 @@ def test_normal_equations_equal_those_of_the_closed_form_jacobian(n_in, n_hidden
     dense = jac.T @ jac
     torch.testing.assert_close(jtj, dense, rtol=0, atol=1e-13 * float(dense.abs().max()))
     torch.testing.assert_close(grad, jac.T @ r, rtol=0, atol=1e-13 * float((jac.T @ r).abs().max()))
-    torch.testing.assert_close(jtj, jtj.T, rtol=0, atol=0)  # symmetric by construction
+    # Symmetric to rounding: the hidden-output blocks are mirrored by construction, the
+    # diagonal blocks are matrix products whose two triangles BLAS may round differently on
+    # some CPUs (the Cholesky factorisation reads one triangle only).
+    torch.testing.assert_close(jtj, jtj.T, rtol=0, atol=1e-13 * float(dense.abs().max()))
 
 
 def test_the_normal_equations_reuse_their_buffers_without_carrying_values_between_calls() -> None:

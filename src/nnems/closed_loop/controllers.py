@@ -226,12 +226,12 @@ class NamedInputPolicy(StatelessPolicy):
         local: bool,
         band: Mapping[str, Any] | None = None,
     ) -> None:
-        from nnems.learning.formulations import band_lower_pu, local_values, split_name
+        from nnems.learning.formulations import InputVector, band_lower_pu
 
-        # Bound once: the policy runs at every sample of the loop.
-        self._band_lower_pu, self._local_values = band_lower_pu, local_values
-        for name in input_names:
-            split_name(name)  # every name must be in the vocabulary
+        # Built once (every name must be in the vocabulary): the policy runs at every sample
+        # of the loop.
+        self._band_lower_pu = band_lower_pu
+        self._vector_of = InputVector(input_names)
         if "fn_lower" in input_names and band is None:
             raise ValueError("a controller with an fn_lower input needs the f_n band rule")
         self.joint = joint
@@ -251,8 +251,7 @@ class NamedInputPolicy(StatelessPolicy):
             if self._band_memo is None or self._band_memo[0] != load:
                 self._band_memo = (load, self._band_lower_pu(load, self.band))
             fn_lower = self._band_memo[1]
-        return self._local_values(
-            self.input_names,
+        return self._vector_of(
             p_pv_kw=np.asarray(measurement.p_pv_kw, dtype=float),
             f=f,
             soc_pct=np.asarray(measurement.soc_pct, dtype=float),
@@ -267,8 +266,13 @@ class NamedInputPolicy(StatelessPolicy):
         if not self.local:
             f_n = np.asarray(self.joint(self._vector(measurement, measurement.f)), dtype=float)
         else:
+            # One row per DG, each with that DG's own frequency in place of f: the rows
+            # differ in f only, so the vector is built once.
             f_local = np.asarray(measurement.f_local, dtype=float)
-            rows = np.stack([self._vector(measurement, float(f_local[i])) for i in range(n_dg)])
+            if f_local.shape != (n_dg,):
+                raise ValueError(f"{f_local.size} local frequencies measured for {n_dg} DGs")
+            rows = np.tile(self._vector(measurement, float(f_local[0])), (n_dg, 1))
+            rows[:, self._vector_of.f_positions] = f_local[:, None]
             out = np.asarray(self.joint(rows), dtype=float).reshape(n_dg, n_dg)
             f_n = np.diag(out).copy()
         f_n = f_n.reshape(-1)

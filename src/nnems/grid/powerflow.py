@@ -759,12 +759,18 @@ def solve_droop_power_flow(
         v = np.array(x0.v, dtype=float)
         theta = np.array(x0.theta, dtype=float)
         # The new demand at the old voltages: the droop law then predicts f almost exactly.
-        p_demand = x0.p_loss + float(
-            (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
-        )
+        # Constant power (the default) multiplies p0 by exactly 1.0 twice; skipping the
+        # products gives the same sum, bit for bit, at a fifth of this line's cost.
+        if load_model.a_p == 0.0 and load_model.k_pf == 0.0:
+            p_demand = x0.p_loss + float(p0.sum())
+        else:
+            p_demand = x0.p_loss + float(
+                (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
+            )
     m_p, n_q = arrays.m_p, arrays.n_q
-    if np.ndim(m_p) == 0:
-        f = float(f_n_array.mean() - m_p * p_demand / static.n_dg)
+    if getattr(m_p, "ndim", 0) == 0:  # equal slopes (_slopes): np.ndim without its overhead
+        # sum / n is numpy's mean to the bit, without its overhead (this runs per solve).
+        f = float(f_n_array.sum() / static.n_dg - m_p * p_demand / static.n_dg)
     else:
         # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.
         f = float(((f_n_array / m_p).sum() - p_demand) / (1.0 / m_p).sum())

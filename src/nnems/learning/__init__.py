@@ -53,6 +53,7 @@ _SOURCES = {
     "residual_jacobian": "nnems.learning.levenberg_marquardt",
     "two_layer_jacobian": "nnems.learning.levenberg_marquardt",
     "two_layer_normal_equations": "nnems.learning.levenberg_marquardt",
+    "two_layer_residuals": "nnems.learning.levenberg_marquardt",
     "select_optimal": "nnems.learning.training",
     "split_indices": "nnems.learning.training",
     "train_model": "nnems.learning.training",

@@ -61,6 +61,7 @@ __all__ = [
     "FORMULATIONS",
     "VOCABULARY",
     "Formulation",
+    "InputVector",
     "add_input_columns",
     "band_lower_pu",
     "band_rule",
@@ -250,62 +251,97 @@ def add_input_columns(frame: pd.DataFrame, names: Sequence[str]) -> pd.DataFrame
     return out
 
 
-def local_values(
-    names: Sequence[str],
-    *,
-    p_pv_kw: np.ndarray,
-    f: float,
-    soc_pct: np.ndarray,
-    p_inv_kw: np.ndarray,
-    p_load_kw: float | None,
-    fn_lower_pu: float | None = None,
-) -> np.ndarray:
-    """The input vector in ``names``' order from measured values.
+class InputVector:
+    """The input vector in ``names``' order from measured values, the names parsed once.
+
+    A learned controller in the loop builds its vector at every evaluation, thousands of
+    times a month step; parsing each name there cost more than the network. The vector is
+    assembled by index arrays, each entry the same value (``SoC_dev_i`` the same
+    ``SoC_i - mean``) as filling it name by name.
 
     Parameters
     ----------
     names : sequence of str
         Input names (:func:`expand_names`).
-    p_pv_kw, soc_pct, p_inv_kw : numpy.ndarray
-        Per DG [kW], [%], [kW].
-    f : float
-        The frequency the controller measures [p.u.].
-    p_load_kw : float or None
-        Measured total load [kW]; None where the controller has no load measurement.
-    fn_lower_pu : float or None
-        The lower bound of the f_n band for the measured load [p.u.] (:func:`band_lower_pu`);
-        None where the controller has no band rule.
 
     Raises
     ------
     ValueError
-        ``P_load`` requested without a load measurement, or ``fn_lower`` without a band.
+        A name that is not in the vocabulary.
     """
-    soc = np.asarray(soc_pct, dtype=float)
-    values = np.empty(len(names))
-    mean_soc = float(soc.mean())
-    for k, name in enumerate(names):
-        kind, dg = split_name(name)
-        i = (dg or 1) - 1
-        if kind == "P_pv_i":
-            values[k] = p_pv_kw[i]
-        elif kind == "f":
-            values[k] = f
-        elif kind == "SoC_dev_i":
-            values[k] = soc[i] - mean_soc
-        elif kind == "SoC_i":
-            values[k] = soc[i]
-        elif kind == "P_inv_i":
-            values[k] = p_inv_kw[i]
-        elif kind == "fn_lower":
+
+    def __init__(self, names: Sequence[str]) -> None:
+        parsed = [split_name(name) for name in names]
+        self.names = list(names)
+
+        def where(kind: str) -> tuple[np.ndarray, np.ndarray]:
+            at = [k for k, (each, _) in enumerate(parsed) if each == kind]
+            dgs = [(parsed[k][1] or 1) - 1 for k in at]
+            return np.array(at, dtype=np.intp), np.array(dgs, dtype=np.intp)
+
+        self._per_dg = {kind: where(kind) for kind in ("P_pv_i", "SoC_dev_i", "SoC_i", "P_inv_i")}
+        #: Positions of ``f`` (a decentralised row replaces them with the DG's own frequency).
+        self.f_positions = where("f")[0]
+        self._fn_lower = where("fn_lower")[0]
+        self._load = where("P_load")[0]
+
+    def __call__(
+        self,
+        *,
+        p_pv_kw: np.ndarray,
+        f: float,
+        soc_pct: np.ndarray,
+        p_inv_kw: np.ndarray,
+        p_load_kw: float | None,
+        fn_lower_pu: float | None = None,
+    ) -> np.ndarray:
+        """The vector, shape (len(names),).
+
+        Parameters
+        ----------
+        p_pv_kw, soc_pct, p_inv_kw : numpy.ndarray
+            Per DG [kW], [%], [kW].
+        f : float
+            The frequency the controller measures [p.u.].
+        p_load_kw : float or None
+            Measured total load [kW]; None where the controller has no load measurement.
+        fn_lower_pu : float or None
+            The lower bound of the f_n band for the measured load [p.u.]
+            (:func:`band_lower_pu`); None where the controller has no band rule.
+
+        Raises
+        ------
+        ValueError
+            ``P_load`` requested without a load measurement, or ``fn_lower`` without a band.
+        """
+        values = np.empty(len(self.names))
+        at, dg = self._per_dg["P_pv_i"]
+        values[at] = np.asarray(p_pv_kw, dtype=float)[dg]
+        values[self.f_positions] = f
+        soc = np.asarray(soc_pct, dtype=float)
+        at, dg = self._per_dg["SoC_dev_i"]
+        if at.size:
+            # sum / n is numpy's mean to the bit.
+            values[at] = soc[dg] - float(soc.sum() / soc.size)
+        at, dg = self._per_dg["SoC_i"]
+        values[at] = soc[dg]
+        at, dg = self._per_dg["P_inv_i"]
+        values[at] = np.asarray(p_inv_kw, dtype=float)[dg]
+        if self._fn_lower.size:
             if fn_lower_pu is None:
                 raise ValueError("input fn_lower needs the f_n band rule; the controller has none")
-            values[k] = fn_lower_pu
-        else:  # P_load
+            values[self._fn_lower] = fn_lower_pu
+        if self._load.size:
             if p_load_kw is None:
                 raise ValueError("input P_load needs a load measurement; the plant gives none")
-            values[k] = p_load_kw
-    return values
+            values[self._load] = p_load_kw
+        return values
+
+
+def local_values(names: Sequence[str], **measured: Any) -> np.ndarray:
+    """The input vector in ``names``' order from measured values, once: :class:`InputVector`
+    (which a loop builds once and calls at every evaluation) with its call's keywords."""
+    return InputVector(names)(**measured)
 
 
 #: The keys of a band rule (:func:`band_rule`), as an exported model's interface carries it.

@@ -42,6 +42,7 @@ __all__ = [
     "residual_jacobian",
     "two_layer_jacobian",
     "two_layer_normal_equations",
+    "two_layer_residuals",
 ]
 
 MU_INIT = 1e-3  # MATLAB trainlm defaults
@@ -333,6 +334,49 @@ def model_residuals(
     return residual_fn, jacobian_fn
 
 
+def _two_layer_shapes(hidden: nn.Linear, output: nn.Linear) -> tuple[int, int, int, tuple]:
+    """``H``, ``I``, ``O`` and the flat vector's block sizes (W1, b1, W2, b2)."""
+    n_hidden, n_in = hidden.weight.shape
+    n_out = output.weight.shape[0]
+    return n_hidden, n_in, n_out, (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
+
+
+def two_layer_residuals(
+    hidden: nn.Linear, output: nn.Linear, u: torch.Tensor, y: torch.Tensor
+) -> ResidualFn:
+    """Residuals ``W2 tanh(W1 u + b1) + b2 - y`` of a tanh-linear network on fixed inputs.
+
+    The same values, bit for bit, as :func:`model_residuals`' ``residual_fn`` of a
+    :class:`nnems.learning.models.ScaledMLP` on its ``forward_scaled`` with ``u`` its scaled
+    inputs: the same two ``linear`` calls on views of the flat vector (in
+    :func:`two_layer_jacobian`'s order). Without ``functional_call``'s re-parametrisation of
+    the module and the inputs' scaling at every call, which were more than half the cost of a
+    residual evaluation, and Levenberg-Marquardt evaluates them at every trial step.
+
+    Parameters
+    ----------
+    hidden, output : torch.nn.Linear
+        The layers (their shapes; the values come from the flat vector).
+    u : torch.Tensor
+        Inputs as the hidden layer sees them (already scaled), shape (n, k_in).
+    y : torch.Tensor
+        Targets in the output layer's space, shape (n, k_out).
+
+    Returns
+    -------
+    callable
+        ``p -> r``, shape (n * k_out,), sample-major.
+    """
+    n_hidden, n_in, n_out, sizes = _two_layer_shapes(hidden, output)
+
+    def residual_fn(p: torch.Tensor) -> torch.Tensor:
+        w1, b1, w2, b2 = torch.split(p, sizes)
+        h = torch.tanh(nn.functional.linear(u, w1.reshape(n_hidden, n_in), b1))
+        return (nn.functional.linear(h, w2.reshape(n_out, n_hidden), b2) - y).reshape(-1)
+
+    return residual_fn
+
+
 def two_layer_jacobian(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) -> JacobianFn:
     """Closed-form Jacobian of ``z = W2 tanh(W1 u + b1) + b2`` on fixed inputs ``u``.
 
@@ -359,9 +403,7 @@ def two_layer_jacobian(hidden: nn.Linear, output: nn.Linear, u: torch.Tensor) ->
     callable
         ``p -> J``, shape (n * k_out, n_params), rows ordered sample-major as the residuals.
     """
-    n_hidden, n_in = hidden.weight.shape
-    n_out = output.weight.shape[0]
-    sizes = (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
+    n_hidden, n_in, n_out, sizes = _two_layer_shapes(hidden, output)
     n = u.shape[0]
     # The Jacobian is written into one buffer, blocks in place: the parts that do not depend
     # on the weights (the output bias's identity, the zeros of the other outputs' weights)
@@ -411,9 +453,7 @@ def two_layer_normal_equations(hidden: nn.Linear, output: nn.Linear, u: torch.Te
     The arguments are :func:`two_layer_jacobian`'s. Returns ``(p, r) -> (J^T J, J^T r)``,
     with ``r`` the residuals, sample-major, shape (n * k_out,).
     """
-    n_hidden, n_in = hidden.weight.shape
-    n_out = output.weight.shape[0]
-    sizes = (n_hidden * n_in, n_hidden, n_out * n_hidden, n_out)
+    n_hidden, n_in, n_out, sizes = _two_layer_shapes(hidden, output)
     n = u.shape[0]
     ones = torch.ones(n, 1, dtype=u.dtype, device=u.device)
     u_tilde = torch.cat([u, ones], dim=1)  # (n, I + 1)

@@ -207,7 +207,12 @@ class ScaledMLP(nn.Module):
         torch.Tensor
             ``f_n`` [p.u.], shape (n, n_outputs).
         """
-        y = self.unscale_outputs(self.forward_scaled(x))
+        return self.f_n_from_scaled(x, self.forward_scaled(x))
+
+    def f_n_from_scaled(self, x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """``f_n`` [p.u.] from the raw inputs ``x`` and the network's scaled output ``z``
+        (:meth:`forward_scaled`): :meth:`forward` without evaluating the network again."""
+        y = self.unscale_outputs(z)
         if self.power_setpoint:
             return x[:, -1:] + self.m_p_out * y / self.s_base_kva
         return y

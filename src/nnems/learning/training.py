@@ -38,9 +38,9 @@ from nnems.learning.levenberg_marquardt import (
     flatten_parameters,
     lm_step,
     load_flat_parameters,
-    model_residuals,
     two_layer_jacobian,
     two_layer_normal_equations,
+    two_layer_residuals,
 )
 from nnems.learning.models import (
     DTYPE,
@@ -158,8 +158,9 @@ class TrainedModel:
     config : TrainingConfig
     history : pandas.DataFrame
         One row per epoch and network: ``net``, ``epoch``, ``train_loss``, ``val_loss``
-        (scaled space [-]), ``train_mse``, ``val_mse`` (f_n [p.u.^2]), ``mu``. Epoch 0 is
-        the initial weights.
+        (scaled space [-]), ``val_mse`` (f_n [p.u.^2]), ``mu``. Epoch 0 is the initial
+        weights. The f_n errors of the kept network on every split are
+        :mod:`nnems.learning.evaluation`'s.
     best_epoch : tuple of int
         Per network, the epoch whose weights were kept.
     stop_reason : tuple of str
@@ -424,12 +425,18 @@ class _Monitor:
         elements, so the same loss, without evaluating the network again."""
         row: dict = {"net": self.label, "epoch": epoch, "mu": mu}
         with torch.no_grad():
-            for name, (x, fn) in self.data.items():
-                if name == "train" and train_residuals is not None:
-                    row[f"{name}_loss"] = _mse(train_residuals)
-                else:
-                    row[f"{name}_loss"] = _mse(self.net.forward_scaled(x) - self.scaled[name])
-                row[f"{name}_mse"] = _mse(self.net(x) - fn)
+            x, fn = self.data["train"]
+            if train_residuals is None:
+                train_residuals = self.net.forward_scaled(x) - self.scaled["train"]
+            row["train_loss"] = _mse(train_residuals)
+            # The validation rows in both spaces from one evaluation of the network. The
+            # training rows' f_n error is not recorded per epoch: it cost a network
+            # evaluation of every training row at every epoch, for a number nothing read
+            # (the kept network's is in its evaluation).
+            x, fn = self.data["val"]
+            z = self.net.forward_scaled(x)
+            row["val_loss"] = _mse(z - self.scaled["val"])
+            row["val_mse"] = _mse(self.net.f_n_from_scaled(x, z) - fn)
         self.history.append(row)
         val = row["val_loss"]
         # Without a validation set there is nothing to stop on; keep the latest weights.
@@ -454,13 +461,14 @@ class _Monitor:
 
 def _fit_lm(net: ScaledMLP, monitor: _Monitor, config: TrainingConfig) -> str:
     x, scaled = monitor.data["train"][0], monitor.scaled["train"]
-    residual_fn, _ = model_residuals(net, x, scaled, "forward_scaled")
     with torch.no_grad():
-        # The closed form of model_residuals' Jacobian (tests/test_learning.py): reverse mode
+        # The closed forms of model_residuals' residuals and Jacobian (tests/test_learning.py):
+        # the residuals' values bit for bit without functional_call's overhead; reverse mode
         # took most of the training time. With several outputs, J^T J and J^T r come from its
         # structure without forming it, 2.3-3.5 times faster (central shapes, 9000 rows); with
         # one output (a decentralised network) the formed Jacobian is 1.4 times faster.
         u = net.scale_inputs(x)
+        residual_fn = two_layer_residuals(net.hidden, net.output, u, scaled)
         several_outputs = net.output.out_features > 1
         normal_fn = (
             two_layer_normal_equations(net.hidden, net.output, u) if several_outputs else None
