@@ -271,7 +271,9 @@ class NamedInputPolicy(StatelessPolicy):
             f_local = np.asarray(measurement.f_local, dtype=float)
             if f_local.shape != (n_dg,):
                 raise ValueError(f"{f_local.size} local frequencies measured for {n_dg} DGs")
-            rows = np.tile(self._vector(measurement, float(f_local[0])), (n_dg, 1))
+            vector = self._vector(measurement, float(f_local[0]))
+            rows = np.empty((n_dg, vector.size))
+            rows[:] = vector  # np.tile's Python overhead was a twentieth of the month
             rows[:, self._vector_of.f_positions] = f_local[:, None]
             out = np.asarray(self.joint(rows), dtype=float).reshape(n_dg, n_dg)
             f_n = np.diag(out).copy()

@@ -17,6 +17,7 @@ import numpy as np
 
 __all__ = [
     "FixedPoint",
+    "controller_inputs",
     "iterate_delayed",
     "iterate_fixed_point",
     "loop_gain",
@@ -54,6 +55,15 @@ class FixedPoint(NamedTuple):
     loop_gain: float
 
 
+def controller_inputs(p_pv: np.ndarray, f: float) -> np.ndarray:
+    """``[P_pv_1..N, f]``, a new array: ``np.append``'s values without its overhead (the
+    loop builds one at every evaluation of the controller)."""
+    x = np.empty(p_pv.size + 1)
+    x[:-1] = p_pv
+    x[-1] = f
+    return x
+
+
 def loop_map(
     controller: ControllerFn, plant: PlantFn, p_pv: np.ndarray
 ) -> Callable[[float], float]:
@@ -76,7 +86,7 @@ def loop_map(
     p_pv = np.asarray(p_pv, dtype=np.float64).reshape(-1)
 
     def g(f: float) -> float:
-        return float(plant(np.asarray(controller(np.append(p_pv, f)), dtype=np.float64)))
+        return float(plant(np.asarray(controller(controller_inputs(p_pv, f)), dtype=np.float64)))
 
     return g
 
@@ -128,7 +138,7 @@ def iterate_fixed_point(
             break
     if np.isfinite(f):
         gain = loop_gain(g, f, fd_step)
-        f_n = np.asarray(controller(np.append(p_pv, f)), dtype=np.float64)
+        f_n = np.asarray(controller(controller_inputs(p_pv, f)), dtype=np.float64)
     else:
         gain, f_n = float("nan"), np.full(p_pv.size, np.nan)
     return FixedPoint(f, f_n, iterations, converged, float(gain))

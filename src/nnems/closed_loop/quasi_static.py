@@ -57,6 +57,7 @@ import pandas as pd
 
 from nnems.closed_loop.controllers import Controller, Measurement
 from nnems.closed_loop.loop import (
+    controller_inputs,
     iterate_delayed,
     loop_gain,
     loop_map,
@@ -454,14 +455,14 @@ def closed_loop_month(
 
         g = loop_map(policy, plant_f, p_pv)
         f0 = float(previous.f)
-        f_n1 = policy(np.append(p_pv, f0))
+        f_n1 = policy(controller_inputs(p_pv, f0))
         first = solve(f_n1)
         if first is None:
             # No operating point at the first set-points: the inverters keep the last ones.
             solution = plant.solve(held, load, x0=previous)
             return _Decision(held, solution, iterations=power_flows, converged=False,
                              extra={"pf_failed": True, "loop_samples": np.nan})  # fmt: skip
-        f_n2 = policy(np.append(p_pv, first.f))
+        f_n2 = policy(controller_inputs(p_pv, first.f))
         if np.array_equal(f_n2, f_n1):
             # The controller does not read f: its first set-points arrive after the delay.
             applied_f_n["value"] = f_n1
@@ -476,7 +477,7 @@ def closed_loop_month(
             samples = samples_to_settle(gain, abs(f0 - f_star), loop.tol_pu, delay)
             converged = bool(gain < 1.0 and samples <= n_samples)
         if converged:
-            f_n = policy(np.append(p_pv, f_star))
+            f_n = policy(controller_inputs(p_pv, f_star))
             solution = solve(f_n)
             if solution is None:
                 converged = False
@@ -486,7 +487,7 @@ def closed_loop_month(
             budget = min(loop.max_iter, n_samples)
 
             def policy_f(f: float) -> np.ndarray:
-                return policy(np.append(p_pv, f))
+                return policy(controller_inputs(p_pv, f))
 
             if delay == 0:
                 f_n, _, failed = iterate_delayed(
