@@ -768,8 +768,9 @@ def solve_droop_power_flow(
                 (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
             )
     m_p, n_q = arrays.m_p, arrays.n_q
-    if getattr(m_p, "ndim", 0) == 0:  # equal slopes (_slopes): np.ndim without its overhead
-        # sum / n is numpy's mean to the bit, without its overhead (this runs per solve).
+    # Equal slopes (a float, _slopes). getattr, and sum / n for the mean: np.ndim's and
+    # np.mean's results to the bit, without their overhead, which this line paid per solve.
+    if getattr(m_p, "ndim", 0) == 0:
         f = float(f_n_array.sum() / static.n_dg - m_p * p_demand / static.n_dg)
     else:
         # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.

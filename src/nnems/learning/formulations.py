@@ -254,8 +254,9 @@ def add_input_columns(frame: pd.DataFrame, names: Sequence[str]) -> pd.DataFrame
 class InputVector:
     """The input vector in ``names``' order from measured values, the names parsed once.
 
-    A learned controller in the loop builds its vector at every evaluation, thousands of
-    times a month step; parsing each name there cost more than the network. The vector is
+    A learned controller in the loop builds its vector at every evaluation, several times a
+    step and about a hundred thousand times a month; parsing each name there cost more than
+    the network. The vector is
     assembled by index arrays, each entry the same value (``SoC_dev_i`` the same
     ``SoC_i - mean``) as filling it name by name.
 
