@@ -117,6 +117,10 @@ def test_the_vector_holds_the_measured_values_to_the_bit():
         assert values.tolist() == expected
     with pytest.raises(ValueError, match="f_n band rule"):
         vector(p_pv_kw=p_pv, f=f, soc_pct=soc, p_inv_kw=p_inv, p_load_kw=None)
+    # A fourth SoC would move the mean the deviations are taken from: refused, named.
+    with pytest.raises(ValueError, match="mean over 3 DGs; 4 SoCs measured"):
+        vector(p_pv_kw=p_pv, f=f, soc_pct=np.append(soc, 50.0), p_inv_kw=p_inv,
+               p_load_kw=None, fn_lower_pu=0.995)  # fmt: skip
 
 
 def test_a_local_policy_needs_one_frequency_per_dg():

@@ -29,6 +29,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from nnems.closed_loop.loop import controller_inputs
 from nnems.grid.powerflow import per_dg
 
 __all__ = [
@@ -176,7 +177,7 @@ class PolicyFromCallable(StatelessPolicy):
         n_dg = p_pv.size
         if self.inputs == "central":
             assert callable(self.fn)
-            values = self.fn(np.append(p_pv, measurement.f))
+            values = self.fn(controller_inputs(p_pv, measurement.f))
         elif callable(self.fn):
             rows = np.column_stack([p_pv, np.asarray(measurement.f_local, dtype=float)])
             values = self.fn(rows)

@@ -281,6 +281,9 @@ class InputVector:
             return np.array(at, dtype=np.intp), np.array(dgs, dtype=np.intp)
 
         self._per_dg = {kind: where(kind) for kind in ("P_pv_i", "SoC_dev_i", "SoC_i", "P_inv_i")}
+        # The DG count the names imply: SoC_dev_i is a deviation from the mean over exactly
+        # these DGs, so a measurement of another count must not reach it.
+        self._n_dg = max((dg for _, dg in parsed if dg is not None), default=0)
         #: Positions of ``f`` (a decentralised row replaces them with the DG's own frequency).
         self.f_positions = where("f")[0]
         self._fn_lower = where("fn_lower")[0]
@@ -322,6 +325,11 @@ class InputVector:
         soc = np.asarray(soc_pct, dtype=float)
         at, dg = self._per_dg["SoC_dev_i"]
         if at.size:
+            if soc.size != self._n_dg:
+                raise ValueError(
+                    f"SoC_dev_i is the deviation from the mean over {self._n_dg} DGs; "
+                    f"{soc.size} SoCs measured"
+                )
             # sum / n is numpy's mean to the bit.
             values[at] = soc[dg] - float(soc.sum() / soc.size)
         at, dg = self._per_dg["SoC_i"]

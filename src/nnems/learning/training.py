@@ -425,8 +425,8 @@ class _Monitor:
         elements, so the same loss, without evaluating the network again."""
         row: dict = {"net": self.label, "epoch": epoch, "mu": mu}
         with torch.no_grad():
-            x, fn = self.data["train"]
             if train_residuals is None:
+                x = self.data["train"][0]
                 train_residuals = self.net.forward_scaled(x) - self.scaled["train"]
             row["train_loss"] = _mse(train_residuals)
             # The validation rows in both spaces from one evaluation of the network. The
