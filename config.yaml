@@ -459,3 +459,15 @@ simulation:
       imbalanced: [80.0, 70.0, 75.0]
       centred: [55.0, 45.0, 50.0]
     rebalancing_threshold_pp: 1.0
+  # The SoC-adaptive droop at other gains (nnems.closed_loop.soc_droop_gain): the month from
+  # every start of month.starts at each gain, to find how fast a communication-free droop
+  # rebalances while it keeps the limits the OPF keeps. A month keeps them when its largest
+  # voltage stays within v_excess_tol_pu of opf.v_max_pu and at most sharing_beyond_steps_max
+  # steps exceed opf.sharing_error_max_pct; the same test judges every controller's months
+  # from those starts (sim/soc_droop_gain_study.json, the comparison's <start>_within_limits),
+  # and the gain that rebalances fastest within them is the comparison's last row.
+  soc_droop_gain_study:
+    k_soc_pu_per_pct: [1.0e-4, 3.0e-5, 1.0e-5, 3.0e-6, 1.0e-6]
+    limits:
+      v_excess_tol_pu: 5.0e-4
+      sharing_beyond_steps_max: 0

@@ -12,7 +12,8 @@ Exit status 1, naming each failed check, when:
   perturbed starts, the SoC-deviation envelope) are not;
 - the ablation lacks a variant, the cases' or a month's summary (every start) is missing, a
   controller's month has a step whose power flow failed, the loop certificates or the
-  comparison of the controllers are missing;
+  comparison of the controllers are missing, or (where the months have other starts) the SoC
+  droop's gain study is missing or one of its months has a step whose power flow failed;
 - an exported model with a band input (``fn_lower``) computes, by the band rule it carries,
   another band than the labels it was trained on were solved with (every row of the month,
   the envelope and the labels with imbalance of its K);
@@ -84,6 +85,15 @@ def check(run: str, results: Path) -> list[str]:
     for name in ("models/loop_certificates_K*.json", "sim/controller_comparison.csv"):
         if not list(base.glob(name)):
             failures.append(f"missing: {base / name}")
+    if list(base.glob("sim/month/start-*")):
+        study = _load(base / "sim/soc_droop_gain_study.json", failures)
+        for start, entry in (study or {}).get("starts", {}).items():
+            for row in entry["gains"]:
+                if row["power_flow_failed_steps"]:
+                    failures.append(
+                        f"SoC droop gain study from {start}: the power flow failed at "
+                        f"{row['power_flow_failed_steps']} steps at k = {row['k_soc_pu_per_pct']:g}"
+                    )
     ablation = base / "models/ablation.csv"
     if ablation.is_file():
         table = pd.read_csv(ablation)

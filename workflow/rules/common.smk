@@ -452,7 +452,19 @@ def comparison_inputs(wildcards):
     files["start_frames"] = [
         f"{folder}/start-{s}/{c}.parquet" for s in starts for c in month["controllers"]
     ]
+    if starts:
+        files["soc_droop_gain_study"] = f"results/{wildcards.run}/sim/soc_droop_gain_study.json"
     return files
+
+
+def soc_droop_gain_inputs(wildcards):
+    """Every start's SoC droop gain study and the same start's summary of the months."""
+    folder = f"results/{wildcards.run}/sim/month"
+    starts = list(scenario(wildcards.run)["simulation"]["month"]["starts"])
+    return {
+        "studies": [f"{folder}/start-{s}/soc_droop_gains.json" for s in starts],
+        "start_summaries": [f"{folder}/start-{s}/summary.json" for s in starts],
+    }
 
 
 def sweep_rows(wildcards):

@@ -178,6 +178,56 @@ use rule plot_sim_month as plot_sim_month_from_start with:
         "Plotting the SoC spread of the month from start {wildcards.start} ({wildcards.run})"
 
 
+rule study_soc_droop_gain:
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        study="results/{run}/sim/month/start-{start}/soc_droop_gains.json",
+    log:
+        "results/{run}/logs/study_soc_droop_gain/start-{start}.log",
+    benchmark:
+        "results/{run}/benchmarks/study_soc_droop_gain/start-{start}.tsv"
+    threads: 1
+    params:
+        month=sim_month_params,
+        controllers=simulation_section("controllers"),
+        study=simulation_section("soc_droop_gain_study", "k_soc_pu_per_pct"),
+        model=opf_model_params,
+    message:
+        "Driving the month from start {wildcards.start} with the SoC droop at every gain "
+        "of the study ({wildcards.run})"
+    script:
+        "../scripts/study_soc_droop_gain.py"
+
+
+rule summarise_soc_droop_gain:
+    input:
+        unpack(soc_droop_gain_inputs),
+        tracking=tracking_parent,
+    output:
+        summary="results/{run}/sim/soc_droop_gain_study.json",
+        table="results/{run}/sim/soc_droop_gain_study.csv",
+        figure=report(
+            "results/{run}/figures/fig_soc_droop_gain.png",
+            caption="../report/fig_soc_droop_gain.rst",
+            category="Closed loop",
+        ),
+    log:
+        "results/{run}/logs/summarise_soc_droop_gain.log",
+    benchmark:
+        "results/{run}/benchmarks/summarise_soc_droop_gain.tsv"
+    params:
+        starts=lambda wildcards: list(scenario(wildcards.run)["simulation"]["month"]["starts"]),
+        limits=simulation_section("soc_droop_gain_study", "limits"),
+    message:
+        "Judging the SoC droop's gains and every controller's months by the same limits "
+        "({wildcards.run})"
+    script:
+        "../scripts/summarise_soc_droop_gain.py"
+
+
 rule compare_controllers:
     input:
         unpack(comparison_inputs),

@@ -89,6 +89,11 @@ def stage_outputs_simulation(run):
         f"results/{run}/sim/controller_comparison.csv",
         f"results/{run}/figures/fig_controller_comparison.png",
     ]
+    if sim["month"]["starts"]:
+        outputs += [
+            f"results/{run}/sim/soc_droop_gain_study.csv",
+            f"results/{run}/figures/fig_soc_droop_gain.png",
+        ]
     return outputs
 
 

@@ -955,7 +955,7 @@ properties:
       quasi-static closed loop."
     type: object
     additionalProperties: false
-    required: [dynamics, cases, controllers, metrics, month]
+    required: [dynamics, cases, controllers, metrics, month, soc_droop_gain_study]
     properties:
       dynamics:
         description: "Reduced-order phasor model of the droop inverters (Pogaku, Prodanovic & Green
@@ -1343,3 +1343,32 @@ properties:
               points]."
             type: number
             exclusiveMinimum: 0
+      soc_droop_gain_study:
+        description: "The SoC-adaptive droop's month from every start of month.starts at each of
+          these gains, judged by the limits the OPF keeps; the same limits judge every
+          controller's months from those starts."
+        type: object
+        additionalProperties: false
+        required: [k_soc_pu_per_pct, limits]
+        properties:
+          k_soc_pu_per_pct:
+            description: "Gains of the SoC droop [p.u. per %], each one month per start."
+            type: array
+            minItems: 1
+            uniqueItems: true
+            items: {type: number, exclusiveMinimum: 0}
+          limits:
+            description: "What a rebalancing month must keep to count."
+            type: object
+            additionalProperties: false
+            required: [v_excess_tol_pu, sharing_beyond_steps_max]
+            properties:
+              v_excess_tol_pu:
+                description: "Largest bus voltage above opf.v_max_pu that still counts as kept
+                  [p.u.]."
+                type: number
+                minimum: 0
+              sharing_beyond_steps_max:
+                description: "Steps beyond opf.sharing_error_max_pct that still count as kept."
+                type: integer
+                minimum: 0

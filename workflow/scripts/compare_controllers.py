@@ -7,8 +7,7 @@ if __name__ == "__main__":
         cases_summary=snakemake.input.cases_summary,
         month_summary=snakemake.input.month_summary,
         start_summaries={
-            name: path
-            for name, path in zip(starts, snakemake.input.start_summaries, strict=True)
+            name: path for name, path in zip(starts, snakemake.input.start_summaries, strict=True)
         },
         start_frames={
             name: [p for p in snakemake.input.start_frames if f"/start-{name}/" in p]
@@ -16,6 +15,7 @@ if __name__ == "__main__":
         },
         certificates=snakemake.input.get("certificates"),
         models=snakemake.params.models,
+        gain_study=snakemake.input.get("soc_droop_gain_study"),
         target_pct=snakemake.params.metrics["target_reduction_pct"],
         threshold_pp=snakemake.params.month["rebalancing_threshold_pp"],
         out_csv=snakemake.output.table,

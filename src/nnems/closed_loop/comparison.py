@@ -15,7 +15,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["COLUMNS", "START_COLUMNS", "comparison_markdown", "controller_comparison"]
+__all__ = [
+    "COLUMNS",
+    "START_COLUMNS",
+    "WITHIN_LIMITS_ROW",
+    "comparison_markdown",
+    "controller_comparison",
+]
 
 #: Per month start, column suffix -> what it is (the column is ``{start}_{suffix}``).
 START_COLUMNS: dict[str, str] = {
@@ -24,7 +30,12 @@ START_COLUMNS: dict[str, str] = {
     "after_max_diff_pp": "... then the largest |spread - OPF spread| [pp]",
     "v_excess_pu": "... largest voltage above the ceiling [p.u.]",
     "sharing_beyond_steps": "... steps beyond the sharing limit",
+    "within_limits": "... 1 if both limits were kept (simulation.soc_droop_gain_study.limits), "
+    "0 if not",
 }
+
+#: The row of the SoC-adaptive droop at the fastest gain within the limits (the gain study).
+WITHIN_LIMITS_ROW = "soc_adaptive_droop_within_limits"
 
 #: Column -> what it is, for the Markdown table's legend.
 COLUMNS: dict[str, str] = {
@@ -62,6 +73,7 @@ def controller_comparison(
     *,
     certificates: Mapping[str, Any] | None = None,
     controllers: list[str] | None = None,
+    gain_study: Mapping[str, Any] | None = None,
 ) -> pd.DataFrame:
     """One row per controller: the columns of :data:`COLUMNS`, then for every month start
     those of :data:`START_COLUMNS`.
@@ -79,6 +91,10 @@ def controller_comparison(
         of ``models/loop_certificates_K*.json``).
     controllers : list of str, optional
         Row order; default every controller seen, in order of appearance.
+    gain_study : mapping, optional
+        ``sim/soc_droop_gain_study.json``: every controller's months judged by its limits
+        (``<start>_within_limits``), and a last row, :data:`WITHIN_LIMITS_ROW`, for the SoC
+        droop at the fastest gain within them (none where no gain kept them).
     """
     case_results = cases.get("cases", {})
     names: list[str] = list(controllers or [])
@@ -108,6 +124,9 @@ def controller_comparison(
                     f"{start}_sharing_beyond_steps": _number(
                         _get(m, "limits", "sharing_beyond_limit_steps")
                     ),
+                    f"{start}_within_limits": _number(
+                        _get(gain_study, "starts", start, "controllers", name, "within_limits")
+                    ),
                 }
             )
         rows.append(
@@ -133,8 +152,34 @@ def controller_comparison(
                 **per_start,
             }
         )
+    if gain_study is not None and gain_study.get("fastest_gain_within_limits") is not None:
+        rows.append(_within_limits_row(gain_study, starts))
     start_columns = [f"{s}_{suffix}" for s in starts for suffix in START_COLUMNS]
     return pd.DataFrame(rows, columns=["controller", *COLUMNS, *start_columns])
+
+
+def _within_limits_row(
+    gain_study: Mapping[str, Any], starts: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
+    """The SoC droop at the study's fastest gain within the limits: its months from every
+    start (it ran no case and no month from the default start: empty cells there)."""
+    row: dict[str, Any] = {"controller": WITHIN_LIMITS_ROW}
+    for start, summary in starts.items():
+        chosen = _get(gain_study, "starts", start, "chosen")
+        if chosen is None:
+            raise ValueError(f"the gain study chose a gain but has no month from start {start!r}")
+        hours = chosen["rebalancing_h"]
+        opf_hours = _get(summary, "controllers", "opf", "rebalancing", "time_h")
+        row.update(
+            {
+                f"{start}_rebalancing_h": _number(hours),
+                f"{start}_vs_opf": _number(hours / opf_hours if hours and opf_hours else None),
+                f"{start}_v_excess_pu": _number(chosen["v_excess_max_pu"]),
+                f"{start}_sharing_beyond_steps": _number(chosen["sharing_beyond_limit_steps"]),
+                f"{start}_within_limits": _number(chosen["within_limits"]),
+            }
+        )
+    return row
 
 
 def comparison_markdown(table: pd.DataFrame) -> str:

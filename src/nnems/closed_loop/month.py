@@ -14,7 +14,13 @@ from nnems.grid.battery import Battery
 from nnems.grid.microgrid import sharing_error_pct
 from nnems.opf.summary import soc_rebalancing
 
-__all__ = ["month_metrics", "month_summary", "month_table", "soc_spread"]
+__all__ = [
+    "month_metrics",
+    "month_metrics_under_opf_limits",
+    "month_summary",
+    "month_table",
+    "soc_spread",
+]
 
 
 def _cols(prefix: str, n_dg: int) -> list[str]:
@@ -211,6 +217,33 @@ def month_metrics(
     return metrics
 
 
+def month_metrics_under_opf_limits(
+    frame: pd.DataFrame,
+    *,
+    battery: Battery,
+    rating_kva: Sequence[float],
+    opf: Mapping[str, Any],
+    reference: pd.DataFrame | None = None,
+    rebalancing_threshold_pp: float = 1.0,
+) -> dict[str, Any]:
+    """:func:`month_metrics` judged by the limits and the objective of the ``opf`` section
+    (its f and V bands, sharing limit and penalties), as every controller's month is."""
+    return month_metrics(
+        frame,
+        battery=battery,
+        f_band=(opf["f_min_pu"], opf["f_max_pu"]),
+        v_band=(opf["v_min_pu"], opf["v_max_pu"]),
+        penalties=(
+            opf["penalties"]["curtailment_per_kw"],
+            opf["penalties"]["shedding_per_kw"],
+        ),
+        reference=reference,
+        rating_kva=rating_kva,
+        sharing_max_pct=opf["sharing_error_max_pct"],
+        rebalancing_threshold_pp=rebalancing_threshold_pp,
+    )
+
+
 def month_summary(
     frames: Mapping[str, pd.DataFrame],
     *,
@@ -238,22 +271,15 @@ def month_summary(
     rebalancing_threshold_pp : float
         The SoC spread that counts as rebalanced [pp].
     """
-    opf_cfg = opf
     reference = frames.get("opf")
     summary: dict[str, Any] = {"controllers": {}}
     for name, frame in frames.items():
-        metrics = month_metrics(
+        metrics = month_metrics_under_opf_limits(
             frame,
             battery=battery,
-            f_band=(opf_cfg["f_min_pu"], opf_cfg["f_max_pu"]),
-            v_band=(opf_cfg["v_min_pu"], opf_cfg["v_max_pu"]),
-            penalties=(
-                opf_cfg["penalties"]["curtailment_per_kw"],
-                opf_cfg["penalties"]["shedding_per_kw"],
-            ),
-            reference=reference if name != "opf" else None,
             rating_kva=rating_kva,
-            sharing_max_pct=opf_cfg["sharing_error_max_pct"],
+            opf=opf,
+            reference=reference if name != "opf" else None,
             rebalancing_threshold_pp=rebalancing_threshold_pp,
         )
         if "wall_s" in frame.attrs:

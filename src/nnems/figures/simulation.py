@@ -6,7 +6,9 @@
   (f) SoC_dif, (g) SoC_avg;
 - :func:`plot_month_soc_spread`: SoC spread over the month, one line per controller;
 - :func:`plot_controller_comparison` (beyond the paper): every controller on the same
-  cases, the month from an unequal start, the loop gain and its certified bound.
+  cases, the month from an unequal start, the loop gain and its certified bound;
+- :func:`plot_soc_droop_gain_study` (beyond the paper): the SoC-adaptive droop's rebalancing
+  time and its limits against its gain, beside every controller's from the same starts.
 """
 
 from __future__ import annotations
@@ -224,4 +226,70 @@ def plot_controller_comparison(
                          loc="left", fontsize=10)  # fmt: skip
         spread.legend(fontsize=8, ncol=3)
         spread.grid(alpha=0.3)
+    savefig_atomic(figure, out)
+
+
+def plot_soc_droop_gain_study(summary: Mapping[str, object], *, out: str | Path) -> None:
+    """The SoC-adaptive droop against its gain, from every month start: (a) hours until the
+    spread is below the threshold, each controller of the months as a line (solid where its
+    months keep the limits); (b) the largest voltage above the ceiling; (c) the steps beyond
+    the sharing limit. A filled marker keeps the limits, an open one does not.
+
+    Parameters
+    ----------
+    summary : mapping
+        :func:`nnems.closed_loop.soc_droop_gain.gain_study_summary`.
+    out : str or pathlib.Path
+        PNG file.
+    """
+    figure = Figure(figsize=(15.0, 4.8), layout="constrained")
+    when, voltage, sharing = figure.subplots(1, 3)
+    limits = summary["limits"]
+    chosen = summary["fastest_gain_within_limits"]
+    markers = "osD^v<>"
+    for n, (start, entry) in enumerate(summary["starts"].items()):
+        rows = entry["gains"]
+        k = np.array([r["k_soc_pu_per_pct"] for r in rows])
+        kept = np.array([r["within_limits"] for r in rows])
+        # A month that never rebalanced has no time: no marker, never a made-up one.
+        hours = np.array([np.nan if r["rebalancing_h"] is None else r["rebalancing_h"]
+                          for r in rows])  # fmt: skip
+        v_excess = np.array([r["v_excess_max_pu"] for r in rows])
+        beyond = np.array([r["sharing_beyond_limit_steps"] for r in rows], dtype=float)
+        colour = COLOURS[n % len(COLOURS)]
+        for ax, values in ((when, hours), (voltage, v_excess), (sharing, beyond)):
+            ax.plot(k, values, "-", color=colour, lw=0.8)
+            ax.plot(k[kept], values[kept], markers[n % len(markers)], color=colour,
+                    label=f"SoC droop from {start}" if ax is when else None)  # fmt: skip
+            ax.plot(k[~kept], values[~kept], markers[n % len(markers)], color=colour,
+                    mfc="none")  # fmt: skip
+        for m, (name, c) in enumerate(entry["controllers"].items()):
+            if name == "soc_adaptive_droop" or c["rebalancing_h"] is None:
+                continue
+            when.axhline(c["rebalancing_h"], color=COLOURS[(n + m + 2) % len(COLOURS)],
+                         ls="-" if c["within_limits"] else ":", lw=0.8,
+                         label=f"{name} from {start}")  # fmt: skip
+    voltage.axhline(limits["v_excess_tol_pu"], color="0.3", ls="--", lw=0.8,
+                    label="tolerance")  # fmt: skip
+    sharing.axhline(limits["sharing_beyond_steps_max"], color="0.3", ls="--", lw=0.8,
+                    label="allowed")  # fmt: skip
+    for ax in (when, voltage, sharing):
+        ax.set_xscale("log")
+        ax.set_xlabel("SoC droop gain k [p.u. per %]")
+        ax.grid(alpha=0.3)
+        if chosen is not None:
+            ax.axvline(chosen, color="0.5", lw=3, alpha=0.3)
+    when.set_yscale("log")
+    when.set_ylabel("hours until the spread is below the threshold")
+    when.set_title("(a) rebalancing (grey: the fastest gain within the limits)", loc="left",
+                   fontsize=10)  # fmt: skip
+    when.legend(fontsize=6, ncol=2)
+    voltage.set_yscale("symlog", linthresh=1e-6)
+    voltage.set_ylabel("largest V above the ceiling [p.u.]")
+    voltage.set_title("(b) the voltage ceiling", loc="left", fontsize=10)
+    voltage.legend(fontsize=7)
+    sharing.set_yscale("symlog", linthresh=1.0)
+    sharing.set_ylabel("steps beyond the sharing limit")
+    sharing.set_title("(c) the power-sharing limit", loc="left", fontsize=10)
+    sharing.legend(fontsize=7)
     savefig_atomic(figure, out)

@@ -220,6 +220,113 @@ def simulate_month(
         logger.info("month %s: %d steps in %.1f s", controller, len(frame), wall_s)
 
 
+def study_soc_droop_gain(
+    *,
+    start: str,
+    profiles: str,
+    month: Mapping[str, Any],
+    controllers: Mapping[str, Any],
+    study: Mapping[str, Any],
+    model: Mapping[str, Any],
+    network: str,
+    out: str,
+    job: Job,
+) -> dict[str, Any]:
+    """The SoC-adaptive droop's month from the start ``start`` (its SoC is
+    ``month["start_soc_pct"]``) at every gain of ``study["k_soc_pu_per_pct"]``
+    (:mod:`nnems.closed_loop.soc_droop_gain`); JSON of each gain's month metrics."""
+    from nnems.closed_loop.month import month_metrics_under_opf_limits
+    from nnems.closed_loop.quasi_static import resample_profiles
+    from nnems.closed_loop.registry import MonthContext, build_month_driver
+
+    with job.tracked() as run:
+        microgrid = Microgrid.from_config(model, network)
+        steps = resample_profiles(pd.read_parquet(profiles), month["step_minutes"])
+        results = []
+        for k in study["k_soc_pu_per_pct"]:
+            droop = {**controllers["soc_adaptive_droop"], "k_soc_pu_per_pct": float(k)}
+            drive = build_month_driver(
+                "soc_adaptive_droop",
+                MonthContext(
+                    microgrid=microgrid,
+                    controllers={**controllers, "soc_adaptive_droop": droop},
+                    month=month,
+                    model_file=None,
+                    config=model,
+                    soc_initial=np.asarray(month["start_soc_pct"], dtype=float),
+                ),
+            )
+            frame = drive(steps, label=f"month SoC droop k = {k:g} from {start}")
+            metrics = month_metrics_under_opf_limits(
+                frame,
+                battery=microgrid.battery,
+                rating_kva=microgrid.rating_kva,
+                opf=model["opf"],
+                rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
+            )
+            # A step whose power flow failed has no voltage to judge: the study counts them,
+            # and a month with any does not count as within the limits.
+            failed = frame["pf_failed"].fillna(False).astype(bool) if "pf_failed" in frame else None
+            metrics["power_flow_failed_steps"] = 0 if failed is None else int(failed.sum())
+            results.append({"k_soc_pu_per_pct": float(k), "metrics": metrics})
+            logger.info(
+                "SoC droop k = %g from %s: rebalanced after %s h, V %.2e p.u. above the ceiling, "
+                "%s steps beyond the sharing limit",
+                k,
+                start,
+                metrics["rebalancing"]["time_h"],
+                metrics["limits"]["v_excess_max_pu"],
+                metrics["limits"]["sharing_beyond_limit_steps"],
+            )
+        result = {"start": start, "soc_initial_pct": list(month["start_soc_pct"]), "gains": results}
+        write_json_atomic(result, out)
+        run.log_artifact(out)
+    return result
+
+
+def summarise_soc_droop_gain(
+    *,
+    study_files: Mapping[str, str],
+    start_summaries: Mapping[str, str],
+    limits: Mapping[str, Any],
+    out_summary: str,
+    out_table: str,
+    out_figure: str,
+    job: Job,
+) -> dict[str, Any]:
+    """Every start's gain study and every controller's month from the same starts, judged by
+    the same limits; the fastest gain within them; the table and its figure."""
+    from nnems.closed_loop.soc_droop_gain import (
+        ControlLimits,
+        gain_study_summary,
+        gain_study_table,
+    )
+    from nnems.figures.simulation import plot_soc_droop_gain_study
+
+    with job.tracked() as run:
+        per_start = {}
+        for start, path in study_files.items():
+            study = json.loads(Path(path).read_text())
+            per_start[start] = {g["k_soc_pu_per_pct"]: g["metrics"] for g in study["gains"]}
+        summary = gain_study_summary(
+            per_start,
+            {start: json.loads(Path(p).read_text()) for start, p in start_summaries.items()},
+            ControlLimits.from_config(limits),
+        )
+        write_json_atomic(summary, out_summary)
+        table = gain_study_table(summary)
+        with atomic_path(out_table) as tmp:
+            table.to_csv(tmp, index=False)
+        plot_soc_droop_gain_study(summary, out=out_figure)
+        for artefact in (out_summary, out_table, out_figure):
+            run.log_artifact(artefact)
+        logger.info(
+            "SoC droop: the fastest gain within the limits is %s p.u./%%",
+            summary["fastest_gain_within_limits"],
+        )
+    return summary
+
+
 def summarise_sim_month(
     *,
     frames: Sequence[str],
@@ -281,6 +388,7 @@ def compare_controllers(
     start_frames: Mapping[str, Sequence[str]],
     certificates: str | None,
     models: Mapping[str, str],
+    gain_study: str | None = None,
     target_pct: float,
     threshold_pp: float,
     out_csv: str,
@@ -294,7 +402,8 @@ def compare_controllers(
     ``start_summaries`` maps each start of ``simulation.month.starts`` to its summary and
     ``start_frames`` to its months.
     ``certificates`` is the loop-gain certificate file of the learning stage (per variant);
-    ``models`` maps the NN controllers to their variants.
+    ``models`` maps the NN controllers to their variants; ``gain_study`` is the SoC droop's
+    gain study (``sim/soc_droop_gain_study.json``), where the months have other starts.
     """
     from nnems.closed_loop.comparison import comparison_markdown, controller_comparison
     from nnems.figures.simulation import plot_controller_comparison
@@ -314,6 +423,7 @@ def compare_controllers(
             json.loads(Path(month_summary).read_text()),
             starts,
             certificates=certified,
+            gain_study=json.loads(Path(gain_study).read_text()) if gain_study else None,
         )
         with atomic_path(out_csv) as tmp:
             table.to_csv(tmp, index=False)
