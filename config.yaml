@@ -467,7 +467,7 @@ simulation:
   # from those starts (sim/soc_droop_gain_study.json, the comparison's <start>_within_limits),
   # and the gain that rebalances fastest within them is the comparison's last row.
   soc_droop_gain_study:
-    k_soc_pu_per_pct: [1.0e-4, 3.0e-5, 1.0e-5, 3.0e-6, 1.0e-6]
+    k_soc_pu_per_pct: [1.0e-4, 3.0e-5, 2.0e-5, 1.5e-5, 1.2e-5, 1.0e-5, 3.0e-6, 1.0e-6]
     limits:
       v_excess_tol_pu: 5.0e-4
       sharing_beyond_steps_max: 0

@@ -113,21 +113,26 @@ def test_the_study_drives_the_configured_droop_at_each_gain(
     month = {k: v for k, v in sim["month"].items() if k != "starts"}
     month["start_soc_pct"] = [55.0, 45.0, 50.0]
     configured = sim["controllers"]["soc_adaptive_droop"]["k_soc_pu_per_pct"]
-    result = study_soc_droop_gain(
-        start="centred", profiles=str(tmp_path / "profiles.parquet"), month=month,
-        controllers=sim["controllers"], study={"k_soc_pu_per_pct": [configured, 1e-6]},
-        model=paper_config, network=str(network_file), out=str(tmp_path / "study.json"),
-        job=untracked("study_soc_droop_gain"),
-    )  # fmt: skip
-    assert json.loads((tmp_path / "study.json").read_text()) == json.loads(json.dumps(result))
-    fast, slow = (g["metrics"] for g in result["gains"])
-    # At the configured gain the study's month is the configured controller's month.
+    # The configured controller's month, driven directly: the study's month at its gain.
     microgrid = Microgrid.from_config(paper_config, str(network_file))
     drive = build_month_driver("soc_adaptive_droop", MonthContext(
         microgrid=microgrid, controllers=sim["controllers"], month=month, model_file=None,
         config=paper_config, soc_initial=np.array([55.0, 45.0, 50.0]),
     ))  # fmt: skip
     frame = drive(profiles)
+    # As the reference (the OPF's place): the configured gain is its equal, the other is not.
+    frame.to_parquet(tmp_path / "reference.parquet")
+    result = study_soc_droop_gain(
+        start="centred", profiles=str(tmp_path / "profiles.parquet"),
+        reference=str(tmp_path / "reference.parquet"), month=month,
+        controllers=sim["controllers"], study={"k_soc_pu_per_pct": [configured, 1e-6]},
+        model=paper_config, network=str(network_file), out=str(tmp_path / "study.json"),
+        job=untracked("study_soc_droop_gain"),
+    )  # fmt: skip
+    assert json.loads((tmp_path / "study.json").read_text()) == json.loads(json.dumps(result))
+    fast, slow = (g["metrics"] for g in result["gains"])
+    assert fast["regret"]["soc_spread_max_excess_pp"] == 0.0
+    assert slow["regret"]["soc_spread_max_excess_pp"] > 0.5
     reference = month_metrics_under_opf_limits(
         frame, battery=microgrid.battery, rating_kva=microgrid.rating_kva, opf=paper_config["opf"]
     )

@@ -457,6 +457,14 @@ def comparison_inputs(wildcards):
     return files
 
 
+def soc_droop_gain_reference(wildcards):
+    """The OPF's month from the same start, where the months run it: the reference of the
+    gain study's regret and rebalancing ratio."""
+    if "opf" not in scenario(wildcards.run)["simulation"]["month"]["controllers"]:
+        return {}
+    return {"reference": f"results/{wildcards.run}/sim/month/start-{wildcards.start}/opf.parquet"}
+
+
 def soc_droop_gain_inputs(wildcards):
     """Every start's SoC droop gain study and the same start's summary of the months."""
     folder = f"results/{wildcards.run}/sim/month"

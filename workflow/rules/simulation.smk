@@ -180,6 +180,7 @@ use rule plot_sim_month as plot_sim_month_from_start with:
 
 rule study_soc_droop_gain:
     input:
+        unpack(soc_droop_gain_reference),
         profiles="results/{run}/profiles/profiles_5min.parquet",
         network="results/{run}/network/network.json",
         tracking=tracking_parent,

@@ -5,6 +5,7 @@ if __name__ == "__main__":
     study_soc_droop_gain(
         start=snakemake.wildcards.start,
         profiles=snakemake.input.profiles,
+        reference=snakemake.input.get("reference"),
         month=snakemake.params.month,
         controllers=snakemake.params.controllers,
         study={"k_soc_pu_per_pct": snakemake.params.study},

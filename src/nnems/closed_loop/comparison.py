@@ -174,6 +174,7 @@ def _within_limits_row(
             {
                 f"{start}_rebalancing_h": _number(hours),
                 f"{start}_vs_opf": _number(hours / opf_hours if hours and opf_hours else None),
+                f"{start}_after_max_diff_pp": _number(chosen.get("after_max_diff_pp")),
                 f"{start}_v_excess_pu": _number(chosen["v_excess_max_pu"]),
                 f"{start}_sharing_beyond_steps": _number(chosen["sharing_beyond_limit_steps"]),
                 f"{start}_within_limits": _number(chosen["within_limits"]),

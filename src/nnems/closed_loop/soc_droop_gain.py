@@ -83,6 +83,10 @@ def _gain_row(k: float, metrics: Mapping[str, Any], limits: ControlLimits) -> di
     return {
         "k_soc_pu_per_pct": float(k),
         "rebalancing_h": metrics["rebalancing"]["time_h"],
+        # Against the OPF's month from the same start, where the study had it (else None).
+        "after_max_diff_pp": metrics.get("rebalancing_vs_reference", {}).get(
+            "max_abs_diff_after_pp"
+        ),
         "soc_spread_max_pp": metrics["soc_spread_pct"]["max"],
         "v_excess_max_pu": metrics["limits"]["v_excess_max_pu"],
         "sharing_beyond_limit_steps": metrics["limits"]["sharing_beyond_limit_steps"],

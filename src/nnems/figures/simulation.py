@@ -230,10 +230,12 @@ def plot_controller_comparison(
 
 
 def plot_soc_droop_gain_study(summary: Mapping[str, object], *, out: str | Path) -> None:
-    """The SoC-adaptive droop against its gain, from every month start: (a) hours until the
-    spread is below the threshold, each controller of the months as a line (solid where its
-    months keep the limits); (b) the largest voltage above the ceiling; (c) the steps beyond
-    the sharing limit. A filled marker keeps the limits, an open one does not.
+    """The SoC-adaptive droop against its gain: one panel per month start with the hours
+    until the spread is below the threshold, every controller of the months from that start as
+    a horizontal line (solid where its months keep the limits, dotted where they do not); then
+    the largest voltage above the ceiling and the steps beyond the sharing limit, every start.
+    A filled marker keeps the limits, an open one does not; the grey band is the fastest gain
+    within them.
 
     Parameters
     ----------
@@ -242,12 +244,19 @@ def plot_soc_droop_gain_study(summary: Mapping[str, object], *, out: str | Path)
     out : str or pathlib.Path
         PNG file.
     """
-    figure = Figure(figsize=(15.0, 4.8), layout="constrained")
-    when, voltage, sharing = figure.subplots(1, 3)
+    starts = summary["starts"]
     limits = summary["limits"]
     chosen = summary["fastest_gain_within_limits"]
+    names = [f"start:{name}" for name in starts]
+    figure = Figure(figsize=(13.0, 4.6 * (len(names) + 1) / 2 + 1.0), layout="constrained")
+    grid = figure.subplot_mosaic(
+        [names[i : i + 2] + ["."] * (2 - len(names[i : i + 2])) for i in range(0, len(names), 2)]
+        + [["voltage", "sharing"]]
+    )
+    controllers = sorted({c for entry in starts.values() for c in entry["controllers"]})
+    colour_of = {c: COLOURS[(k + 1) % len(COLOURS)] for k, c in enumerate(controllers)}
     markers = "osD^v<>"
-    for n, (start, entry) in enumerate(summary["starts"].items()):
+    for n, (start, entry) in enumerate(starts.items()):
         rows = entry["gains"]
         k = np.array([r["k_soc_pu_per_pct"] for r in rows])
         kept = np.array([r["within_limits"] for r in rows])
@@ -256,40 +265,45 @@ def plot_soc_droop_gain_study(summary: Mapping[str, object], *, out: str | Path)
                           for r in rows])  # fmt: skip
         v_excess = np.array([r["v_excess_max_pu"] for r in rows])
         beyond = np.array([r["sharing_beyond_limit_steps"] for r in rows], dtype=float)
-        colour = COLOURS[n % len(COLOURS)]
-        for ax, values in ((when, hours), (voltage, v_excess), (sharing, beyond)):
-            ax.plot(k, values, "-", color=colour, lw=0.8)
-            ax.plot(k[kept], values[kept], markers[n % len(markers)], color=colour,
-                    label=f"SoC droop from {start}" if ax is when else None)  # fmt: skip
-            ax.plot(k[~kept], values[~kept], markers[n % len(markers)], color=colour,
-                    mfc="none")  # fmt: skip
-        for m, (name, c) in enumerate(entry["controllers"].items()):
-            if name == "soc_adaptive_droop" or c["rebalancing_h"] is None:
+        marker = markers[n % len(markers)]
+        for ax, values in ((grid[f"start:{start}"], hours), (grid["voltage"], v_excess),
+                           (grid["sharing"], beyond)):  # fmt: skip
+            ax.plot(k, values, "-", color=COLOURS[0], lw=0.8)
+            ax.plot(
+                k[kept], values[kept], marker, color=COLOURS[0], label=f"SoC droop from {start}"
+            )
+            ax.plot(k[~kept], values[~kept], marker, color=COLOURS[0], mfc="none")
+        when = grid[f"start:{start}"]
+        for name, c in entry["controllers"].items():
+            if c["rebalancing_h"] is None:
                 continue
-            when.axhline(c["rebalancing_h"], color=COLOURS[(n + m + 2) % len(COLOURS)],
-                         ls="-" if c["within_limits"] else ":", lw=0.8,
-                         label=f"{name} from {start}")  # fmt: skip
-    voltage.axhline(limits["v_excess_tol_pu"], color="0.3", ls="--", lw=0.8,
-                    label="tolerance")  # fmt: skip
+            when.axhline(c["rebalancing_h"], color=colour_of[name],
+                         ls="-" if c["within_limits"] else ":", lw=1.0, label=name)  # fmt: skip
+        when.set_yscale("log")
+        when.set_ylabel("hours until the spread is below the threshold")
+        when.set_title(f"({chr(ord('a') + n)}) rebalancing from the start {start}", loc="left",
+                       fontsize=10)  # fmt: skip
+        when.legend(fontsize=7, ncol=2)
+    voltage, sharing = grid["voltage"], grid["sharing"]
+    voltage.axhline(limits["v_excess_tol_pu"], color="0.3", ls="--", lw=0.8, label="tolerance")
     sharing.axhline(limits["sharing_beyond_steps_max"], color="0.3", ls="--", lw=0.8,
                     label="allowed")  # fmt: skip
-    for ax in (when, voltage, sharing):
+    voltage.set_yscale("symlog", linthresh=1e-5)
+    voltage.set_ylim(bottom=0.0)
+    voltage.set_ylabel("largest V above the ceiling [p.u.]")
+    voltage.set_title(f"({chr(ord('a') + len(names))}) the voltage ceiling", loc="left",
+                      fontsize=10)  # fmt: skip
+    sharing.set_yscale("symlog", linthresh=1.0)
+    sharing.set_ylim(bottom=0.0)
+    sharing.set_ylabel("steps beyond the sharing limit")
+    sharing.set_title(f"({chr(ord('a') + len(names) + 1)}) the power-sharing limit", loc="left",
+                      fontsize=10)  # fmt: skip
+    for ax in grid.values():
         ax.set_xscale("log")
         ax.set_xlabel("SoC droop gain k [p.u. per %]")
         ax.grid(alpha=0.3)
         if chosen is not None:
             ax.axvline(chosen, color="0.5", lw=3, alpha=0.3)
-    when.set_yscale("log")
-    when.set_ylabel("hours until the spread is below the threshold")
-    when.set_title("(a) rebalancing (grey: the fastest gain within the limits)", loc="left",
-                   fontsize=10)  # fmt: skip
-    when.legend(fontsize=6, ncol=2)
-    voltage.set_yscale("symlog", linthresh=1e-6)
-    voltage.set_ylabel("largest V above the ceiling [p.u.]")
-    voltage.set_title("(b) the voltage ceiling", loc="left", fontsize=10)
     voltage.legend(fontsize=7)
-    sharing.set_yscale("symlog", linthresh=1.0)
-    sharing.set_ylabel("steps beyond the sharing limit")
-    sharing.set_title("(c) the power-sharing limit", loc="left", fontsize=10)
     sharing.legend(fontsize=7)
     savefig_atomic(figure, out)

@@ -224,6 +224,7 @@ def study_soc_droop_gain(
     *,
     start: str,
     profiles: str,
+    reference: str | None = None,
     month: Mapping[str, Any],
     controllers: Mapping[str, Any],
     study: Mapping[str, Any],
@@ -234,7 +235,8 @@ def study_soc_droop_gain(
 ) -> dict[str, Any]:
     """The SoC-adaptive droop's month from the start ``start`` (its SoC is
     ``month["start_soc_pct"]``) at every gain of ``study["k_soc_pu_per_pct"]``
-    (:mod:`nnems.closed_loop.soc_droop_gain`); JSON of each gain's month metrics."""
+    (:mod:`nnems.closed_loop.soc_droop_gain`); JSON of each gain's month metrics, with the
+    regret and the rebalancing against ``reference`` (the OPF's month from that start)."""
     from nnems.closed_loop.month import month_metrics_under_opf_limits
     from nnems.closed_loop.quasi_static import resample_profiles
     from nnems.closed_loop.registry import MonthContext, build_month_driver
@@ -242,6 +244,7 @@ def study_soc_droop_gain(
     with job.tracked() as run:
         microgrid = Microgrid.from_config(model, network)
         steps = resample_profiles(pd.read_parquet(profiles), month["step_minutes"])
+        opf_month = pd.read_parquet(reference) if reference is not None else None
         results = []
         for k in study["k_soc_pu_per_pct"]:
             droop = {**controllers["soc_adaptive_droop"], "k_soc_pu_per_pct": float(k)}
@@ -262,6 +265,7 @@ def study_soc_droop_gain(
                 battery=microgrid.battery,
                 rating_kva=microgrid.rating_kva,
                 opf=model["opf"],
+                reference=opf_month,
                 rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
             )
             # A step whose power flow failed has no voltage to judge: the study counts them,
