@@ -79,8 +79,9 @@ def main() -> None:
     parser.add_argument("--run", default="paper")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--formulation", default="central-soc", choices=sorted(CONTROLLERS))
-    parser.add_argument("--starts", nargs="*", default=None,
-                        help="default and names of simulation.month.starts (default: all)")  # fmt: skip
+    parser.add_argument(
+        "--starts", nargs="*", default=None, help="default, names of simulation.month.starts"
+    )
     parser.add_argument("--config", default="config.yaml")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
