@@ -43,6 +43,7 @@ def test_a_month_keeps_the_limits_up_to_the_tolerance_and_no_further() -> None:
     assert not LIMITS.kept(_metrics(10.0, 5.01e-4, 0))
     assert not LIMITS.kept(_metrics(10.0, 0.0, 1))
     assert ControlLimits(5e-4, 2).kept(_metrics(10.0, 0.0, 2))
+    assert not LIMITS.kept(_metrics(10.0, 0.0, 0, failed=1))  # a step with no power flow
     with pytest.raises(ValueError, match="not counted"):
         LIMITS.kept(_metrics(10.0, 0.0, None))
     with pytest.raises(ValueError, match="v_excess_tol_pu"):

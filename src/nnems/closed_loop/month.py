@@ -160,6 +160,10 @@ def month_metrics(
         },
         "objective_mean": float(objective.mean()),
         "rebalancing": soc_rebalancing(spread, dt_h, rebalancing_threshold_pp),
+        # A step whose power flow failed has no voltage or sharing to judge.
+        "power_flow_failed_steps": (
+            int(frame["pf_failed"].fillna(False).astype(bool).sum()) if "pf_failed" in frame else 0
+        ),
         "limits": {
             "v_excess_max_pu": max(0.0, float(frame["V_max"].max()) - v_band[1]),
             "sharing_beyond_limit_steps": (

@@ -66,15 +66,17 @@ class ControlLimits:
     def kept(self, metrics: Mapping[str, Any]) -> bool:
         """Whether a month (:func:`~nnems.closed_loop.month.month_metrics`) kept both limits.
 
-        A month whose sharing steps were not counted (no sharing limit given) is refused: it
-        cannot be judged, and a silent "kept" would be the worst answer.
+        A month with a step whose power flow failed did not: that step has no voltage or
+        sharing to judge. A month whose sharing steps were not counted (no sharing limit
+        given) is refused: it cannot be judged, and a silent "kept" would be the worst answer.
         """
         limits = metrics["limits"]
         beyond = limits["sharing_beyond_limit_steps"]
         if beyond is None:
             raise ValueError("the month's sharing-limit steps were not counted (no limit given)")
         return bool(
-            limits["v_excess_max_pu"] <= self.v_excess_tol_pu
+            metrics["power_flow_failed_steps"] == 0
+            and limits["v_excess_max_pu"] <= self.v_excess_tol_pu
             and beyond <= self.sharing_beyond_steps_max
         )
 
@@ -92,8 +94,7 @@ def _gain_row(k: float, metrics: Mapping[str, Any], limits: ControlLimits) -> di
         "sharing_beyond_limit_steps": metrics["limits"]["sharing_beyond_limit_steps"],
         "sharing_excess_max_pct": metrics["limits"]["sharing_excess_max_pct"],
         "power_flow_failed_steps": metrics["power_flow_failed_steps"],
-        # A step without a power flow has no voltage to judge: such a month does not count.
-        "within_limits": limits.kept(metrics) and metrics["power_flow_failed_steps"] == 0,
+        "within_limits": limits.kept(metrics),
     }
 
 
@@ -165,6 +166,7 @@ def gain_study_summary(
                 "rebalancing_h": m["rebalancing"]["time_h"],
                 "v_excess_max_pu": m["limits"]["v_excess_max_pu"],
                 "sharing_beyond_limit_steps": m["limits"]["sharing_beyond_limit_steps"],
+                "power_flow_failed_steps": m["power_flow_failed_steps"],
                 "within_limits": limits.kept(m),
             }
             for name, m in summary["controllers"].items()

@@ -268,10 +268,6 @@ def study_soc_droop_gain(
                 reference=opf_month,
                 rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
             )
-            # A step whose power flow failed has no voltage to judge: the study counts them,
-            # and a month with any does not count as within the limits.
-            failed = frame["pf_failed"].fillna(False).astype(bool) if "pf_failed" in frame else None
-            metrics["power_flow_failed_steps"] = 0 if failed is None else int(failed.sum())
             results.append({"k_soc_pu_per_pct": float(k), "metrics": metrics})
             logger.info(
                 "SoC droop k = %g from %s: rebalanced after %s h, V %.2e p.u. above the ceiling, "
