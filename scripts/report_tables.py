@@ -224,10 +224,23 @@ def closed_loop_tables(base: Path) -> list[str]:
                 "imbalanced_soc_dif_slope_pct_per_s", "month_spread_max_pp", "month_gain_max",
                 "month_v_excess_pu", "certified_gain_bound"]  # fmt: skip
         keep += [c for c in table.columns if c.endswith(("_rebalancing_h", "_vs_opf",
-                                                         "_after_max_diff_pp"))]  # fmt: skip
+                                                         "_after_max_diff_pp",
+                                                         "_within_limits"))]  # fmt: skip
         out.append(
             "**Every controller on the same cases** (`sim/controller_comparison.csv`)\n\n"
             + _table(keep, table[keep].values.tolist())
+        )
+    study = _json(base / "sim/soc_droop_gain_study.json")
+    if study is not None:
+        columns = ["k_soc_pu_per_pct", "rebalancing_h", "after_max_diff_pp", "v_excess_max_pu",
+                   "sharing_beyond_limit_steps", "sharing_excess_max_pct",
+                   "within_limits"]  # fmt: skip
+        rows = [[start] + [row[c] for c in columns]
+                for start, entry in study["starts"].items() for row in entry["gains"]]  # fmt: skip
+        out.append(
+            "**The SoC-adaptive droop at each gain** (`sim/soc_droop_gain_study.json`; the "
+            f"fastest within the limits: {study['fastest_gain_within_limits']})\n\n"
+            + _table(["start", *columns], rows)
         )
     for folder in [base / "sim/month", *sorted((base / "sim/month").glob("start-*"))]:
         month = _json(folder / "summary.json")
