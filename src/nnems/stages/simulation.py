@@ -318,6 +318,13 @@ def summarise_soc_droop_gain(
         with atomic_path(out_table) as tmp:
             table.to_csv(tmp, index=False)
         plot_soc_droop_gain_study(summary, out=out_figure)
+        chosen = summary["fastest_gain_within_limits"]
+        if chosen is not None:
+            tracked = {"fastest_gain_within_limits": float(chosen)}
+            for start, entry in summary["starts"].items():
+                if entry["chosen"]["rebalancing_h"] is not None:
+                    tracked[f"{start}.rebalancing_h"] = float(entry["chosen"]["rebalancing_h"])
+            run.log_metrics(tracked)
         for artefact in (out_summary, out_table, out_figure):
             run.log_artifact(artefact)
         logger.info(
