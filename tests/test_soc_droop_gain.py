@@ -126,7 +126,7 @@ def test_the_study_drives_the_configured_droop_at_each_gain(
     result = study_soc_droop_gain(
         start="centred", profiles=str(tmp_path / "profiles.parquet"),
         reference=str(tmp_path / "reference.parquet"), month=month,
-        controllers=sim["controllers"], study={"k_soc_pu_per_pct": [configured, 1e-6]},
+        controllers=sim["controllers"], gains=[configured, 1e-6],
         model=paper_config, network=str(network_file), out=str(tmp_path / "study.json"),
         job=untracked("study_soc_droop_gain"),
     )  # fmt: skip

@@ -194,7 +194,7 @@ rule study_soc_droop_gain:
     params:
         month=sim_month_params,
         controllers=simulation_section("controllers"),
-        study=simulation_section("soc_droop_gain_study", "k_soc_pu_per_pct"),
+        gains=simulation_section("soc_droop_gain_study", "k_soc_pu_per_pct"),
         model=opf_model_params,
     message:
         "Driving the month from start {wildcards.start} with the SoC droop at every gain "

@@ -8,7 +8,7 @@ if __name__ == "__main__":
         reference=snakemake.input.get("reference"),
         month=snakemake.params.month,
         controllers=snakemake.params.controllers,
-        study={"k_soc_pu_per_pct": snakemake.params.study},
+        gains=snakemake.params.gains,
         model=snakemake.params.model,
         network=snakemake.input.network,
         out=snakemake.output.study,

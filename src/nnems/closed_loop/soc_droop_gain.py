@@ -2,7 +2,8 @@
 batteries while it keeps the limits the OPF keeps (docs/stages/closed_loop.md).
 
 The SoC-adaptive droop (:class:`~nnems.closed_loop.controllers.SocAdaptiveDroop`) moves
-``k / m_p`` kW between two DGs per % of SoC difference, whatever the load. Its configured gain
+``k / m_p`` p.u. of power (``k S_base / m_p`` kW, 6.3 kW at the configured 1e-4 p.u./%) between
+two DGs per % of SoC difference, whatever the load. Its configured gain
 rebalances a 10 pp spread within hours, but it exceeds the voltage ceiling and the
 power-sharing limit on the way: it knows neither. A learned EMS that rebalances more slowly
 while it keeps both is not beaten by that, so the baseline it is judged against is the fastest
@@ -70,6 +71,14 @@ class ControlLimits:
         sharing to judge. A month whose sharing steps were not counted (no sharing limit
         given) is refused: it cannot be judged, and a silent "kept" would be the worst answer.
         """
+        if "power_flow_failed_steps" not in metrics:
+            # A summary written before the count existed (Snakemake does not rerun a job for a
+            # change in the package it imports): its failed steps are unknown, not zero.
+            raise ValueError(
+                "the month's summary has no power_flow_failed_steps (written by an older "
+                "release): rerun its summary, e.g. `snakemake -c2 -R summarise_sim_month "
+                "summarise_sim_month_from_start -- all`"
+            )
         limits = metrics["limits"]
         beyond = limits["sharing_beyond_limit_steps"]
         if beyond is None:

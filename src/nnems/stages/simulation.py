@@ -227,14 +227,14 @@ def study_soc_droop_gain(
     reference: str | None = None,
     month: Mapping[str, Any],
     controllers: Mapping[str, Any],
-    study: Mapping[str, Any],
+    gains: Sequence[float],
     model: Mapping[str, Any],
     network: str,
     out: str,
     job: Job,
 ) -> dict[str, Any]:
     """The SoC-adaptive droop's month from the start ``start`` (its SoC is
-    ``month["start_soc_pct"]``) at every gain of ``study["k_soc_pu_per_pct"]``
+    ``month["start_soc_pct"]``) at every gain of ``gains`` [p.u. per %]
     (:mod:`nnems.closed_loop.soc_droop_gain`); JSON of each gain's month metrics, with the
     regret and the rebalancing against ``reference`` (the OPF's month from that start)."""
     from nnems.closed_loop.month import month_metrics_under_opf_limits
@@ -246,7 +246,7 @@ def study_soc_droop_gain(
         steps = resample_profiles(pd.read_parquet(profiles), month["step_minutes"])
         opf_month = pd.read_parquet(reference) if reference is not None else None
         results = []
-        for k in study["k_soc_pu_per_pct"]:
+        for k in gains:
             droop = {**controllers["soc_adaptive_droop"], "k_soc_pu_per_pct": float(k)}
             drive = build_month_driver(
                 "soc_adaptive_droop",
@@ -307,6 +307,10 @@ def summarise_soc_droop_gain(
         per_start = {}
         for start, path in study_files.items():
             study = json.loads(Path(path).read_text())
+            if study["start"] != start:
+                raise ValueError(
+                    f"{path} is the gain study from start {study['start']!r}, not {start!r}"
+                )
             per_start[start] = {g["k_soc_pu_per_pct"]: g["metrics"] for g in study["gains"]}
         summary = gain_study_summary(
             per_start,
