@@ -359,6 +359,98 @@ def test_loaded_controller_takes_single_and_batch_numpy_inputs(
     np.testing.assert_allclose(single, expected[2], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["central", "decentral"])
+@pytest.mark.parametrize("target", ["f_n", "power_setpoint"])
+def test_the_folded_network_in_the_file_is_the_one_folded_from_its_weights(
+    kind: str, target: str, tmp_path: Path
+) -> None:
+    """The numpy backend reads the folded network the export stored; it must be, bit for
+    bit, what folding the saved TorchScript module gives (the path before the entry)."""
+    module = fitted_central(target) if kind == "central" else fitted_decentral(target)
+    path = export_torchscript(module, tmp_path / "model.pt")
+    stored = load_controller(path, backend="numpy")
+    through_torch = load_controller(path, backend="torchscript")
+    for name in ("w1", "b1", "w2", "b2", "f_coeff"):
+        assert np.array_equal(getattr(stored.numpy, name), getattr(through_torch.numpy, name))
+    assert stored.local_index == through_torch.local_index
+    assert (stored.local_index is None) == (kind == "central")
+    x = raw_inputs(16).numpy()
+    assert np.array_equal(stored(x), through_torch.numpy(x))
+
+
+def test_a_numpy_controller_loads_without_importing_torch(tmp_path: Path) -> None:
+    """A simulation job loads its controller and runs it without torch (1.5-2.5 s of its
+    start here). A fresh interpreter, so that what the tests imported does not count."""
+    import json
+    import subprocess
+    import sys
+
+    module = fitted_decentral("power_setpoint")
+    path = export_torchscript(module, tmp_path / "model.pt")
+    x = raw_inputs(4)
+    with torch.no_grad():
+        expected = module(x).numpy()
+    np.save(tmp_path / "x.npy", x.numpy())
+    probe = (
+        "import json, sys\n"
+        "import numpy as np\n"
+        "from nnems.learning.export import load_controller\n"
+        f"controller = load_controller({str(path)!r})\n"
+        f"y = controller(np.load({str(tmp_path / 'x.npy')!r}))\n"
+        "print(json.dumps({'torch': 'torch' in sys.modules, 'y': y.tolist(),\n"
+        "                  'local': controller.local_index}))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True
+    )
+    seen = json.loads(result.stdout)
+    assert seen["torch"] is False
+    assert seen["local"] == module.local_index.tolist()
+    np.testing.assert_allclose(np.array(seen["y"]), expected, rtol=0, atol=1e-12)
+
+
+def test_a_file_without_the_folded_network_is_folded_through_torch(tmp_path: Path) -> None:
+    """A TorchScript file saved by other code (only the interface, no folded network) loads
+    for the numpy backend as before, through torch."""
+    import json
+
+    module = fitted_central("power_setpoint")
+    interface = {"inputs": ["P_pv_1", "P_pv_2", "P_pv_3", "f"], "outputs": ["a", "b", "c"]}
+    path = tmp_path / "plain.pt"
+    torch.jit.save(
+        torch.jit.script(module), str(path), _extra_files={"interface.json": json.dumps(interface)}
+    )
+    controller = load_controller(path, backend="numpy")
+    assert controller.output_names == ["a", "b", "c"]
+    x = raw_inputs(8)
+    with torch.no_grad():
+        expected = module(x).numpy()
+    np.testing.assert_allclose(controller(x.numpy()), expected, rtol=0, atol=1e-12)
+
+
+def test_a_malformed_controller_file_is_refused_by_name(tmp_path: Path) -> None:
+    import zipfile
+
+    not_zip = tmp_path / "notes.pt"
+    not_zip.write_text("not a model")
+    with pytest.raises(ValueError, match="notes.pt is not a TorchScript archive"):
+        load_controller(not_zip)
+    # A folded network whose shapes do not make one network (an output row missing).
+    path = export_torchscript(fitted_central(), tmp_path / "model.pt")
+    with zipfile.ZipFile(path) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    folded_name = next(name for name in entries if name.endswith("/extra/folded_network.npz"))
+    good = load_controller(path).numpy
+    bad = type(good)(good.w1, good.b1, good.w2[:2], good.b2, good.f_coeff)
+    entries[folded_name] = bad.to_npz_bytes()
+    broken = tmp_path / "broken.pt"
+    with zipfile.ZipFile(broken, "w") as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+    with pytest.raises(ValueError, match=r"broken.pt: the folded network's shapes do not fit"):
+        load_controller(broken)
+
+
 def test_model_card_lists_inputs_in_order_with_units_and_the_metrics(tmp_path: Path) -> None:
     metrics = pd.DataFrame({"output": ["f_n_1"], "mse_pu2": [2.0e-6], "r": [0.9999]})
     path = write_model_card(

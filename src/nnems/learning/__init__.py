@@ -31,7 +31,7 @@ _SOURCES = {
     "DecentralisedEMS": "nnems.learning.models",
     "LMResult": "nnems.learning.levenberg_marquardt",
     "LMStep": "nnems.learning.levenberg_marquardt",
-    "NumpyMLP": "nnems.learning.models",
+    "NumpyMLP": "nnems.learning.folded_mlp",
     "ScaledMLP": "nnems.learning.models",
     "TrainedModel": "nnems.learning.training",
     "TrainingConfig": "nnems.learning.training",

@@ -14,13 +14,16 @@ of the network.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
+from nnems.learning.data_split import split_positions
 from nnems.learning.formulations import FORMULATIONS
-from nnems.learning.training import TrainingConfig, split_positions
+
+if TYPE_CHECKING:
+    from nnems.learning.training import TrainingConfig
 
 __all__ = [
     "FORMULATIONS",
@@ -111,7 +114,7 @@ def training_rows(
 
 def variant_split(kept: pd.DataFrame, split: Sequence[float], seed: int) -> dict[str, np.ndarray]:
     """The train / val / test positions :func:`nnems.learning.train_model` uses
-    (:func:`nnems.learning.training.split_positions`)."""
+    (:func:`nnems.learning.data_split.split_positions`)."""
     return split_positions(kept, split, seed)[0]
 
 
@@ -119,6 +122,8 @@ def training_config(
     learning: Mapping[str, Any], hidden: int, seed: int, threads: int
 ) -> TrainingConfig:
     """The :class:`~nnems.learning.training.TrainingConfig` of one variant of ``learning``."""
+    from nnems.learning.training import TrainingConfig  # the training stack: torch
+
     return TrainingConfig(
         hidden=int(hidden),
         optimiser=learning["optimiser"],

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -23,7 +23,9 @@ from nnems.learning.export import write_model_card
 from nnems.learning.formulations import input_units
 from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
 from nnems.learning.physics import PhysicsLimits, compare_with_labels, evaluate_set_points
-from nnems.learning.training import TrainedModel
+
+if TYPE_CHECKING:
+    from nnems.learning.training import TrainedModel
 
 __all__ = [
     "SeedReference",

@@ -5,7 +5,11 @@ takes its raw inputs (the paper's ``P_pv_1..N [kW], f [p.u.]``, or the names of 
 formulation, :mod:`nnems.learning.formulations`) and returns raw ``f_n_1..N`` [p.u.], with
 no pre- or post-processing outside it. The file also carries its interface, the input and
 output names in order, as the extra file ``interface.json``; a file without one is the
-paper's interface.
+paper's interface. Beside them it carries the module folded into one numpy network
+(:mod:`nnems.learning.folded_mlp`), so that loading a controller for the numpy backend
+reads the archive as a zip file and does not import torch (1.5 to 2.5 s of a simulation
+job's start). A file without that entry (an older export, or one saved by other code) is
+folded from its weights through torch, with the same result.
 """
 
 from __future__ import annotations
@@ -14,15 +18,20 @@ import json
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import pandas as pd
-import torch
 
-from nnems.learning.models import DecentralisedEMS, NumpyMLP, ScaledMLP
+from nnems.learning.folded_mlp import FOLDED_FILE, NumpyMLP, read_archive_entry
+
+if TYPE_CHECKING:
+    import torch
+
+    from nnems.learning.models import DecentralisedEMS, ScaledMLP
 
 __all__ = [
+    "FOLDED_FILE",
     "INTERFACE_FILE",
     "Controller",
     "export_torchscript",
@@ -95,13 +104,19 @@ def export_torchscript(
             raise ValueError("a controller with an fn_lower input needs its band rule (band=)")
         _check_band_rule(band)
         interface["band"] = dict(band)
+    import torch
+
     module.eval()
+    extra = {
+        INTERFACE_FILE: json.dumps(interface),
+        FOLDED_FILE: NumpyMLP.from_module(module).to_npz_bytes(),
+    }
     with warnings.catch_warnings():
         # torch 2.x deprecates TorchScript in favour of torch.export, but scripting still
         # works and gives a file that plain torch.jit.load reads without our package.
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)
-        torch.jit.save(scripted, str(path), _extra_files={INTERFACE_FILE: json.dumps(interface)})
+        torch.jit.save(scripted, str(path), _extra_files=extra)
     return path
 
 
@@ -119,30 +134,44 @@ class Controller:
 
     Parameters
     ----------
-    scripted : torch.jit.ScriptModule
-        The loaded TorchScript module.
+    network : NumpyMLP
+        The folded network (a few microseconds per single decision, where torch's per-call
+        overhead dominates).
     backend : {"numpy", "torchscript"}
-        ``"numpy"`` runs :class:`~nnems.learning.models.NumpyMLP` built from the scripted
-        module's weights (a few microseconds per single decision, where torch's per-call
-        overhead dominates); ``"torchscript"`` calls the scripted module.
+        ``"numpy"`` runs ``network``; ``"torchscript"`` calls ``scripted``.
+    interface : mapping, optional
+        The input and output names (and an ``fn_lower`` input's band rule); default the
+        paper's.
+    scripted : torch.jit.ScriptModule, optional
+        The loaded TorchScript module; required by the ``"torchscript"`` backend.
     """
 
     def __init__(
         self,
-        scripted: torch.jit.ScriptModule,
+        network: NumpyMLP,
         backend: Literal["numpy", "torchscript"] = "numpy",
         interface: Mapping[str, Any] | None = None,
+        scripted: torch.jit.ScriptModule | None = None,
     ) -> None:
         if backend not in ("numpy", "torchscript"):
             raise ValueError(f"backend must be 'numpy' or 'torchscript', got {backend!r}")
+        if backend == "torchscript" and scripted is None:
+            raise ValueError("the torchscript backend needs the scripted module")
         self.scripted = scripted
         self.backend = backend
-        self.numpy = NumpyMLP.from_module(scripted)
+        self.numpy = network
         self.n_inputs = self.numpy.n_inputs
         interface = interface or paper_interface(self.numpy.n_outputs)
         #: Input and output names in order (:mod:`nnems.learning.formulations`).
         self.input_names: list[str] = list(interface["inputs"])
         self.output_names: list[str] = list(interface["outputs"])
+        if len(self.input_names) != self.n_inputs or len(self.output_names) != (
+            self.numpy.n_outputs
+        ):
+            raise ValueError(
+                f"interface {dict(interface)} does not fit a network of {self.n_inputs} inputs "
+                f"and {self.numpy.n_outputs} outputs"
+            )
         #: The f_n band rule of an ``fn_lower`` input (formulations.band_rule), else None.
         self.band: dict[str, Any] | None = interface.get("band")
         if "fn_lower" in self.input_names and self.band is None:
@@ -152,14 +181,14 @@ class Controller:
         if self.band is not None:
             _check_band_rule(self.band)
         #: The decentralised structure: which inputs each DG's network sees (None: central).
-        self.local_index: list[list[int]] | None = (
-            scripted.local_index.cpu().numpy().tolist() if hasattr(scripted, "nets") else None
-        )
+        self.local_index: list[list[int]] | None = self.numpy.local_index
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """``f_n`` [p.u.]: (N+1,) -> (N,) or (n, N+1) -> (n, N)."""
         if self.backend == "numpy":
             return self.numpy(x)
+        import torch
+
         x = np.asarray(x, dtype=np.float64)
         single = x.ndim == 1
         with torch.no_grad():
@@ -171,6 +200,9 @@ def load_controller(
     path: str | Path, backend: Literal["numpy", "torchscript"] = "numpy"
 ) -> Controller:
     """Load an exported controller as a numpy callable.
+
+    With the numpy backend the folded network the file carries is read without torch; a
+    file without one is loaded and folded through torch.
 
     Parameters
     ----------
@@ -184,17 +216,36 @@ def load_controller(
     Controller
         ``controller(x)`` with ``x`` of shape (N+1,) or (n, N+1): ``P_pv_1..N`` [kW],
         then ``f`` [p.u.]; returns ``f_n`` [p.u.] of shape (N,) or (n, N).
+
+    Raises
+    ------
+    ValueError
+        The file is not a TorchScript archive, its folded network is malformed, or its
+        interface does not fit the network; the message names the file.
     """
+    # read_archive_entry names the file in its own errors.
+    folded = read_archive_entry(path, FOLDED_FILE) if backend == "numpy" else None
+    raw_interface = read_archive_entry(path, INTERFACE_FILE) if folded is not None else None
+    try:
+        if folded is not None:
+            interface = json.loads(raw_interface) if raw_interface else None
+            return Controller(NumpyMLP.from_npz_bytes(folded), backend, interface)
+        scripted, interface = _load_scripted(path)
+        return Controller(NumpyMLP.from_module(scripted), backend, interface, scripted)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error
+
+
+def _load_scripted(path: str | Path) -> tuple[torch.jit.ScriptModule, dict[str, Any] | None]:
+    """The TorchScript module of ``path`` and its interface (None: the paper's)."""
+    import torch
+
     extra = {INTERFACE_FILE: ""}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # as in export_torchscript
         scripted = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     scripted.eval()
-    interface = json.loads(extra[INTERFACE_FILE]) if extra[INTERFACE_FILE] else None
-    try:
-        return Controller(scripted, backend, interface)
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from error
+    return scripted, json.loads(extra[INTERFACE_FILE]) if extra[INTERFACE_FILE] else None
 
 
 def _markdown_table(table: pd.DataFrame) -> str:

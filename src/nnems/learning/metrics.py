@@ -11,12 +11,15 @@ Per output ``f_n_i``:
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
-import torch
 
-from nnems.learning.training import TrainedModel
+if TYPE_CHECKING:
+    import torch
+
+    from nnems.learning.training import TrainedModel
 
 __all__ = [
     "F_BASE_HZ",
@@ -118,6 +121,7 @@ def evaluate_predictor(
 
 def module_predictor(module: torch.nn.Module) -> Predictor:
     """A numpy predictor from a torch module (float64, no gradients)."""
+    import torch  # here, not at the top: the jobs that only read metrics never load torch
 
     def predict(x: np.ndarray) -> np.ndarray:
         with torch.no_grad():

@@ -14,13 +14,12 @@ import logging
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 from nnems.grid.microgrid import Microgrid
-from nnems.learning import export_torchscript, load_controller, module_predictor, train_model
 from nnems.learning.dataset import (
     combine_training_data,
     training_config,
@@ -38,17 +37,21 @@ from nnems.learning.evaluation import (
     variant_metrics,
     write_variant_card,
 )
+from nnems.learning.export import export_torchscript, load_controller
 from nnems.learning.formulations import (
     FORMULATIONS,
     add_input_columns,
     band_rule,
     expand_names,
 )
+from nnems.learning.metrics import module_predictor
 from nnems.learning.physics import PhysicsLimits
-from nnems.learning.training import TrainedModel
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import atomic_path, write_json_atomic
 from nnems.pipeline.tracking import flatten_metrics
+
+if TYPE_CHECKING:  # the training stack (torch) is imported by the jobs that train
+    from nnems.learning.training import TrainedModel
 
 logger = logging.getLogger(__name__)
 
@@ -89,15 +92,22 @@ def _export_checked(
     band: Mapping[str, Any] | None,
 ) -> float:
     """Export TorchScript atomically; the largest |scripted - module| on the test inputs,
-    ``y_test`` being the module's own predictions there."""
+    ``y_test`` being the module's own predictions there. The folded numpy network the file
+    carries (what the closed loop runs) is held to the same bound."""
     with atomic_path(path) as tmp:
         export_torchscript(
             trained.module, tmp, inputs=trained.inputs, outputs=trained.outputs, band=band
         )
         scripted = load_controller(tmp, backend="torchscript")
         diff = float(np.max(np.abs(scripted(x_test) - y_test)))
+        folded = load_controller(tmp, backend="numpy")
+        diff_folded = float(np.max(np.abs(folded(x_test) - y_test)))
     if diff > 1e-12:
         raise RuntimeError(f"{path}: TorchScript output differs from the module by {diff:.2e}")
+    if diff_folded > 1e-12:
+        raise RuntimeError(
+            f"{path}: the folded numpy network differs from the module by {diff_folded:.2e}"
+        )
     return diff
 
 
@@ -163,6 +173,8 @@ def train_models(
     grid = [(int(h), int(s)) for h in learning["hidden"] for s in learning["seeds"]]
     if len(out_models) != len(grid):
         raise ValueError(f"{len(out_models)} model paths for a grid of {len(grid)} variants")
+    from nnems.learning.training import train_model  # torch: only the jobs that train
+
     with job.tracked() as run:
         kept, counts, frame = _training_frame(
             dataset, envelope, learning["exclude"], imbalance if spec.soc_aware else ()
