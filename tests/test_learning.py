@@ -428,6 +428,28 @@ def test_a_file_without_the_folded_network_is_folded_through_torch(tmp_path: Pat
     np.testing.assert_allclose(controller(x.numpy()), expected, rtol=0, atol=1e-12)
 
 
+def test_a_file_whose_weights_changed_after_export_is_not_read_through_its_old_folding(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Weights edited and saved again with the old extra files: the stale folded network
+    must not be used; the file's own weights are folded through torch, with a warning."""
+    module = fitted_central("power_setpoint")
+    path = export_torchscript(module, tmp_path / "model.pt")
+    extra = {"interface.json": "", "folded_network.npz": ""}
+    edited = torch.jit.load(str(path), _extra_files=extra)
+    with torch.no_grad():
+        edited.hidden.bias += 0.5
+    torch.jit.save(edited, str(path), _extra_files=extra)
+    x = raw_inputs(8)
+    with torch.no_grad():
+        expected, old = edited(x).numpy(), module(x).numpy()
+    assert np.max(np.abs(expected - old)) > 1e-6  # the edit moves the outputs
+    with caplog.at_level("WARNING", logger="nnems.learning.export"):
+        controller = load_controller(path, backend="numpy")
+    assert "made for other weights" in caplog.text
+    np.testing.assert_allclose(controller(x.numpy()), expected, rtol=0, atol=1e-12)
+
+
 def test_a_malformed_controller_file_is_refused_by_name(tmp_path: Path) -> None:
     import zipfile
 

@@ -6,15 +6,18 @@ formulation, :mod:`nnems.learning.formulations`) and returns raw ``f_n_1..N`` [p
 no pre- or post-processing outside it. The file also carries its interface, the input and
 output names in order, as the extra file ``interface.json``; a file without one is the
 paper's interface. Beside them it carries the module folded into one numpy network
-(:mod:`nnems.learning.folded_mlp`), so that loading a controller for the numpy backend
-reads the archive as a zip file and does not import torch (1.5 to 2.5 s of a simulation
-job's start). A file without that entry (an older export, or one saved by other code) is
-folded from its weights through torch, with the same result.
+(:mod:`nnems.learning.folded_mlp`) with the digest of the archive's tensors, so that loading
+a controller for the numpy backend reads the archive as a zip file and does not import torch
+(about 2 s of a simulation job's start here). A file without that entry (an older export, or
+one saved by other code) is folded from its weights through torch, with the same result; so
+is a file whose tensors no longer match the digest (its weights changed after the export),
+with a warning.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -23,7 +26,12 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
-from nnems.learning.folded_mlp import FOLDED_FILE, NumpyMLP, read_archive_entry
+from nnems.learning.folded_mlp import (
+    FOLDED_FILE,
+    NumpyMLP,
+    read_archive_entry,
+    tensor_data_digest,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -42,6 +50,8 @@ __all__ = [
 
 
 INTERFACE_FILE = "interface.json"
+
+logger = logging.getLogger(__name__)
 
 
 def paper_interface(n_dg: int) -> dict[str, list[str]]:
@@ -107,16 +117,20 @@ def export_torchscript(
     import torch
 
     module.eval()
-    extra = {
-        INTERFACE_FILE: json.dumps(interface),
-        FOLDED_FILE: NumpyMLP.from_module(module).to_npz_bytes(),
-    }
+    extra = {INTERFACE_FILE: json.dumps(interface)}
+    folded = NumpyMLP.from_module(module)
     with warnings.catch_warnings():
         # torch 2.x deprecates TorchScript in favour of torch.export, but scripting still
         # works and gives a file that plain torch.jit.load reads without our package.
         warnings.simplefilter("ignore", DeprecationWarning)
         scripted = torch.jit.script(module)
+        # Saved twice: the folded network records the digest of the tensors as saved.
         torch.jit.save(scripted, str(path), _extra_files=extra)
+        folded.tensor_digest = tensor_data_digest(path)
+        extra[FOLDED_FILE] = folded.to_npz_bytes()
+        torch.jit.save(scripted, str(path), _extra_files=extra)
+    if tensor_data_digest(path) != folded.tensor_digest:
+        raise RuntimeError(f"{path}: the tensors differ between two saves of one module")
     return path
 
 
@@ -202,7 +216,8 @@ def load_controller(
     """Load an exported controller as a numpy callable.
 
     With the numpy backend the folded network the file carries is read without torch; a
-    file without one is loaded and folded through torch.
+    file without one, or whose tensors do not match the digest the folded network records,
+    is loaded and folded through torch.
 
     Parameters
     ----------
@@ -228,8 +243,15 @@ def load_controller(
     raw_interface = read_archive_entry(path, INTERFACE_FILE) if folded is not None else None
     try:
         if folded is not None:
-            interface = json.loads(raw_interface) if raw_interface else None
-            return Controller(NumpyMLP.from_npz_bytes(folded), backend, interface)
+            network = NumpyMLP.from_npz_bytes(folded)
+            if network.tensor_digest == tensor_data_digest(path):
+                interface = json.loads(raw_interface) if raw_interface else None
+                return Controller(network, backend, interface)
+            logger.warning(
+                "%s: its folded network was made for other weights (the tensors changed after "
+                "the export); folding the file's own weights through torch instead",
+                path,
+            )
         scripted, interface = _load_scripted(path)
         return Controller(NumpyMLP.from_module(scripted), backend, interface, scripted)
     except ValueError as error:

@@ -2,15 +2,21 @@
 
 The closed loop evaluates a network several times per step and a 40 s case or a month
 thousands of times; torch's per-call overhead would dominate those single decisions, and
-importing torch alone takes 1.5 to 2.5 s of a simulation job's start here. So the exported
-file carries the folded network too (:data:`FOLDED_FILE`, an ``.npz`` inside the
-TorchScript archive, written at export from the same module), and a job that only runs the
-controller reads it with :func:`read_folded` and never imports torch.
+loading a controller through torch takes about 3 s of a simulation job's start here, against
+1 s without (``benchmarks/bench_controller_load.py``). So the exported file carries the folded
+network too (:data:`FOLDED_FILE`, an ``.npz`` inside the TorchScript archive, written at export
+from the same module), and a job that only runs the controller reads it
+(:func:`read_archive_entry`, :func:`nnems.learning.export.load_controller`) and never imports
+torch. The entry records the digest of the archive's tensors (:func:`tensor_data_digest`), so
+a file whose weights were changed after the export is not read through a folded network that
+no longer matches them.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import re
 import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -22,7 +28,7 @@ if TYPE_CHECKING:  # the folding is duck-typed; torch is imported only by the ca
 
     from nnems.learning.models import DecentralisedEMS, ScaledMLP
 
-__all__ = ["FOLDED_FILE", "NumpyMLP", "read_archive_entry"]
+__all__ = ["FOLDED_FILE", "NumpyMLP", "read_archive_entry", "tensor_data_digest"]
 
 #: The folded network's entry among a TorchScript file's extra files.
 FOLDED_FILE = "folded_network.npz"
@@ -54,6 +60,9 @@ class NumpyMLP:
     local_index : list of list of int, optional
         A decentralised network's structure: the inputs each DG's network sees, by position
         (None: a central network).
+    tensor_digest : str, optional
+        :func:`tensor_data_digest` of the TorchScript file it was folded for (None: not
+        recorded).
     """
 
     def __init__(
@@ -64,10 +73,12 @@ class NumpyMLP:
         b2: np.ndarray,
         f_coeff: np.ndarray,
         local_index: list[list[int]] | None = None,
+        tensor_digest: str | None = None,
     ) -> None:
         self.w1, self.b1, self.w2, self.b2 = w1, b1, w2, b2
         self.f_coeff = f_coeff
         self.local_index = local_index
+        self.tensor_digest = tensor_digest
         self.n_inputs = w1.shape[1]
         self.n_outputs = w2.shape[0]
         # Skip the f term when no output needs it (the "f_n" target).
@@ -153,6 +164,8 @@ class NumpyMLP:
         arrays["f_coeff"] = self.f_coeff
         if self.local_index is not None:
             arrays["local_index"] = np.asarray(self.local_index, dtype=np.int64)
+        if self.tensor_digest is not None:
+            arrays["tensor_digest"] = np.asarray(self.tensor_digest)
         buffer = io.BytesIO()
         np.savez(buffer, **arrays)
         return buffer.getvalue()
@@ -175,6 +188,7 @@ class NumpyMLP:
             )
             f_coeff = np.asarray(arrays["f_coeff"], dtype=np.float64)
             local = arrays["local_index"].tolist() if "local_index" in arrays else None
+            digest = str(arrays["tensor_digest"]) if "tensor_digest" in arrays else None
         hidden, n_outputs = w1.shape[0], w2.shape[0]
         if b1.shape != (hidden,) or w2.shape != (n_outputs, hidden) or b2.shape != (n_outputs,):
             raise ValueError(
@@ -185,7 +199,7 @@ class NumpyMLP:
             raise ValueError(f"f_coeff has shape {f_coeff.shape}, expected ({n_outputs},)")
         if local is not None and len(local) != n_outputs:
             raise ValueError(f"local_index has {len(local)} DGs for {n_outputs} outputs")
-        return cls(w1, b1, w2, b2, f_coeff, local_index=local)
+        return cls(w1, b1, w2, b2, f_coeff, local_index=local, tensor_digest=digest)
 
 
 def read_archive_entry(path: str | Path, name: str) -> bytes | None:
@@ -207,3 +221,34 @@ def read_archive_entry(path: str | Path, name: str) -> bytes | None:
             return archive.read(entries[0]) if entries else None
     except zipfile.BadZipFile as error:
         raise ValueError(f"{path} is not a TorchScript archive (not a zip file)") from error
+
+
+# The entries that hold a TorchScript module's tensors and how they map onto it:
+# <folder>/data.pkl and <folder>/data/<n>. The random <folder>/.data/serialization_id and
+# the folder's name (the file's first name) are left out, so the digest is the weights'.
+_TENSOR_ENTRY = re.compile(r"[^/]+/(data\.pkl|data/\d+)")
+
+
+def tensor_data_digest(path: str | Path) -> str:
+    """SHA-256 over a TorchScript archive's tensor entries (names and bytes, sorted by name).
+
+    Raises
+    ------
+    ValueError
+        The file is not a zip archive, or holds no tensor entry.
+    """
+    digest = hashlib.sha256()
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entries = sorted(
+                (match.group(1), name)
+                for name in archive.namelist()
+                if (match := _TENSOR_ENTRY.fullmatch(name))
+            )
+            if not entries:
+                raise ValueError(f"{path}: the archive holds no tensor data")
+            for short, name in entries:
+                digest.update(short.encode() + b"\0" + archive.read(name) + b"\0")
+    except zipfile.BadZipFile as error:
+        raise ValueError(f"{path} is not a TorchScript archive (not a zip file)") from error
+    return digest.hexdigest()
