@@ -83,6 +83,23 @@ def test_the_learning_stage_imports_neither_the_opf_solver_nor_scipy_stats():
     assert loaded == "[]"
 
 
+def test_only_the_training_jobs_import_torch():
+    # Loading a controller through torch was about 3 s of every case and month job with a
+    # network, and of the learning stage's end (benchmarks/bench_controller_load.py); the
+    # exported file carries its folded numpy network, and the stage module imports the
+    # training stack inside train_models only.
+    probe = (
+        "import sys\n"
+        "import nnems.stages.learning, nnems.stages.simulation\n"
+        "import nnems.closed_loop.registry, nnems.closed_loop.quasi_static\n"
+        "import nnems.closed_loop.fixed_point_study, nnems.learning.certification\n"
+        "import nnems.learning.evaluation, nnems.learning.dataset, nnems.learning.export\n"
+        "print('torch' in sys.modules)\n"
+    )
+    loaded = _printed_by_fresh_interpreter(probe)
+    assert loaded == "False"
+
+
 def _printed_by_fresh_interpreter(probe: str) -> str:
     """What ``probe`` prints in a new Python process (what other tests imported does not count)."""
     import subprocess
