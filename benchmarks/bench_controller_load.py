@@ -27,6 +27,8 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from nnems.learning.folded_mlp import FOLDED_FILE
+
 PROBE = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -45,7 +47,7 @@ def without_folded_entry(source: Path, target: Path) -> None:
     stored uncompressed as torch writes them)."""
     with zipfile.ZipFile(source) as archive, zipfile.ZipFile(target, "w") as copy:
         for info in archive.infolist():
-            if not info.filename.endswith("/extra/folded_network.npz"):
+            if not info.filename.endswith(f"/extra/{FOLDED_FILE}"):
                 copy.writestr(info, archive.read(info.filename))
 
 
