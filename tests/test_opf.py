@@ -108,6 +108,22 @@ def test_label_equals_its_exact_re_solve(solver):
     assert again.f == pytest.approx(result.exact.f, abs=1e-12)
 
 
+@pytest.mark.parametrize(
+    "pv_kw, load_pu, soc",
+    [([55.0, 48.0, 60.0], 1.4, (50.0, 50.0, 50.0)), ([5.0, 5.0, 5.0], 1.0, (10.0, 10.0, 10.0))],
+)
+def test_the_labels_voltages_and_losses_are_cvxpys_own_values(solver, pv_kw, load_pu, soc):
+    """The step's V_min, V_max and P_loss come from numpy (v_bus_value, p_loss_value), not
+    from cvxpy's evaluation of the expressions: the same values to the bit, also with shedding."""
+    result = solver.solve(step(pv_kw, load_pu=load_pu, soc=soc))
+    opf = solver.relaxed
+    v_bus = opf.expr["v_bus"].value
+    assert np.array_equal(opf.v_bus_value(), v_bus)
+    assert opf.p_loss_value() == float(opf.expr["p_loss"].value)
+    assert (result.v_min, result.v_max) == (v_bus.min(), v_bus.max())
+    assert result.p_loss == float(opf.expr["p_loss"].value) * NET.s_base_kva
+
+
 def test_full_battery_curtails_pv_and_flags_it(solver):
     s = MICROGRID.battery
     result = solver.solve(step([70.0, 70.0, 70.0], load_pu=0.9, soc=(s.soc_max_pct,) * 3))

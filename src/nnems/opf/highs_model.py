@@ -207,7 +207,7 @@ class HighsStep:
                 return status, float("nan"), run_time, None
         x = np.asarray(highs.getSolution().col_value)
         self._basis = highs.getBasis()
-        return status, float(highs.getInfo().objective_function_value) + offset, run_time, x
+        return status, float(highs.getObjectiveValue()) + offset, run_time, x
 
     def _assign(self, x: np.ndarray | None) -> None:
         """Give the variables the solution ``x``, or no value when there is none: a caller

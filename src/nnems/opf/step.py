@@ -468,6 +468,37 @@ class StepOpf:
                 + grad_q @ (loss_below_q - lin.q_send)
             )
 
+    # .. the solution's derived quantities ..
+
+    def v_bus_value(self) -> np.ndarray:
+        """The bus voltages of the solution [p.u.]: ``expr["v_bus"].value``, bit for bit.
+
+        cvxpy evaluates an expression by walking its tree, about 0.2 ms here, as long as the
+        solve itself; this repeats its operations on the same values in the same order
+        (``a + (-b)`` is ``a - b`` in IEEE arithmetic), checked in ``tests/test_opf.py``.
+        """
+        v, p = self.var, self.par
+        p_inj_below = self.below_dg @ v["p_inv"].value
+        q_inj_below = self.below_dg @ v["q_inv"].value
+        drop = (
+            p["drop_load"].value * v["served"].value
+            - np.multiply(p["alpha"].value, p_inj_below)
+            - np.multiply(p["beta"].value, q_inj_below)
+            + p["drop_const"].value
+        )
+        return v["v_root"].value - self.path @ drop
+
+    def p_loss_value(self) -> float:
+        """The linear model's active losses at the solution [p.u.]: ``expr["p_loss"].value``,
+        bit for bit (as :meth:`v_bus_value`)."""
+        v, p = self.var, self.par
+        return float(
+            p["loss_p_served"].value * v["served"].value
+            + p["loss_p_wp"].value @ v["p_inv"].value
+            + p["loss_p_wq"].value @ v["q_inv"].value
+            + p["loss_p_const"].value
+        )
+
     def solve_milp(self) -> tuple[str, float, float]:
         """Solve the compiled problem; return (cvxpy status, MIP gap, HiGHS run time [s])."""
         try:
@@ -842,7 +873,7 @@ class StepSolver:
             lin = LinearisationPoint.from_solution(net, point, self.microgrid.load_model)
         if exact is None:
             raise OpfInfeasible("the linear model stayed infeasible at every expansion point")
-        v_bus = np.asarray(opf.expr["v_bus"].value, dtype=float)
+        v_bus = np.asarray(opf.v_bus_value(), dtype=float)
         p_bat = (values["p_discharge"].value - values["p_charge"].value) * net.s_base_kva
         p_pv = np.asarray(values["p_pv"].value, dtype=float) * net.s_base_kva
         avail = np.asarray(inputs.p_pv_avail, dtype=float) * net.s_base_kva
@@ -857,7 +888,7 @@ class StepSolver:
             p_bat=np.asarray(p_bat, dtype=float),
             p_pv=p_pv,
             soc=np.asarray(values["soc"].value, dtype=float),
-            p_loss=float(opf.expr["p_loss"].value) * net.s_base_kva,
+            p_loss=opf.p_loss_value() * net.s_base_kva,
             v_min=float(v_bus.min()),
             v_max=float(v_bus.max()),
             curtail_kw=float(np.clip(avail - p_pv, 0.0, None).sum()),
@@ -885,7 +916,7 @@ def _complementary(opf: StepOpf, tol_pu: float = 1e-9) -> bool:
     charge, discharge = opf.var["p_charge"].value, opf.var["p_discharge"].value
     if charge is None or discharge is None:
         return False
-    return bool(np.all(np.minimum(charge, discharge) <= tol_pu))
+    return bool((np.minimum(charge, discharge) <= tol_pu).all())
 
 
 def diagnose_infeasibility(
