@@ -473,6 +473,21 @@ def test_a_malformed_controller_file_is_refused_by_name(tmp_path: Path) -> None:
         load_controller(broken)
 
 
+def test_a_folded_network_whose_local_inputs_lie_outside_its_inputs_is_refused() -> None:
+    from nnems.learning.folded_mlp import NumpyMLP
+
+    rng = np.random.default_rng(0)
+    # Two DGs of one hidden neuron each on (P_pv_i, f): inputs 0..2.
+    w1 = np.array([[rng.normal(), 0.0, rng.normal()], [0.0, rng.normal(), rng.normal()]])
+    arrays = (w1, np.zeros(2), np.eye(2), np.zeros(2), np.zeros(2))
+    fine = NumpyMLP(*arrays, local_index=[[0, 2], [1, 2]])
+    assert NumpyMLP.from_npz_bytes(fine.to_npz_bytes()).local_index == [[0, 2], [1, 2]]
+    for wrong in ([[0, 2], [1, 3]], [[0, 2], [-1, 2]]):
+        data = NumpyMLP(*arrays, local_index=wrong).to_npz_bytes()
+        with pytest.raises(ValueError, match=r"names inputs outside 0\.\.2"):
+            NumpyMLP.from_npz_bytes(data)
+
+
 def test_model_card_lists_inputs_in_order_with_units_and_the_metrics(tmp_path: Path) -> None:
     metrics = pd.DataFrame({"output": ["f_n_1"], "mse_pu2": [2.0e-6], "r": [0.9999]})
     path = write_model_card(

@@ -199,6 +199,11 @@ class NumpyMLP:
             raise ValueError(f"f_coeff has shape {f_coeff.shape}, expected ({n_outputs},)")
         if local is not None and len(local) != n_outputs:
             raise ValueError(f"local_index has {len(local)} DGs for {n_outputs} outputs")
+        n_inputs = w1.shape[1]
+        if local is not None and not all(0 <= i < n_inputs for row in local for i in row):
+            # A position outside the input vector would fail only when the controller first
+            # runs, with numpy's IndexError instead of a message naming the entry.
+            raise ValueError(f"local_index {local} names inputs outside 0..{n_inputs - 1}")
         return cls(w1, b1, w2, b2, f_coeff, local_index=local, tensor_digest=digest)
 
 
