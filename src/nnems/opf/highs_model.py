@@ -100,8 +100,10 @@ class HighsStep:
         self._a_end = int(indptr[n])  # values of A's columns; the last column is b
         self._b_rows = np.asarray(indices[indptr[n] : indptr[n + 1]])
         self._q = prog.q.tocsr()
+        # (parameter, first column, size, whether it is a matrix): a vector or a scalar is
+        # copied as it is, a matrix in column-major order (cvxpy's).
         self._params = [
-            (pid, col, prog.param_id_to_size[pid])
+            (prog.id_to_param[pid], col, prog.param_id_to_size[pid], prog.id_to_param[pid].ndim > 1)
             for pid, col in prog.param_id_to_col.items()
             if pid in prog.id_to_param
         ]
@@ -152,9 +154,9 @@ class HighsStep:
 
     def _parameter_vector(self) -> np.ndarray:
         vec = self._param_vec
-        for pid, col, size in self._params:
-            value = self._prog.id_to_param[pid].value
-            vec[col : col + size] = np.ravel(value, order="F") if size > 1 else value
+        for parameter, col, size, matrix in self._params:
+            value = parameter.value
+            vec[col : col + size] = np.ravel(value, order="F") if matrix else value
         return vec
 
     def _load(self, col_lower: np.ndarray, col_upper: np.ndarray) -> float:
