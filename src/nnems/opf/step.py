@@ -384,6 +384,8 @@ class StepOpf:
             - cp.multiply(p["beta"], q_inj_below)
             + p["drop_const"]
         )
+        # A label's V and P_loss are evaluated in numpy by v_bus_value and p_loss_value, which
+        # repeat these two expressions operation for operation (a test holds them equal).
         e = {
             "v_bus": v["v_root"] - self.path @ drop,
             "p_loss": p["loss_p_served"] * v["served"]
