@@ -6,7 +6,8 @@ BEFORE and AFTER are ``results/{run}/`` folders of the same scenario, from two c
 speed-up that must not change the numbers, say). Prints, without judging:
 
 - per band count K, the largest difference of the OPF labels: set-points and frequencies
-  [p.u.], powers [kW], SoC [%]; whether every status is equal; the reconciliation records;
+  [p.u.], bus voltages (``V_min``, ``V_max``, ``..._exact``) [p.u.], powers [kW], SoC [%];
+  whether every status is equal; the reconciliation records;
 - over the learned variants, the largest relative difference of their fits, physics checks and
   baselines (``metrics.json``), and how many are equal bit for bit;
 - per closed-loop summary, the three largest relative differences of its numbers, values below
@@ -93,6 +94,7 @@ def label_differences(before: pd.DataFrame, after: pd.DataFrame) -> dict[str, An
         raise ValueError("the datasets differ in their columns or rows")
     groups = {
         "f_pu": lambda c: c.startswith("f_n_") or c in ("f", "f_exact"),
+        "v_pu": lambda c: c.startswith("V_"),  # V_min, V_max and their exact re-solves
         "power_kW": lambda c: c.startswith(("P_", "Q_")) or c.endswith("_kW"),
         "soc_pct": lambda c: c.startswith("SoC"),
     }
@@ -117,7 +119,8 @@ def compare(before: Path, after: Path, floor: float) -> list[str]:
             pd.read_parquet(dataset), pd.read_parquet(after / dataset.relative_to(before))
         )
         lines.append(
-            f"OPF {k}: f_n, f <= {diff['f_pu']:.2e} p.u.; powers <= {diff['power_kW']:.2e} kW; "
+            f"OPF {k}: f_n, f <= {diff['f_pu']:.2e} p.u.; V <= {diff['v_pu']:.2e} p.u.; "
+            f"powers <= {diff['power_kW']:.2e} kW; "
             f"SoC <= {diff['soc_pct']:.2e} %; "
             f"statuses {'equal' if diff['status_equal'] else 'DIFFER'}"
         )

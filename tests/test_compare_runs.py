@@ -17,7 +17,7 @@ def compare_runs(repo):
     return module
 
 
-def _run(root, *, f_n, p_inv, mse, wall, gain):
+def _run(root, *, f_n, p_inv, mse, wall, gain, v_max=(1.0, 0.999)):
     (root / "opf/K20").mkdir(parents=True)
     pd.DataFrame(
         {
@@ -26,6 +26,7 @@ def _run(root, *, f_n, p_inv, mse, wall, gain):
             "f_n_1": f_n,
             "P_inv_1": p_inv,
             "SoC_1": [50.0, 50.1],
+            "V_max": list(v_max),
             "status": ["optimal", "optimal"],
             "solve_time_s": [wall, wall],
         }
@@ -43,10 +44,11 @@ def test_two_runs_are_compared_by_kind_without_timing_and_below_the_floor(compar
     before, after = tmp_path / "before", tmp_path / "after"
     _run(before, f_n=[1.01, 1.02], p_inv=[10.0, 20.0], mse=1e-10, wall=1.0, gain=0.0)
     _run(after, f_n=[1.01, 1.02 + 3e-15], p_inv=[10.0 + 2e-9, 20.0], mse=1.1e-10, wall=9.0,
-         gain=5e-14)  # fmt: skip
+         gain=5e-14, v_max=(1.0, 0.999 + 4e-12))  # fmt: skip
     lines = compare_runs.compare(before, after, floor=1e-12)
     assert lines[0] == (
-        "OPF K20: f_n, f <= 3.11e-15 p.u.; powers <= 2.00e-09 kW; SoC <= 0.00e+00 %; statuses equal"
+        "OPF K20: f_n, f <= 3.11e-15 p.u.; V <= 4.00e-12 p.u.; powers <= 2.00e-09 kW; "
+        "SoC <= 0.00e+00 %; statuses equal"
     )
     # The fit (1e-10, no floor for fits) moved by a tenth of its value; the training time is
     # not compared.
