@@ -109,13 +109,17 @@ def test_label_equals_its_exact_re_solve(solver):
 
 
 @pytest.mark.parametrize(
-    "pv_kw, load_pu, soc",
-    [([55.0, 48.0, 60.0], 1.4, (50.0, 50.0, 50.0)), ([5.0, 5.0, 5.0], 1.0, (10.0, 10.0, 10.0))],
+    "pv_kw, load_pu, soc, sheds",
+    [
+        ([55.0, 48.0, 60.0], 1.4, (50.0, 50.0, 50.0), False),
+        ([5.0, 5.0, 5.0], 1.0, (10.0, 10.0, 10.0), True),  # empty batteries: served < 1
+    ],
 )
-def test_the_labels_voltages_and_losses_are_cvxpys_own_values(solver, pv_kw, load_pu, soc):
+def test_the_labels_voltages_and_losses_are_cvxpys_own_values(solver, pv_kw, load_pu, soc, sheds):
     """The step's V_min, V_max and P_loss come from numpy (v_bus_value, p_loss_value), not
     from cvxpy's evaluation of the expressions: the same values to the bit, also with shedding."""
     result = solver.solve(step(pv_kw, load_pu=load_pu, soc=soc))
+    assert (result.shed_kw > 1.0) == sheds
     opf = solver.relaxed
     v_bus = opf.expr["v_bus"].value
     assert np.array_equal(opf.v_bus_value(), v_bus)
