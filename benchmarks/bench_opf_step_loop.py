@@ -11,7 +11,8 @@ splits the CPU time of the step loop into
 
 - HiGHS's own run time (the steps' ``solve_time_s``);
 - the exact droop power flow that re-solves every label (``StepSolver.exact``, timed around
-  each call), the check that the issue's "every label still exact" asks for;
+  each call; with it each day's first expansion point, one solve in 288), the check that the
+  issue's "every label still exact" asks for;
 - the rest: the modelling, that is the linearisation, the parameters, the LP's data passed to
   HiGHS, reading its solution back, and the dataset row.
 
@@ -71,6 +72,8 @@ def main() -> int:
         config["opf"]["fn_band"],
     )
     days = sorted(problems)[: args.days]
+    if len(days) < args.days:
+        parser.error(f"--days {args.days}: scenario {args.run} has only {len(days)} days")
     microgrid = Microgrid.from_config(config, base / "network/network.json")
     start = initial_soc_pct(config["battery"], microgrid.n_dg)
     solver = StepSolver.from_config(config, microgrid)

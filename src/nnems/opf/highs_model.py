@@ -57,7 +57,7 @@ _STATUS = {
 
 def complementary(charge: np.ndarray, discharge: np.ndarray, tol_pu: float = 1e-9) -> bool:
     """True when no battery charges and discharges at once (to ``tol_pu``)."""
-    return bool(np.all(np.minimum(charge, discharge) <= tol_pu))
+    return bool((np.minimum(charge, discharge) <= tol_pu).all())
 
 
 class HighsStep:
@@ -91,7 +91,6 @@ class HighsStep:
         prog.reduced_A.cache(keep_zeros=False)
         if prog.reduced_A.problem_data_index is None:
             raise ValueError("the step problem has no parametric constraint matrix")
-        self._prog = prog
         self._reduced = prog.reduced_A.reduced_mat.tocsr()
         indices, indptr, shape = prog.reduced_A.problem_data_index
         self.n_col = int(prog.x.size)
@@ -103,9 +102,9 @@ class HighsStep:
         # (parameter, first column, size, whether it is a matrix): a vector or a scalar is
         # copied as it is, a matrix in column-major order (cvxpy's).
         self._params = [
-            (prog.id_to_param[pid], col, prog.param_id_to_size[pid], prog.id_to_param[pid].ndim > 1)
+            (parameter, col, prog.param_id_to_size[pid], parameter.ndim > 1)
             for pid, col in prog.param_id_to_col.items()
-            if pid in prog.id_to_param
+            if (parameter := prog.id_to_param.get(pid)) is not None
         ]
         self._constant_col = prog.param_id_to_col.get(-1, prog.total_param_size)
         self._param_vec = np.zeros(prog.total_param_size + 1)

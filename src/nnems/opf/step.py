@@ -37,7 +37,7 @@ from nnems.grid.powerflow import (
     LoadModel,
     PowerFlowDidNotConverge,
 )
-from nnems.opf.highs_model import HighsStep
+from nnems.opf.highs_model import HighsStep, complementary
 
 logger = logging.getLogger(__name__)
 
@@ -220,6 +220,53 @@ class LinearisationPoint:
         )
 
 
+# --- the linear network model's derived quantities ------------------------------------------
+
+
+class _ValuesOf:
+    """``terms[name].value`` as ``values[name]``: the step's variables and parameters read as
+    the numbers they hold, for the functions that also build them as expressions."""
+
+    __slots__ = ("_terms",)
+
+    def __init__(self, terms: Mapping[str, Any]) -> None:
+        self._terms = terms
+
+    def __getitem__(self, name: str) -> Any:
+        return self._terms[name].value
+
+
+def _linear_bus_voltages(
+    terms: Mapping[str, Any] | _ValuesOf, path: np.ndarray, below_dg: np.ndarray, multiply: Any
+) -> Any:
+    """Bus voltages of the linear feeder model [p.u.]: the root's minus the drops on each
+    bus's path, a line's drop exact at the expansion point (``set_parameters``).
+
+    ``terms`` maps names to the step's cvxpy variables and parameters (with
+    ``multiply=cp.multiply``: the expression the problem is built with) or to their values
+    (:class:`_ValuesOf`, ``np.multiply``: the label's voltages); one function, so both are the
+    same operations in the same order.
+    """
+    drop = (
+        terms["drop_load"] * terms["served"]
+        - multiply(terms["alpha"], below_dg @ terms["p_inv"])
+        - multiply(terms["beta"], below_dg @ terms["q_inv"])
+        + terms["drop_const"]
+    )
+    return terms["v_root"] - path @ drop
+
+
+def _linear_losses(terms: Mapping[str, Any] | _ValuesOf, kind: str) -> Any:
+    """The feeder's active (``kind="p"``) or reactive (``"q"``) losses [p.u.], first-order in
+    the served share and the inverters' powers; ``terms`` as for :func:`_linear_bus_voltages`."""
+    return (
+        terms[f"loss_{kind}_served"] * terms["served"]
+        + terms[f"loss_{kind}_wp"] @ terms["p_inv"]
+        + terms[f"loss_{kind}_wq"] @ terms["q_inv"]
+        + terms[f"loss_{kind}_const"]
+    )
+
+
 # --- the step problem ------------------------------------------------------------------------
 
 
@@ -376,26 +423,13 @@ class StepOpf:
         # plus the losses below it (constants of the expansion point), minus the inverters
         # below it; every product of a parameter with a decision is precomputed as one
         # parameter (``set_parameters``), which keeps the problem DPP.
-        p_inj_below = self.below_dg @ v["p_inv"]
-        q_inj_below = self.below_dg @ v["q_inv"]
-        drop = (
-            p["drop_load"] * v["served"]
-            - cp.multiply(p["alpha"], p_inj_below)
-            - cp.multiply(p["beta"], q_inj_below)
-            + p["drop_const"]
-        )
-        # A label's V and P_loss are evaluated in numpy by v_bus_value and p_loss_value, which
-        # repeat these two expressions operation for operation (a test holds them equal).
+        # The same two functions evaluate a label's V and P_loss in numpy (v_bus_value,
+        # p_loss_value), so cvxpy's values and those are the same operations in one order.
+        self._terms = {**p, **v}
         e = {
-            "v_bus": v["v_root"] - self.path @ drop,
-            "p_loss": p["loss_p_served"] * v["served"]
-            + p["loss_p_wp"] @ v["p_inv"]
-            + p["loss_p_wq"] @ v["q_inv"]
-            + p["loss_p_const"],
-            "q_loss": p["loss_q_served"] * v["served"]
-            + p["loss_q_wp"] @ v["p_inv"]
-            + p["loss_q_wq"] @ v["q_inv"]
-            + p["loss_q_const"],
+            "v_bus": _linear_bus_voltages(self._terms, self.path, self.below_dg, cp.multiply),
+            "p_loss": _linear_losses(self._terms, "p"),
+            "q_loss": _linear_losses(self._terms, "q"),
         }
         self.par, self.var, self.expr = p, v, e
         self._unchecked = {name: _UncheckedParameter(param) for name, param in p.items()}
@@ -473,33 +507,22 @@ class StepOpf:
     # .. the solution's derived quantities ..
 
     def v_bus_value(self) -> np.ndarray:
-        """The bus voltages of the solution [p.u.]: ``expr["v_bus"].value``, bit for bit.
+        """The linear model's bus voltages at the solution [p.u.] (the label's ``V_min``,
+        ``V_max``; the exact power flow's are ``V_*_exact``): ``expr["v_bus"].value``, bit for
+        bit.
 
         cvxpy evaluates an expression by walking its tree, about 0.2 ms here, as long as the
-        solve itself; this repeats its operations on the same values in the same order
-        (``a + (-b)`` is ``a - b`` in IEEE arithmetic), checked in ``tests/test_opf.py``.
+        solve itself; this applies the expression's own function (:func:`_linear_bus_voltages`)
+        to the values, the same operations in the same order (``a + (-b)`` is ``a - b`` in
+        IEEE arithmetic), checked in ``tests/test_opf.py``.
         """
-        v, p = self.var, self.par
-        p_inj_below = self.below_dg @ v["p_inv"].value
-        q_inj_below = self.below_dg @ v["q_inv"].value
-        drop = (
-            p["drop_load"].value * v["served"].value
-            - np.multiply(p["alpha"].value, p_inj_below)
-            - np.multiply(p["beta"].value, q_inj_below)
-            + p["drop_const"].value
-        )
-        return v["v_root"].value - self.path @ drop
+        values = _ValuesOf(self._terms)
+        return _linear_bus_voltages(values, self.path, self.below_dg, np.multiply)
 
     def p_loss_value(self) -> float:
         """The linear model's active losses at the solution [p.u.]: ``expr["p_loss"].value``,
         bit for bit (as :meth:`v_bus_value`)."""
-        v, p = self.var, self.par
-        return float(
-            p["loss_p_served"].value * v["served"].value
-            + p["loss_p_wp"].value @ v["p_inv"].value
-            + p["loss_p_wq"].value @ v["q_inv"].value
-            + p["loss_p_const"].value
-        )
+        return float(_linear_losses(_ValuesOf(self._terms), "p"))
 
     def solve_milp(self) -> tuple[str, float, float]:
         """Solve the compiled problem; return (cvxpy status, MIP gap, HiGHS run time [s])."""
@@ -918,7 +941,7 @@ def _complementary(opf: StepOpf, tol_pu: float = 1e-9) -> bool:
     charge, discharge = opf.var["p_charge"].value, opf.var["p_discharge"].value
     if charge is None or discharge is None:
         return False
-    return bool((np.minimum(charge, discharge) <= tol_pu).all())
+    return complementary(charge, discharge, tol_pu)
 
 
 def diagnose_infeasibility(
