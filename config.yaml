@@ -242,6 +242,15 @@ opf:
       samples: 4096
       seed: 1
       soc_deviation_pp: 8.0
+    # Labels at small SoC deviations: the SoC-deviation envelope's box again, each point's
+    # deviation scale drawn log-uniformly from soc_deviation_min_pp up to
+    # envelope.soc_deviation_pp (the uniform draws above leave pairwise deviations below
+    # 0.1 pp nearly unsampled, and there a step OPF's label still spreads the DGs' powers in
+    # proportion to the deviation). For learning.small_deviation_formulations; samples: 0 none.
+    small_deviations:
+      samples: 4096
+      seed: 2
+      soc_deviation_min_pp: 0.001
     study:
       v_max_pu: [1.0, 1.01, 1.05]
       capacity_ah: [[4000.0, 4500.0, 5000.0]]
@@ -304,6 +313,11 @@ learning:
   # The best decentralised variant (smallest mean P_bat error through the physics) is
   # chosen among the decentralised formulations at this K and kept as best_decentral.
   best_decentral_K: 20
+  # The SoC-aware formulations that train on opf.imbalance.small_deviations' labels as well.
+  # Only central-soc: it learns the droop set-point, where the proportional part's kW are
+  # order-one outputs; the formulations learned as f_n fitted equal SoCs worse with them
+  # (docs/stages/learning.md, "Labels at small deviations").
+  small_deviation_formulations: [central-soc]
 
 # --- Closed-loop simulation (issue 5): the paper's 40 s cases and the month in closed loop --
 simulation:

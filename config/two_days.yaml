@@ -10,6 +10,7 @@ opf:
   imbalance:
     days: 2
     envelope: {samples: 256}
+    small_deviations: {samples: 128}
 figures: {opf_steps: [20]}
 learning:
   formulations: [central, decentral, central-soc, central-load, decentral-soc]

@@ -108,6 +108,7 @@ def main() -> None:
             "spread_max_pp": m["soc_spread_pct"]["max"],
             "rebalancing_h": m["rebalancing"]["time_h"],
             "after_max_diff_pp": after,
+            "after_max_excess_pp": m["rebalancing_vs_reference"]["max_excess_after_pp"],
             "v_excess_max_pu": m["limits"]["v_excess_max_pu"],
             "sharing_beyond_limit_steps": m["limits"]["sharing_beyond_limit_steps"],
             "gain_max": m["loop"]["gain_max"],

@@ -225,6 +225,7 @@ def closed_loop_tables(base: Path) -> list[str]:
                 "month_v_excess_pu", "certified_gain_bound"]  # fmt: skip
         keep += [c for c in table.columns if c.endswith(("_rebalancing_h", "_vs_opf",
                                                          "_after_max_diff_pp",
+                                                         "_after_max_excess_pp",
                                                          "_within_limits"))]  # fmt: skip
         out.append(
             "**Every controller on the same cases** (`sim/controller_comparison.csv`)\n\n"

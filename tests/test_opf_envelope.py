@@ -23,8 +23,10 @@ C1, C2 = 0.30717, -2.19443
 BAND = {"low_pu": 0.99, "high_pu": 1.01, "higher_load_lower_band": True}
 
 
-def spec(samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0, dev=0.0) -> EnvelopeSpec:
-    return EnvelopeSpec(samples, seed, load, irr_max, soc, dev)
+def spec(
+    samples=64, seed=0, load=(0.5, 2.0), irr_max=None, soc=50.0, dev=0.0, dev_min=None
+) -> EnvelopeSpec:
+    return EnvelopeSpec(samples, seed, load, irr_max, soc, dev, dev_min)
 
 
 def points(**kwargs) -> pd.DataFrame:
@@ -110,6 +112,53 @@ def test_soc_deviations_keep_the_mean_and_reach_beyond_the_pairwise_limit():
 def test_a_negative_soc_deviation_is_rejected():
     with pytest.raises(ValueError, match="SoC deviation"):
         spec(dev=-1.0)
+
+
+def _pairwise_spread(frame: pd.DataFrame) -> np.ndarray:
+    soc = frame[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    return soc.max(axis=1) - soc.min(axis=1)
+
+
+def test_uniform_deviations_leave_small_spreads_nearly_unsampled():
+    # The reason for the log-scaled draw: of 4096 uniform points only a handful lie below
+    # 0.1 pp, where the OPF's label responds to the deviation in proportion.
+    spread = _pairwise_spread(points(samples=4096, dev=8.0))
+    assert (spread < 0.1).sum() < 10
+
+
+def test_log_scaled_deviations_sample_every_decade_and_keep_the_mean():
+    frame = points(samples=4096, dev=8.0, dev_min=1e-3)
+    soc = frame[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    assert soc.mean(axis=1) == pytest.approx(50.0, abs=1e-12)
+    spread = _pairwise_spread(frame)
+    assert spread.max() <= 16.0 + 1e-12
+    counts = np.histogram(spread, bins=[0.0, 1e-2, 1e-1, 1.0, 16.0])[0]
+    # Log-uniform scales over 3.9 decades: every decade from 1e-2 pp up holds a fair share.
+    assert counts.sum() == 4096
+    assert all(count > 600 for count in counts[1:]), counts
+    assert spread.max() > 10.0  # and still beyond the pairwise limit
+    # The (P_pv, load) design fills the same box, one point per load stratum.
+    load = frame["load_pu"].to_numpy()
+    assert sorted(np.floor((load - 0.5) / 1.5 * 4096).astype(int)) == list(range(4096))
+
+
+def test_the_uniform_draw_is_unchanged_by_the_log_option():
+    # Without soc_deviation_min_pp the envelope's points are the same as before the option
+    # existed: the deviations as (2 u - 1) D over the hypercube's last n_dg dimensions.
+    from scipy.stats import qmc
+
+    frame = points(samples=64, seed=5, dev=8.0)
+    unit = qmc.LatinHypercube(d=8, seed=5).random(64)
+    draw = (2.0 * unit[:, 5:] - 1.0) * 8.0
+    expected = 50.0 + draw - draw.mean(axis=1, keepdims=True)
+    soc = frame[["SoC_prev_1", "SoC_prev_2", "SoC_prev_3"]].to_numpy()
+    assert np.array_equal(soc, expected)
+
+
+@pytest.mark.parametrize("dev_min", [0.0, -1.0, 8.0, 9.0])
+def test_an_impossible_smallest_deviation_is_named(dev_min):
+    with pytest.raises(ValueError, match="soc_deviation_min_pp"):
+        spec(dev=8.0, dev_min=dev_min)
 
 
 def test_imbalanced_points_are_rebalanced_and_a_spread_beyond_the_limit_is_flagged():

@@ -8,7 +8,12 @@ import pytest
 from paper_microgrid import paper_microgrid
 
 from nnems.opf.days import day_problems
-from nnems.opf.imbalance import first_days, rebalancing_row, solve_from_starts
+from nnems.opf.imbalance import (
+    first_days,
+    rebalancing_row,
+    solve_from_starts,
+    spread_by_deviation,
+)
 from nnems.opf.step import OpfSettings, StepSolver
 from nnems.pipeline.config import ConfigError, validate_config
 
@@ -99,6 +104,16 @@ def test_the_rebalancing_time_on_a_hand_made_run():
         (lambda c: c["simulation"]["controllers"]["models"].update(
             nn_central_soc="central_K20_h10_s0"),
          r"models\.nn_central_soc: 'central_K20_h10_s0' is not a central-soc variant"),
+        (lambda c: c["learning"].update(
+            formulations=["central", "decentral", "central-load"],
+            small_deviation_formulations=["central-load", "central-soc"]),
+         r"small_deviation_formulations: \['central-soc'\] are not in learning\.formulations"),
+        (lambda c: c["opf"]["imbalance"]["small_deviations"].update(samples=0),
+         r"small_deviation_formulations: \['central-soc'\] train .*deviations\.samples is 0"),
+        (lambda c: c["opf"]["imbalance"]["small_deviations"].update(soc_deviation_min_pp=8.0),
+         r"soc_deviation_min_pp \(8\.0 pp\) must be below .*soc_deviation_pp \(8\.0 pp\)"),
+        (lambda c: c["learning"].update(small_deviation_formulations=["central"]),
+         r"small_deviation_formulations"),
     ],
 )  # fmt: skip
 def test_impossible_imbalance_settings_are_named(default_config, change, match):
@@ -117,3 +132,22 @@ def test_the_study_compares_other_ceilings_and_capacities_but_not_the_scenarios_
     ]  # fmt: skip
     assert variants[0][1] == {} and variants[1][1] == {"opf": {"v_max_pu": 1.01}}
     assert variants[3][1] == {"battery": {"capacity_ah": [4000.0, 4500.0, 5000.0]}}
+
+
+def test_the_power_spread_is_tabled_per_decade_of_deviation():
+    # Four hand-made labels: equal SoCs, 0.005 pp, 0.05 pp and 5 pp apart.
+    soc = [[50.0, 50.0, 50.0], [50.005, 50.0, 50.0], [50.05, 50.0, 50.0], [55.0, 50.0, 50.0]]
+    p_bat = [[1.0, 1.0, 1.0], [2.0, 1.0, 1.5], [6.0, 1.0, 2.0], [12.0, 0.0, 1.0]]
+    labels = pd.DataFrame(
+        {
+            **{f"SoC_prev_{i + 1}": [row[i] for row in soc] for i in range(3)},
+            **{f"P_bat_{i + 1}": [row[i] for row in p_bat] for i in range(3)},
+        }
+    )
+    table = spread_by_deviation(labels, edges_pp=(0.0, 1e-3, 1e-2, 1e-1, 1.0, float("inf")))
+    assert [row["rows"] for row in table] == [1, 1, 1, 0, 1]
+    medians = [row["p_bat_spread_median_kW"] for row in table]
+    assert medians[3] is None
+    assert medians[:3] == pytest.approx([0.0, 1.0, 5.0]) and medians[4] == pytest.approx(12.0)
+    assert table[3]["p_bat_spread_q25_kW"] is None
+    assert table[-1]["deviation_to_pp"] is None  # unbounded, and JSON has no inf

@@ -280,6 +280,16 @@ def test_month_rebalancing_and_limits_against_the_reference() -> None:
     assert m["rebalancing_vs_reference"]["reference_time_h"] == pytest.approx(3 * 5 / 60)
     assert m["rebalancing_vs_reference"]["time_ratio"] == pytest.approx(4 / 3)
     assert m["rebalancing_vs_reference"]["max_abs_diff_after_pp"] == pytest.approx(0.5)
+    # From step 4 on (both below 1 pp): 0.9 - 0.4 and 0.8 - 0.3, both above the OPF's.
+    assert m["rebalancing_vs_reference"]["max_excess_after_pp"] == pytest.approx(0.5)
+    better = month_metrics(
+        month([6, 4, 0.4, 0.1, 0.0], 1.0, (10.0, 10.0, 10.0)), battery=paper_battery(),
+        f_band=(0.98, 1.02), v_band=(0.95, 1.0), penalties=(1.0, 100.0), reference=reference,
+    )  # fmt: skip
+    # Better balanced than the OPF at every step once both are below 1 pp (from step 3: 0.4,
+    # 0.1, 0 against 0.5, 0.4, 0.3): |diff| up to 0.3, the excess at most -0.1.
+    assert better["rebalancing_vs_reference"]["max_abs_diff_after_pp"] == pytest.approx(0.3)
+    assert better["rebalancing_vs_reference"]["max_excess_after_pp"] == pytest.approx(-0.1)
     assert m["limits"]["v_excess_max_pu"] == pytest.approx(3e-4)
     assert m["limits"]["sharing_beyond_limit_steps"] == 5
     assert m["limits"]["sharing_excess_max_pct"] == pytest.approx(10.0)

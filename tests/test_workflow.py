@@ -62,6 +62,7 @@ def test_two_days_run_end_to_end(repo, tmp_path):
                     "imbalance": {
                         "days": 1,
                         "envelope": {"samples": 16},
+                        "small_deviations": {"samples": 16},
                         "study": {"v_max_pu": [1.0], "capacity_ah": []},
                     },
                 },

@@ -173,9 +173,32 @@ def imbalance_params(wildcards):
 
 
 def imbalance_label_params(wildcards):
-    """What solve_opf_imbalance reads: imbalance_params without the study, so that a change
-    of the study alone does not relabel and retrain."""
-    return {k: v for k, v in imbalance_params(wildcards).items() if k != "study"}
+    """What solve_opf_imbalance reads: imbalance_params without the study and the labels at
+    small deviations, so that a change of either alone does not relabel and retrain."""
+    return {
+        k: v
+        for k, v in imbalance_params(wildcards).items()
+        if k not in ("study", "small_deviations")
+    }
+
+
+def small_deviation_params(wildcards):
+    """What solve_opf_small_deviations reads: opf.imbalance.small_deviations, the SoC-deviation
+    envelope it shares the box and the largest deviation with, the PV gains and panels."""
+    params = imbalance_params(wildcards)
+    return {
+        key: params[key]
+        for key in ("small_deviations", "envelope", "base_envelope", "gains", "n_panels")
+    }
+
+
+def small_deviation_labels(wildcards, formulation):
+    """The labels at small deviations, for a formulation of
+    learning.small_deviation_formulations (an empty list otherwise)."""
+    cfg = scenario(wildcards.run)
+    if formulation not in cfg["learning"]["small_deviation_formulations"]:
+        return []
+    return [f"results/{wildcards.run}/opf/K{wildcards.steps}/envelope_soc_small.parquet"]
 
 
 def sim_month_params(wildcards):
@@ -229,8 +252,13 @@ def training_data(wildcards):
     files = {"dataset": f"{folder}/dataset.parquet"}
     if uses_envelope(wildcards.run):
         files["envelope"] = f"{folder}/envelope.parquet"
-    if wildcards.get("formulation") in ("central-soc", "central-load", "decentral-soc"):
-        files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
+    formulation = wildcards.get("formulation")
+    if formulation in ("central-soc", "central-load", "decentral-soc"):
+        files["imbalance"] = [
+            f"{folder}/envelope_soc.parquet",
+            f"{folder}/perturbed.parquet",
+            *small_deviation_labels(wildcards, formulation),
+        ]
     return files
 
 
@@ -276,8 +304,15 @@ LEARNING_HIDDEN, LEARNING_SEEDS = _learning_grid()
 def learning_params(wildcards):
     """What training reads: the learning section without the downstream choices, so that
     changing the paper variant, the fixed-point settings or best_decentral_K retrains
-    nothing."""
-    downstream = ("paper_variant", "fixed_point", "best_decentral_K", "formulations")
+    nothing. Which formulations train on the labels at small deviations is the training
+    job's inputs (training_data), so that listing one retrains only that one."""
+    downstream = (
+        "paper_variant",
+        "fixed_point",
+        "best_decentral_K",
+        "formulations",
+        "small_deviation_formulations",
+    )
     learning = scenario(wildcards.run)["learning"]
     return {k: v for k, v in learning.items() if k not in downstream}
 
@@ -379,6 +414,12 @@ def fixed_point_inputs(wildcards):
         files["envelope"] = f"{folder}/envelope.parquet"
     if any(v.split("_K")[0] in ("central-soc", "central-load") for v in variants):
         files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
+    # Only the variants of learning.small_deviation_formulations trained on these too.
+    small = [
+        path for v in variants for path in small_deviation_labels(wildcards, v.split("_K")[0])
+    ]
+    if small:
+        files["small_deviations"] = small[0]
     return files
 
 

@@ -117,6 +117,31 @@ rule solve_opf_imbalance:
         "../scripts/solve_opf_imbalance.py"
 
 
+rule solve_opf_small_deviations:
+    input:
+        profiles="results/{run}/profiles/profiles_5min.parquet",
+        pv_fit="results/{run}/pv/pv_fit.json",
+        network="results/{run}/network/network.json",
+        tracking=tracking_parent,
+    output:
+        envelope="results/{run}/opf/K{steps}/envelope_soc_small.parquet",
+        summary="results/{run}/opf/K{steps}/small_deviation_summary.json",
+    log:
+        "results/{run}/logs/solve_opf_small_deviations/K{steps}.log",
+    benchmark:
+        "results/{run}/benchmarks/solve_opf_small_deviations/K{steps}.tsv"
+    threads: 1
+    resources:
+        mem_mb=600,
+    params:
+        model=opf_model_params,
+        small=small_deviation_params,
+    message:
+        "Solving the OPF at small SoC deviations, K={wildcards.steps} ({wildcards.run})"
+    script:
+        "../scripts/solve_opf_small_deviations.py"
+
+
 rule study_opf_rebalancing:
     input:
         profiles="results/{run}/profiles/profiles_5min.parquet",

@@ -18,6 +18,8 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/rebalancing.json",
             f"results/{run}/figures/fig_opf_rebalancing_K{steps}.png",
         ]
+        if scenario(run)["learning"]["small_deviation_formulations"]:
+            outputs.append(f"results/{run}/opf/K{steps}/small_deviation_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
         outputs += [
             f"results/{run}/figures/fig_opf_month_K{steps}.png",

@@ -720,7 +720,8 @@ properties:
           voltage ceiling and unequal capacities."
         type: object
         additionalProperties: false
-        required: [steps, starts, days, rebalancing_threshold_pp, envelope, study]
+        required: [steps, starts, days, rebalancing_threshold_pp, envelope, small_deviations,
+                   study]
         properties:
           steps:
             description: "Band counts K whose labels with imbalance are built; each must be in
@@ -765,6 +766,29 @@ properties:
                   battery.dsoc_max_pct."
                 type: number
                 exclusiveMinimum: 0
+          small_deviations:
+            description: "Labels at small SoC deviations: the SoC-deviation envelope's box, each
+              point's deviation scale drawn log-uniformly from soc_deviation_min_pp up to
+              envelope.soc_deviation_pp, so that the deviations below 0.1 pp, where a step
+              OPF's label responds in proportion, are sampled; trained on by
+              learning.small_deviation_formulations."
+            type: object
+            additionalProperties: false
+            required: [samples, seed, soc_deviation_min_pp]
+            properties:
+              samples:
+                description: "Points per K [-]; 0: none."
+                type: integer
+                minimum: 0
+              seed:
+                description: "Seed of its Latin hypercube."
+                type: integer
+                minimum: 0
+              soc_deviation_min_pp:
+                description: "Smallest deviation scale [percentage points]; below
+                  envelope.soc_deviation_pp."
+                type: number
+                exclusiveMinimum: 0
           study:
             description: "Rebalancing of every start under other physics (not training data):
               every voltage ceiling, and every capacity set at the scenario's own ceiling."
@@ -799,7 +823,8 @@ properties:
     type: object
     additionalProperties: false
     required: [formulations, hidden, seeds, optimiser, max_epochs, max_fail, split, envelope,
-               exclude, baselines, physics, paper_variant, fixed_point, best_decentral_K]
+               exclude, baselines, physics, paper_variant, fixed_point, best_decentral_K,
+               small_deviation_formulations]
     properties:
       envelope:
         description: "true: train on the month and the operating envelope (opf.envelope); false:
@@ -950,6 +975,12 @@ properties:
           through the physics is chosen and kept as best_decentral; one of opf.fn_band.steps."
         type: integer
         minimum: 1
+      small_deviation_formulations:
+        description: "SoC-aware formulations (each in learning.formulations) that train on the
+          labels at small SoC deviations (opf.imbalance.small_deviations) as well."
+        type: array
+        uniqueItems: true
+        items: {enum: [central-soc, central-load, decentral-soc]}
   simulation:
     description: "Closed loop: the paper's 40 s cases in a dynamic model, and the month in
       quasi-static closed loop."

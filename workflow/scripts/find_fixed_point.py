@@ -6,6 +6,7 @@ if __name__ == "__main__":
         dataset=snakemake.input.dataset,
         envelope=snakemake.input.get("envelope"),
         imbalance=list(snakemake.input.get("imbalance", [])),
+        small_deviations=snakemake.input.get("small_deviations"),
         network=snakemake.input.network,
         model_files=list(snakemake.input.models),
         steps=int(snakemake.wildcards.steps),

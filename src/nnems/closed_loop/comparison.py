@@ -28,6 +28,7 @@ START_COLUMNS: dict[str, str] = {
     "rebalancing_h": "month from that start: hours until the spread < threshold",
     "vs_opf": "... over the OPF's hours from the same start [-]",
     "after_max_diff_pp": "... then the largest |spread - OPF spread| [pp]",
+    "after_max_excess_pp": "... then the largest spread - OPF spread [pp] (above the OPF's)",
     "v_excess_pu": "... largest voltage above the ceiling [p.u.]",
     "sharing_beyond_steps": "... steps beyond the sharing limit",
     "within_limits": "... 1 if both limits were kept (simulation.soc_droop_gain_study.limits), "
@@ -120,6 +121,9 @@ def controller_comparison(
                     f"{start}_after_max_diff_pp": _number(
                         _get(m, "rebalancing_vs_reference", "max_abs_diff_after_pp")
                     ),
+                    f"{start}_after_max_excess_pp": _number(
+                        _get(m, "rebalancing_vs_reference", "max_excess_after_pp")
+                    ),
                     f"{start}_v_excess_pu": _number(_get(m, "limits", "v_excess_max_pu")),
                     f"{start}_sharing_beyond_steps": _number(
                         _get(m, "limits", "sharing_beyond_limit_steps")
@@ -175,6 +179,7 @@ def _within_limits_row(
                 f"{start}_rebalancing_h": _number(hours),
                 f"{start}_vs_opf": _number(hours / opf_hours if hours and opf_hours else None),
                 f"{start}_after_max_diff_pp": _number(chosen.get("after_max_diff_pp")),
+                f"{start}_after_max_excess_pp": _number(chosen.get("after_max_excess_pp")),
                 f"{start}_v_excess_pu": _number(chosen["v_excess_max_pu"]),
                 f"{start}_sharing_beyond_steps": _number(chosen["sharing_beyond_limit_steps"]),
                 f"{start}_within_limits": _number(chosen["within_limits"]),

@@ -384,7 +384,7 @@ def controller_study(
         top_pu=float(kept["fn_upper"].max()),
     )
     # The gain near the fixed point at every envelope row (train, val and test).
-    envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc"])]
+    envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc", "envelope_soc_small"])]
     gains = gain_at_labels(
         envelope_rows, controller, controller.input_names, microgrid, fd_step_pu=fd_step_pu
     )

@@ -200,9 +200,15 @@ def month_metrics(
                 if own_rebalanced is not None and ref_rebalanced
                 else None
             ),
-            # Once both have rebalanced: the largest |spread - spread_ref|.
+            # Once both have rebalanced: the largest |spread - spread_ref|, and the largest
+            # spread - spread_ref (how much less balanced; negative: better balanced throughout).
             "max_abs_diff_after_pp": (
                 float(np.abs(excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :]).max())
+                if after is not None and own_rebalanced is not None
+                else None
+            ),
+            "max_excess_after_pp": (
+                float(excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :].max())
                 if after is not None and own_rebalanced is not None
                 else None
             ),

@@ -98,6 +98,9 @@ def _gain_row(k: float, metrics: Mapping[str, Any], limits: ControlLimits) -> di
         "after_max_diff_pp": metrics.get("rebalancing_vs_reference", {}).get(
             "max_abs_diff_after_pp"
         ),
+        "after_max_excess_pp": metrics.get("rebalancing_vs_reference", {}).get(
+            "max_excess_after_pp"
+        ),
         "soc_spread_max_pp": metrics["soc_spread_pct"]["max"],
         "v_excess_max_pu": metrics["limits"]["v_excess_max_pu"],
         "sharing_beyond_limit_steps": metrics["limits"]["sharing_beyond_limit_steps"],

@@ -27,12 +27,19 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FORMULATIONS",
+    "LABEL_SOURCES",
     "combine_training_data",
     "training_config",
     "training_rows",
     "variant_name",
     "variant_split",
 ]
+
+
+#: Where a training row comes from (its ``source``): the month, the operating envelope, the
+#: labels with imbalance (the SoC-deviation envelope, the perturbed starts) and the labels at
+#: small deviations; the test fit is reported per source as well.
+LABEL_SOURCES = ("month", "envelope", "envelope_soc", "envelope_soc_small", "perturbed")
 
 
 def combine_training_data(

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from nnems.grid.microgrid import Microgrid
+from nnems.learning.dataset import LABEL_SOURCES
 from nnems.learning.export import write_model_card
 from nnems.learning.formulations import input_units
 from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
@@ -142,9 +143,9 @@ def evaluate_variant(
     """Fits per split (and per source of the test rows), and the test rows' physics.
 
     The test fit is also reported for each source of rows apart (``test_month``,
-    ``test_envelope`` and, for the SoC-aware formulations, ``test_envelope_soc`` and
-    ``test_perturbed``), which keeps the month's numbers comparable with a network trained
-    on the month alone.
+    ``test_envelope`` and, for the SoC-aware formulations, ``test_envelope_soc``,
+    ``test_perturbed`` and, where trained on them, ``test_envelope_soc_small``), which keeps
+    the month's numbers comparable with a network trained on the month alone.
     """
     split = trained.split
     inputs, outputs = trained.inputs, trained.outputs
@@ -154,7 +155,7 @@ def evaluate_variant(
     fits = {s: fit_summary(table[table["split"] == s]) for s in ("train", "val", "test")}
     y_hat = module_predictor(trained.module)(x_test)
     source = kept["source"].to_numpy()[split["test"]]
-    for part in ("month", "envelope", "envelope_soc", "perturbed"):
+    for part in LABEL_SOURCES:
         mask = source == part
         if mask.any():
             fits[f"test_{part}"] = fit_summary(
@@ -283,7 +284,7 @@ def ablation_row(
         **{f"test_{k}": v for k, v in fits["test"].items()},
         **{
             f"test_{part}_{k}": v
-            for part in ("month", "envelope", "envelope_soc", "perturbed")
+            for part in LABEL_SOURCES
             if f"test_{part}" in fits
             for k, v in fits[f"test_{part}"].items()
         },

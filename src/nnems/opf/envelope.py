@@ -20,6 +20,7 @@ month's.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Mapping
@@ -65,6 +66,16 @@ class EnvelopeSpec:
         from ``soc_pct + u_i - mean(u)``: the mean stays ``soc_pct`` and the pairwise
         differences reach ``2 soc_deviation_pp`` (beyond the pairwise SoC limit, which the
         OPF then exceeds through its flagged slack).
+    soc_deviation_min_pp : float or None
+        None (the default): the draws ``u_i`` are uniform, as above, and pairwise differences
+        below about 0.1 pp are rare (a few in 4096 points). A value in
+        ``(0, soc_deviation_pp)``: each point draws a scale ``s`` log-uniformly in
+        ``[soc_deviation_min_pp, soc_deviation_pp]`` (one more dimension of the hypercube)
+        and ``u_i`` in ``[-s, s]``, so every decade of deviation gets its share of the
+        points. Why: a step OPF closes what deviation it can within its step, so its label
+        spreads the DGs' powers in proportion to a deviation only up to where the sharing and
+        voltage limits saturate it; the proportional part lies at hundredths of a point for
+        the month's batteries, where the closed loop from equal SoCs lives.
     """
 
     samples: int
@@ -73,6 +84,7 @@ class EnvelopeSpec:
     irradiance_max_w_m2: float | None
     soc_pct: float
     soc_deviation_pp: float = 0.0
+    soc_deviation_min_pp: float | None = None
 
     def __post_init__(self) -> None:
         if self.samples < 0:
@@ -89,6 +101,14 @@ class EnvelopeSpec:
             )
         if self.soc_deviation_pp < 0.0:
             raise ValueError(f"the SoC deviation must be >= 0 pp, got {self.soc_deviation_pp}")
+        if self.soc_deviation_min_pp is not None and not (
+            0.0 < self.soc_deviation_min_pp < self.soc_deviation_pp
+        ):
+            raise ValueError(
+                "opf.imbalance.small_deviations.soc_deviation_min_pp must lie in (0, "
+                f"opf.imbalance.envelope.soc_deviation_pp = {self.soc_deviation_pp}), got "
+                f"{self.soc_deviation_min_pp}"
+            )
 
     @classmethod
     def with_soc_deviation(
@@ -104,6 +124,23 @@ class EnvelopeSpec:
             irradiance_max_w_m2=base.irradiance_max_w_m2,
             soc_pct=base.soc_pct,
             soc_deviation_pp=float(soc_envelope["soc_deviation_pp"]),  # type: ignore[arg-type]
+        )
+
+    @classmethod
+    def with_small_deviations(
+        cls,
+        envelope: Mapping[str, object],
+        soc_envelope: Mapping[str, object],
+        small: Mapping[str, object],
+    ) -> EnvelopeSpec:
+        """The labels at small deviations (``opf.imbalance.small_deviations``): the
+        SoC-deviation envelope's box and largest deviation, ``small``'s samples and seed, and
+        deviation scales drawn log-uniformly from its ``soc_deviation_min_pp``."""
+        return dataclasses.replace(
+            cls.with_soc_deviation(envelope, soc_envelope),
+            samples=int(small["samples"]),  # type: ignore[arg-type]
+            seed=int(small["seed"]),  # type: ignore[arg-type]
+            soc_deviation_min_pp=float(small["soc_deviation_min_pp"]),  # type: ignore[arg-type]
         )
 
     @classmethod
@@ -144,15 +181,21 @@ def sample_envelope(
         else month_irradiance_max_w_m2 / high
     )
     imbalanced = spec.soc_deviation_pp > 0.0
-    # The balanced envelope keeps its n_dg + 2 dimensions, so its points stay as they were.
-    dims = n_dg + 2 + (n_dg if imbalanced else 0)
+    log_scaled = imbalanced and spec.soc_deviation_min_pp is not None
+    # The balanced envelope keeps its n_dg + 2 dimensions, so its points stay as they were;
+    # so do the uniform deviations' n_dg more.
+    dims = n_dg + 2 + (n_dg if imbalanced else 0) + (1 if log_scaled else 0)
     unit = qmc.LatinHypercube(d=dims, seed=spec.seed).random(spec.samples)
     common = unit[:, :1] * g_max
     irr = common * (low + unit[:, 1 : 1 + n_dg] * (high - low))
     load = spec.load_pu[0] + unit[:, 1 + n_dg] * (spec.load_pu[1] - spec.load_pu[0])
     soc = np.full((spec.samples, n_dg), spec.soc_pct)
     if imbalanced:
-        draw = (2.0 * unit[:, 2 + n_dg :] - 1.0) * spec.soc_deviation_pp
+        scale = np.full((spec.samples, 1), spec.soc_deviation_pp)
+        if log_scaled:
+            ratio = spec.soc_deviation_min_pp / spec.soc_deviation_pp
+            scale = spec.soc_deviation_pp * ratio ** unit[:, -1:]
+        draw = (2.0 * unit[:, 2 + n_dg : 2 + 2 * n_dg] - 1.0) * scale
         soc = soc + draw - draw.mean(axis=1, keepdims=True)
     frame = {f"irr_{i + 1}": irr[:, i] for i in range(n_dg)}
     for i in range(n_dg):

@@ -12,7 +12,9 @@ never sees the OPF restore a balance that was lost. This module builds what it n
   sharing slacks, the highest voltage of the exact power flow).
 
 The SoC-deviation envelope (each DG's SoC minus the mean as sampled dimensions) is
-:class:`nnems.opf.envelope.EnvelopeSpec` with ``soc_deviation_pp > 0``.
+:class:`nnems.opf.envelope.EnvelopeSpec` with ``soc_deviation_pp > 0``; the labels at small
+deviations are the same with ``soc_deviation_min_pp`` (log-scaled deviations), and
+:func:`spread_by_deviation` shows how their battery powers answer the deviation.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ __all__ = [
     "rebalancing_study",
     "rebalancing_table",
     "solve_from_starts",
+    "spread_by_deviation",
     "study_physics",
 ]
 
@@ -351,3 +354,43 @@ def imbalance_summary(
             "dsoc_excess_rows": int((envelope["dsoc_excess_pct"] > 1e-9).sum()),
         },
     }
+
+
+#: Edges of the pairwise SoC deviation [pp] by which :func:`spread_by_deviation` groups.
+DEVIATION_EDGES_PP = (0.0, 1e-3, 1e-2, 1e-1, 1.0, float("inf"))
+
+
+def spread_by_deviation(
+    labels: pd.DataFrame, edges_pp: Sequence[float] = DEVIATION_EDGES_PP
+) -> list[dict[str, Any]]:
+    """How far the labels spread the batteries' powers against the SoC deviation they start
+    from.
+
+    Per interval ``[low, high)`` of the starting spread ``max_i SoC_prev_i - min_i SoC_prev_i``
+    [pp] (``deviation_to_pp`` None for an unbounded last one): the rows, and the quartiles of
+    the labels' ``max_i P_bat_i - min_i P_bat_i`` [kW] (None where the interval holds no
+    row). A step OPF closes what deviation it can within its step, so the power spread grows
+    in proportion to the deviation until the sharing and voltage limits saturate it; this
+    table shows where.
+    """
+    n_dg = sum(1 for c in labels.columns if c.startswith("P_bat_"))
+    soc = labels[[f"SoC_prev_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    p_bat = labels[[f"P_bat_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    deviation = soc.max(axis=1) - soc.min(axis=1)
+    spread = p_bat.max(axis=1) - p_bat.min(axis=1)
+    rows = []
+    for low, high in zip(edges_pp[:-1], edges_pp[1:], strict=True):
+        inside = spread[(deviation >= low) & (deviation < high)]
+        quartiles = np.quantile(inside, [0.25, 0.5, 0.75]) if inside.size else [None] * 3
+        rows.append(
+            {
+                "deviation_from_pp": float(low),
+                "deviation_to_pp": None if np.isinf(high) else float(high),  # JSON has no inf
+                "rows": int(inside.size),
+                **{
+                    f"p_bat_spread_{name}_kW": None if q is None else float(q)
+                    for name, q in zip(("q25", "median", "q75"), quartiles, strict=True)
+                },
+            }
+        )
+    return rows

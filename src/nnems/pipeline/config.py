@@ -391,6 +391,25 @@ def _microgrid_failures(config: Mapping[str, Any]) -> list[str]:
             f"learning.formulations: {soc_aware} need labels with imbalance, but "
             "opf.imbalance.steps is empty"
         )
+    small = imbalance["small_deviations"]
+    small_users = config["learning"]["small_deviation_formulations"]
+    untrained_small = [f for f in small_users if f not in config["learning"]["formulations"]]
+    if untrained_small:
+        failures.append(
+            f"learning.small_deviation_formulations: {untrained_small} are not in "
+            "learning.formulations"
+        )
+    if small_users and small["samples"] == 0:
+        failures.append(
+            f"learning.small_deviation_formulations: {small_users} train on the labels at small "
+            "deviations, but opf.imbalance.small_deviations.samples is 0"
+        )
+    if small["soc_deviation_min_pp"] >= imbalance["envelope"]["soc_deviation_pp"]:
+        failures.append(
+            f"opf.imbalance.small_deviations.soc_deviation_min_pp ({small['soc_deviation_min_pp']}"
+            f" pp) must be below opf.imbalance.envelope.soc_deviation_pp "
+            f"({imbalance['envelope']['soc_deviation_pp']} pp)"
+        )
     studied = config["learning"]["fixed_point"]["formulations"]
     untrained = [f for f in studied if f not in config["learning"]["formulations"]]
     if untrained:

@@ -21,6 +21,7 @@ import pandas as pd
 
 from nnems.grid.microgrid import Microgrid
 from nnems.learning.dataset import (
+    LABEL_SOURCES,
     combine_training_data,
     training_config,
     training_rows,
@@ -79,7 +80,7 @@ def _training_frame(
         [pd.read_parquet(path) for path in imbalance],
     )
     kept, counts = training_rows(frame, exclude)
-    for source in ("envelope", "envelope_soc", "perturbed"):
+    for source in LABEL_SOURCES[1:]:  # the month's are rows_total less these
         counts[f"rows_{source}"] = int((frame["source"] == source).sum())
     return kept, counts, frame
 
@@ -398,6 +399,7 @@ def find_fixed_point(
     dataset: str,
     envelope: str | None = None,
     imbalance: Sequence[str] = (),
+    small_deviations: str | None = None,
     network: str,
     model_files: Sequence[str],
     steps: int,
@@ -435,8 +437,17 @@ def find_fixed_point(
         for variant, model_file in zip(variants, model_files, strict=True):
             formulation = variant.split("_K")[0]
             spec = FORMULATIONS[formulation]
+            # The rows this variant was trained on (its split's positions refer to them).
+            rows_with_imbalance = list(imbalance) if spec.soc_aware else []
+            if formulation in learning["small_deviation_formulations"]:
+                if small_deviations is None:
+                    raise ValueError(
+                        f"{variant} trained on the labels at small deviations "
+                        "(learning.small_deviation_formulations), which the study was not given"
+                    )
+                rows_with_imbalance.append(small_deviations)
             kept, counts, _ = _training_frame(
-                dataset, envelope, learning["exclude"], imbalance if spec.soc_aware else ()
+                dataset, envelope, learning["exclude"], rows_with_imbalance
             )
             controller = load_controller(model_file, backend="numpy")
             kept = add_input_columns(kept, controller.input_names)

@@ -226,7 +226,7 @@ def solve_opf_imbalance(
     box it shares), ``gains`` and ``n_panels``.
     """
     from nnems.opf.days import day_problems
-    from nnems.opf.envelope import EnvelopeSpec, label_envelope
+    from nnems.opf.envelope import EnvelopeSpec
     from nnems.opf.imbalance import ImbalanceSpec, first_days, imbalance_summary, solve_from_starts
     from nnems.opf.step import StepSolver
 
@@ -243,17 +243,9 @@ def solve_opf_imbalance(
             imbalance["base_envelope"], imbalance["envelope"]
         )
         if envelope_spec.samples > 0:
-            envelope = label_envelope(
-                envelope_spec,
-                solver,
-                month=month,
-                pv_line=json.loads(Path(pv_fit).read_text()),
-                gains=imbalance["gains"],
-                n_panels=int(imbalance["n_panels"]),
-                steps=steps,
-                band=model["opf"]["fn_band"],
+            envelope = _label_points(
+                envelope_spec, solver, month, pv_fit, imbalance, steps, model, "envelope_soc"
             )
-            envelope["source"] = "envelope_soc"
         else:
             envelope = perturbed.iloc[:0].drop(columns=["start"]).assign(source="envelope_soc")
         summary = {
@@ -284,6 +276,99 @@ def solve_opf_imbalance(
                 "never" if row["time_h"] is None else f"{row['time_h']:.2f}",
                 row["shed_kWh"],
                 row["sharing_excess_steps"],
+            )
+    return summary
+
+
+def _label_points(
+    spec: Any,
+    solver: Any,
+    month: pd.DataFrame,
+    pv_fit: str,
+    params: Mapping[str, Any],
+    steps: int,
+    model: Mapping[str, Any],
+    source: str,
+) -> pd.DataFrame:
+    """The step OPF's labels of an :class:`~nnems.opf.envelope.EnvelopeSpec`'s points (with
+    ``params``' PV gains and panel count and the month's bands), marked ``source``."""
+    from nnems.opf.envelope import label_envelope
+
+    labels = label_envelope(
+        spec,
+        solver,
+        month=month,
+        pv_line=json.loads(Path(pv_fit).read_text()),
+        gains=params["gains"],
+        n_panels=int(params["n_panels"]),
+        steps=steps,
+        band=model["opf"]["fn_band"],
+    )
+    labels["source"] = source
+    return labels
+
+
+def solve_opf_small_deviations(
+    *,
+    profiles: str,
+    pv_fit: str,
+    network: str,
+    steps: int,
+    model: Mapping[str, Any],
+    small: Mapping[str, Any],
+    out_envelope: str,
+    out_summary: str,
+    job: Job,
+) -> dict[str, Any]:
+    """Labels at small SoC deviations for one K: the SoC-deviation envelope's box with
+    log-scaled deviations (``opf.imbalance.small_deviations``,
+    :meth:`nnems.opf.envelope.EnvelopeSpec.with_small_deviations`), ``source`` =
+    ``envelope_soc_small``; the summary holds their label check and how far they spread the
+    batteries' powers per decade of deviation (:func:`nnems.opf.imbalance.spread_by_deviation`).
+
+    ``small`` holds ``opf.imbalance.small_deviations``, ``envelope`` (``opf.imbalance.envelope``),
+    ``base_envelope`` (``opf.envelope``), ``gains`` and ``n_panels``.
+    """
+    from nnems.opf.envelope import EnvelopeSpec
+    from nnems.opf.imbalance import spread_by_deviation
+    from nnems.opf.step import StepSolver
+    from nnems.opf.summary import envelope_summary
+
+    with job.tracked() as run:
+        spec = EnvelopeSpec.with_small_deviations(
+            small["base_envelope"], small["envelope"], small["small_deviations"]
+        )
+        if spec.samples == 0:
+            raise ValueError(
+                "opf.imbalance.small_deviations.samples is 0: there are no labels at small "
+                "deviations to solve (learning.small_deviation_formulations must then be empty)"
+            )
+        microgrid = Microgrid.from_config(model, network)
+        solver = StepSolver.from_config(model, microgrid)
+        month = pd.read_parquet(profiles)
+        labels = _label_points(
+            spec, solver, month, pv_fit, small, steps, model, "envelope_soc_small"
+        )
+        summary = {
+            "K": steps,
+            "soc_deviation_min_pp": spec.soc_deviation_min_pp,
+            "soc_deviation_pp": spec.soc_deviation_pp,
+            "labels": envelope_summary(labels, model["opf"]["label_check"]),
+            "dsoc_excess_rows": int((labels["dsoc_excess_pct"] > 1e-9).sum()),
+            "p_bat_spread_by_deviation": spread_by_deviation(labels),
+        }
+        write_parquet_atomic(labels, out_envelope)
+        write_json_atomic(summary, out_summary)
+        run.log_metrics(flatten_metrics(summary, finite_only=True))
+        run.log_artifact(out_summary)
+        for row in summary["p_bat_spread_by_deviation"]:
+            logger.info(
+                "K=%d, SoC spread %g..%g pp: %d labels, P_bat spread median %s kW",
+                steps,
+                row["deviation_from_pp"],
+                row["deviation_to_pp"],
+                row["rows"],
+                row["p_bat_spread_median_kW"],
             )
     return summary
 
