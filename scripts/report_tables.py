@@ -133,6 +133,7 @@ def learning_tables(base: Path, k: int) -> list[str]:
         "test_envelope_mse_pu2": "test MSE, envelope rows [p.u.^2]",
         "test_envelope_soc_mse_pu2": "test MSE, SoC-deviation envelope rows [p.u.^2]",
         "test_perturbed_mse_pu2": "test MSE, perturbed-start rows [p.u.^2]",
+        "test_envelope_soc_small_mse_pu2": "test MSE, small-deviation rows [p.u.^2]",
         "test_month_rmse_mHz": "RMSE, month rows [mHz]",
         "test_month_r": "R, month rows",
         "phys_p_bat_spread_pred_mean_kW": "P_bat spread through the physics [kW]",
