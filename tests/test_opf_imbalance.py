@@ -151,3 +151,7 @@ def test_the_power_spread_is_tabled_per_decade_of_deviation():
     assert medians[:3] == pytest.approx([0.0, 1.0, 5.0]) and medians[4] == pytest.approx(12.0)
     assert table[3]["p_bat_spread_q25_kW"] is None
     assert table[-1]["deviation_to_pp"] is None  # unbounded, and JSON has no inf
+    # A label without a solution is refused, not left out of every interval.
+    labels.loc[2, "P_bat_2"] = np.nan
+    with pytest.raises(ValueError, match=r"1 labels have no finite .* \(first at row 2\)"):
+        spread_by_deviation(labels)

@@ -20,6 +20,7 @@ deviations are the same with ``soc_deviation_min_pp`` (log-scaled deviations), a
 from __future__ import annotations
 
 import logging
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -373,9 +374,15 @@ def spread_by_deviation(
     in proportion to the deviation until the sharing and voltage limits saturate it; this
     table shows where.
     """
-    n_dg = sum(1 for c in labels.columns if c.startswith("P_bat_"))
+    n_dg = sum(1 for c in labels.columns if re.fullmatch(r"SoC_prev_\d+", c))
     soc = labels[[f"SoC_prev_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
     p_bat = labels[[f"P_bat_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    unusable = ~(np.isfinite(soc).all(axis=1) & np.isfinite(p_bat).all(axis=1))
+    if unusable.any():
+        raise ValueError(
+            f"{int(unusable.sum())} labels have no finite SoC_prev_i or P_bat_i (first at row "
+            f"{int(np.flatnonzero(unusable)[0])}); every label of the table must be solved"
+        )
     deviation = soc.max(axis=1) - soc.min(axis=1)
     spread = p_bat.max(axis=1) - p_bat.min(axis=1)
     rows = []
