@@ -116,7 +116,8 @@ def main() -> None:
         report.setdefault(variant, {})[start] = row
         print(
             f"{start:10s} {variant:28s} spread max {row['spread_max_pp']:6.3f} pp, "
-            f"rebalanced after {row['rebalancing_h']} h, then off the OPF's by {after} pp, "
+            f"rebalanced after {row['rebalancing_h']} h, then off the OPF's by {after} pp "
+            f"(above it by at most {row['after_max_excess_pp']} pp), "
             f"V {row['v_excess_max_pu']:.2e} p.u. above the ceiling, "
             f"{row['sharing_beyond_limit_steps']} steps beyond the sharing limit, "
             f"gain max {row['gain_max']}"
