@@ -123,7 +123,8 @@ def test_uniform_deviations_leave_small_spreads_nearly_unsampled():
     # The reason for the log-scaled draw: of 4096 uniform points only a handful lie below
     # 0.1 pp, where the OPF's label responds to the deviation in proportion.
     spread = _pairwise_spread(points(samples=4096, dev=8.0))
-    assert (spread < 0.1).sum() < 10
+    assert (spread < 0.1).sum() <= 2
+    assert (_pairwise_spread(points(samples=4096, dev=8.0, dev_min=1e-3)) < 0.1).sum() > 1500
 
 
 def test_log_scaled_deviations_sample_every_decade_and_keep_the_mean():
@@ -133,9 +134,9 @@ def test_log_scaled_deviations_sample_every_decade_and_keep_the_mean():
     spread = _pairwise_spread(frame)
     assert spread.max() <= 16.0 + 1e-12
     counts = np.histogram(spread, bins=[0.0, 1e-2, 1e-1, 1.0, 16.0])[0]
-    # Log-uniform scales over 3.9 decades: every decade from 1e-2 pp up holds a fair share.
+    # Log-uniform scales over 3.9 decades: every decade holds a fair share, below 0.01 pp too.
     assert counts.sum() == 4096
-    assert all(count > 600 for count in counts[1:]), counts
+    assert all(count > 600 for count in counts), counts
     assert spread.max() > 10.0  # and still beyond the pairwise limit
     # The (P_pv, load) design fills the same box, one point per load stratum.
     load = frame["load_pu"].to_numpy()

@@ -245,21 +245,29 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
     assert fit["test_envelope"]["rows"] > 0
     table = pd.read_csv(root / "with_envelope" / "central_K20.csv")
     assert {"test_month_mse_pu2", "test_envelope_mse_pu2"} <= set(table.columns)
+
     # The fixed point iterates the month's rows of the network's own test split, none it
     # was trained on.
-    summary = find_fixed_point(
-        dataset=str(workspace["dataset"]),
-        envelope=str(envelope_file),
-        network=str(workspace["network"]),
-        model_files=[str(out)],
-        steps=20,
-        variants=[name],
-        learning=workspace["learning"],
-        model=workspace["model"],
-        ems={"sample_period_s": 0.01, "delay_s": 0.02},
-        cases={"a": {"f_n_pu": 1.005}},
-        out=str(root / "with_envelope" / "fixed_point_K20.json"),
-        job=untracked("find_fixed_point"),
-    )
+    def study(envelope_path: str | None, out_name: str) -> dict:
+        return find_fixed_point(
+            dataset=str(workspace["dataset"]),
+            envelope=envelope_path,
+            network=str(workspace["network"]),
+            model_files=[str(out)],
+            steps=20,
+            variants=[name],
+            learning=workspace["learning"],
+            model=workspace["model"],
+            ems={"sample_period_s": 0.01, "delay_s": 0.02},
+            cases={"a": {"f_n_pu": 1.005}},
+            out=str(root / "with_envelope" / out_name),
+            job=untracked("find_fixed_point"),
+        )
+
+    summary = study(str(envelope_file), "fixed_point_K20.json")
     assert summary["n_test"] == fit["test_month"]["rows"]
     assert summary["loop_gain_at_envelope_labels"]["rows"] == 60
+    # Given other rows than it was trained on (here without the envelope), the study's split
+    # positions would point at other rows: refused, naming the variant.
+    with pytest.raises(ValueError, match=f"{name}: the rows rebuilt for the study .* trained on"):
+        study(None, "refused.json")

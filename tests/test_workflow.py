@@ -35,6 +35,25 @@ def test_dry_run_plans_every_stage(repo, tmp_path):
         assert counts[rule] == 1
 
 
+def test_only_the_listed_formulations_train_on_the_small_deviation_labels(repo, tmp_path):
+    workdir = clean_checkout(repo, tmp_path)
+    jobs = {}
+    for formulation in ("central-soc", "central-load"):
+        target = f"results/paper/models/ablation/{formulation}_K20.csv"
+        result = snakemake(workdir, "-n", target)
+        assert result.returncode == 0, result.stderr + result.stdout
+        jobs[formulation] = job_counts(result.stdout)
+    assert jobs["central-soc"]["solve_opf_small_deviations"] == 1
+    assert "solve_opf_small_deviations" not in jobs["central-load"]
+    # With no formulation listed, nothing asks for them.
+    override = workdir / "none.yaml"
+    override.write_text("learning:\n  small_deviation_formulations: []\n")
+    result = snakemake(workdir, "-n", "all", "--configfile", str(override))
+    assert result.returncode == 0, result.stderr + result.stdout
+    assert "solve_opf_small_deviations" not in job_counts(result.stdout)
+    assert job_counts(result.stdout)["solve_opf_imbalance"] >= 1
+
+
 def test_invalid_config_stops_the_run_naming_the_key(repo, tmp_path):
     workdir = clean_checkout(repo, tmp_path)
     override = workdir / "bad.yaml"

@@ -182,14 +182,32 @@ def imbalance_label_params(wildcards):
     }
 
 
+def imbalance_study_params(wildcards):
+    """What study_opf_rebalancing reads: imbalance_params without the labels at small
+    deviations, which it does not use."""
+    return {k: v for k, v in imbalance_params(wildcards).items() if k != "small_deviations"}
+
+
 def small_deviation_params(wildcards):
-    """What solve_opf_small_deviations reads: opf.imbalance.small_deviations, the SoC-deviation
-    envelope it shares the box and the largest deviation with, the PV gains and panels."""
+    """What solve_opf_small_deviations reads, and no more (so that changing either envelope's
+    samples or seed does not solve these labels again): opf.imbalance.small_deviations, the
+    box of opf.envelope, the largest deviation of opf.imbalance.envelope, the PV gains and
+    panels."""
     params = imbalance_params(wildcards)
     return {
-        key: params[key]
-        for key in ("small_deviations", "envelope", "base_envelope", "gains", "n_panels")
+        "small_deviations": params["small_deviations"],
+        "box": {k: v for k, v in params["base_envelope"].items() if k not in ("samples", "seed")},
+        "soc_deviation_pp": params["envelope"]["soc_deviation_pp"],
+        "gains": params["gains"],
+        "n_panels": params["n_panels"],
     }
+
+
+def uses_small_deviations(run):
+    """The labels at small deviations are training data: solved only where a formulation of
+    learning.small_deviation_formulations is trained."""
+    cfg = scenario(run)
+    return "learning" in cfg["stages"] and bool(cfg["learning"]["small_deviation_formulations"])
 
 
 def small_deviation_labels(wildcards, formulation):

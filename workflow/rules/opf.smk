@@ -165,7 +165,7 @@ rule study_opf_rebalancing:
         mem_mb=600,
     params:
         model=opf_model_params,
-        imbalance=imbalance_params,
+        imbalance=imbalance_study_params,
     message:
         "How fast the OPF rebalances against the voltage ceiling and capacities, "
         "K={wildcards.steps} ({wildcards.run})"

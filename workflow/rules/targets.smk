@@ -18,7 +18,7 @@ def stage_outputs_opf(run):
             f"results/{run}/opf/K{steps}/rebalancing.json",
             f"results/{run}/figures/fig_opf_rebalancing_K{steps}.png",
         ]
-        if scenario(run)["learning"]["small_deviation_formulations"]:
+        if uses_small_deviations(run):
             outputs.append(f"results/{run}/opf/K{steps}/small_deviation_summary.json")
     for steps in scenario(run)["figures"]["opf_steps"]:
         outputs += [

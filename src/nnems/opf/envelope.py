@@ -68,8 +68,8 @@ class EnvelopeSpec:
         OPF then exceeds through its flagged slack).
     soc_deviation_min_pp : float or None
         None (the default): the draws ``u_i`` are uniform, as above, and pairwise differences
-        below about 0.1 pp are rare (a few in 4096 points). A value in
-        ``(0, soc_deviation_pp)``: each point draws a scale ``s`` log-uniformly in
+        below about 0.1 pp are nearly absent (none of the 4096 points at the configured seed).
+        A value in ``(0, soc_deviation_pp)``: each point draws a scale ``s`` log-uniformly in
         ``[soc_deviation_min_pp, soc_deviation_pp]`` (one more dimension of the hypercube)
         and ``u_i`` in ``[-s, s]``, so every decade of deviation gets its share of the
         points. Why: a step OPF closes what deviation it can within its step, so its label
@@ -128,18 +128,16 @@ class EnvelopeSpec:
 
     @classmethod
     def with_small_deviations(
-        cls,
-        envelope: Mapping[str, object],
-        soc_envelope: Mapping[str, object],
-        small: Mapping[str, object],
+        cls, box: Mapping[str, object], soc_deviation_pp: float, small: Mapping[str, object]
     ) -> EnvelopeSpec:
-        """The labels at small deviations (``opf.imbalance.small_deviations``): the
-        SoC-deviation envelope's box and largest deviation, ``small``'s samples and seed, and
-        deviation scales drawn log-uniformly from its ``soc_deviation_min_pp``."""
+        """The labels at small deviations (``opf.imbalance.small_deviations``): ``box``, the
+        envelope's load range, irradiance and mean SoC (``opf.envelope`` without its samples
+        and seed), the largest deviation ``soc_deviation_pp`` (``opf.imbalance.envelope``'s),
+        ``small``'s samples and seed, and deviation scales drawn log-uniformly from its
+        ``soc_deviation_min_pp``."""
         return dataclasses.replace(
-            cls.with_soc_deviation(envelope, soc_envelope),
-            samples=int(small["samples"]),  # type: ignore[arg-type]
-            seed=int(small["seed"]),  # type: ignore[arg-type]
+            cls.from_config({**box, "samples": small["samples"], "seed": small["seed"]}),
+            soc_deviation_pp=float(soc_deviation_pp),
             soc_deviation_min_pp=float(small["soc_deviation_min_pp"]),  # type: ignore[arg-type]
         )
 

@@ -10,6 +10,7 @@ names are :mod:`nnems.learning.dataset`'s; the judging is :mod:`nnems.learning.e
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from collections.abc import Mapping, Sequence
@@ -81,7 +82,10 @@ def _training_frame(
     )
     kept, counts = training_rows(frame, exclude)
     for source in LABEL_SOURCES[1:]:  # the month's are rows_total less these
-        counts[f"rows_{source}"] = int((frame["source"] == source).sum())
+        rows = int((frame["source"] == source).sum())
+        # Counted where trained on: the formulations without them keep their model cards.
+        if rows or source != "envelope_soc_small":
+            counts[f"rows_{source}"] = rows
     return kept, counts, frame
 
 
@@ -394,6 +398,29 @@ def select_best_decentral(
     return selection
 
 
+def _check_trained_rows(variant: str, model_file: str, counts: Mapping[str, int]) -> None:
+    """Refuse a study whose rows are not the ones ``variant`` was trained on.
+
+    The study rebuilds a variant's rows from the configuration and its inputs, and its test
+    split's positions refer to them. The variant's ``metrics.json`` (beside ``model.pt``)
+    records the rows it was trained on; where they differ (a model from another configuration
+    left in place, say by ``--touch``), the positions would point at other rows.
+    """
+    metrics = Path(model_file).with_name("metrics.json")
+    if not metrics.is_file():
+        return
+    recorded = json.loads(metrics.read_text()).get("rows")
+
+    def nonzero(rows: Mapping[str, int]) -> dict[str, int]:  # a zero count, as an absent one
+        return {key: value for key, value in rows.items() if value}
+
+    if recorded is not None and nonzero(recorded) != nonzero(counts):
+        raise ValueError(
+            f"{variant}: the rows rebuilt for the study {dict(counts)} are not the rows it was "
+            f"trained on {dict(recorded)} ({metrics}); train it again with this configuration"
+        )
+
+
 def find_fixed_point(
     *,
     dataset: str,
@@ -449,6 +476,7 @@ def find_fixed_point(
             kept, counts, _ = _training_frame(
                 dataset, envelope, learning["exclude"], rows_with_imbalance
             )
+            _check_trained_rows(variant, model_file, counts)
             controller = load_controller(model_file, backend="numpy")
             kept = add_input_columns(kept, controller.input_names)
             seed = int(variant.rsplit("_s", 1)[1])

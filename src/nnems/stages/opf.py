@@ -326,8 +326,9 @@ def solve_opf_small_deviations(
     ``envelope_soc_small``; the summary holds their label check and how far they spread the
     batteries' powers per decade of deviation (:func:`nnems.opf.imbalance.spread_by_deviation`).
 
-    ``small`` holds ``opf.imbalance.small_deviations``, ``envelope`` (``opf.imbalance.envelope``),
-    ``base_envelope`` (``opf.envelope``), ``gains`` and ``n_panels``.
+    ``small`` holds ``small_deviations`` (``opf.imbalance.small_deviations``), ``box``
+    (``opf.envelope`` without its samples and seed), ``soc_deviation_pp``
+    (``opf.imbalance.envelope``'s), ``gains`` and ``n_panels``.
     """
     from nnems.opf.envelope import EnvelopeSpec
     from nnems.opf.imbalance import spread_by_deviation
@@ -336,7 +337,7 @@ def solve_opf_small_deviations(
 
     with job.tracked() as run:
         spec = EnvelopeSpec.with_small_deviations(
-            small["base_envelope"], small["envelope"], small["small_deviations"]
+            small["box"], small["soc_deviation_pp"], small["small_deviations"]
         )
         if spec.samples == 0:
             raise ValueError(
@@ -362,11 +363,12 @@ def solve_opf_small_deviations(
         run.log_metrics(flatten_metrics(summary, finite_only=True))
         run.log_artifact(out_summary)
         for row in summary["p_bat_spread_by_deviation"]:
+            upper = row["deviation_to_pp"]
             logger.info(
-                "K=%d, SoC spread %g..%g pp: %d labels, P_bat spread median %s kW",
+                "K=%d, SoC spread %g pp to %s: %d labels, P_bat spread median %s kW",
                 steps,
                 row["deviation_from_pp"],
-                row["deviation_to_pp"],
+                "any" if upper is None else f"{upper:g} pp",
                 row["rows"],
                 row["p_bat_spread_median_kW"],
             )
