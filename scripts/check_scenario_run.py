@@ -82,6 +82,13 @@ def check(run: str, results: Path) -> list[str]:
                     f"{path}: {100 - labels['label_within_tolerance_pct']:.3f} % of the {name} "
                     "labels outside the tolerances"
                 )
+    for path in sorted(base.glob("opf/K*/small_deviation_summary.json")):
+        labels = json.loads(path.read_text())["labels"]
+        if labels["label_within_tolerance_pct"] < 100.0:
+            failures.append(
+                f"{path}: {100 - labels['label_within_tolerance_pct']:.3f} % of the labels at "
+                "small deviations outside the tolerances"
+            )
     for name in ("models/loop_certificates_K*.json", "sim/controller_comparison.csv"):
         if not list(base.glob(name)):
             failures.append(f"missing: {base / name}")
@@ -135,7 +142,7 @@ def _band_rule_failures(base: Path) -> list[str]:
             continue
         rule = controller.band
         k = int(rule["steps"])
-        for name in ("dataset", "envelope", "envelope_soc", "perturbed"):
+        for name in ("dataset", "envelope", "envelope_soc", "envelope_soc_small", "perturbed"):
             labels_file = base / f"opf/K{k}/{name}.parquet"
             if not labels_file.is_file():
                 continue
