@@ -71,7 +71,7 @@ rule find_fixed_point:
         "Iterating the closed loop f -> NN -> f_n -> f of the K={wildcards.steps} central model ({wildcards.run})"
     params:
         variants=fixed_point_variants,
-        learning=config_section("learning"),
+        learning=fixed_point_learning_params,
         model=learning_model_params,
         ems=simulation_section("controllers", "ems"),
         cases=case_specs,
@@ -138,7 +138,7 @@ rule certify_loop_gain:
         "Bounding the loop gain of the central networks over their whole input box, K={wildcards.steps} ({wildcards.run})"
     params:
         variants=fixed_point_variants,
-        learning=config_section("learning"),
+        learning=certify_learning_params,
         model=learning_model_params,
         soc_deviation_pp=config_section("opf", "imbalance", "envelope", "soc_deviation_pp"),
         load_pu=config_section("opf", "envelope", "load_pu"),
