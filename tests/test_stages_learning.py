@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from nnems.grid.network import network_to_dict
 from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
 from nnems.learning import TrainingConfig, load_controller, train_model
 from nnems.learning.dataset import training_rows, variant_name
+from nnems.pipeline.config import fixed_point_learning
 from nnems.pipeline.job import untracked
 from nnems.pipeline.outputs import write_json_atomic
 from nnems.stages.learning import (
@@ -191,7 +193,8 @@ def test_ablation_best_decentral_and_fixed_point(workspace: dict) -> None:
         model_files=[str(root / "central_K20_h3_s0" / "model.pt")],
         steps=20,
         variants=["central_K20_h3_s0"],
-        learning=workspace["learning"],
+        # What the workflow passes (its params): only the keys the study reads.
+        learning=fixed_point_learning(workspace["learning"], ["central"]),
         model=workspace["model"],
         ems={"sample_period_s": 0.01, "delay_s": 0.02},
         cases={"a": {"f_n_pu": 1.005}, "b": {"f_n_pu": 0.9876}},
@@ -256,7 +259,7 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
             model_files=[str(out)],
             steps=20,
             variants=[name],
-            learning=workspace["learning"],
+            learning=fixed_point_learning(workspace["learning"], ["central"]),
             model=workspace["model"],
             ems={"sample_period_s": 0.01, "delay_s": 0.02},
             cases={"a": {"f_n_pu": 1.005}},
@@ -271,3 +274,11 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
     # positions would point at other rows: refused, naming the variant.
     with pytest.raises(ValueError, match=f"{name}: the rows rebuilt for the study .* trained on"):
         study(None, "refused.json")
+    # So would rows of the same counts and other values (labels drawn with another seed).
+    assert re.fullmatch(r"[0-9a-f]{64}", metrics["rows_digest"])
+    other = synthetic_dataset(60, seed=2).assign(time=pd.NaT, source="envelope")
+    other.loc[:, "shed_kW"] = 0.0
+    other_file = root / "envelope_other_seed.parquet"
+    other.to_parquet(other_file)
+    with pytest.raises(ValueError, match=f"{name}: .* the counts it was trained on but other"):
+        study(str(other_file), "refused_values.json")

@@ -14,6 +14,8 @@ import pytest
 import yaml
 from checkout import clean_checkout, snakemake
 
+from nnems.pipeline.sweeps import estimate_jobs
+
 
 def job_counts(output: str) -> dict[str, int]:
     table = output.split("Job stats:", 1)[1].split("\n\n", 1)[0]
@@ -33,6 +35,9 @@ def test_dry_run_plans_every_stage(repo, tmp_path):
     assert counts["assemble_opf_dataset"] == n_k
     for rule in ("start_tracking", "fit_pv_panel", "build_profiles", "build_network"):
         assert counts[rule] == 1
+    # The sweeps' job estimate counts every job but the shared inputs (and the target all).
+    shared = counts["fit_pv_panel"] + counts["build_profiles"] + counts["build_network"]
+    assert estimate_jobs(config, n_days=31) == counts["total"] - counts["all"] - shared
 
 
 def test_only_the_listed_formulations_train_on_the_small_deviation_labels(repo, tmp_path):

@@ -4,7 +4,12 @@
 
 import pandas as pd
 
-from nnems.pipeline.config import config_hash, validate_all_scenarios
+from nnems.pipeline.config import (
+    certify_learning,
+    config_hash,
+    fixed_point_learning,
+    validate_all_scenarios,
+)
 from nnems.pipeline.sweeps import comparison_rows, load_sweep_scenarios, log_plan
 from snakemake.logging import logger
 
@@ -419,34 +424,15 @@ def fixed_point_variants(wildcards):
     ]
 
 
-# What the fixed-point study and the loop-gain bound read of the learning section, and no
-# more: another formulation in learning.formulations or in learning.small_deviation_formulations
-# than those they study does not run them again (their models do, when they are retrained).
-# The day-blocked split that find_fixed_point trains reads the training keys
-# (nnems.learning.dataset.training_config).
-FIXED_POINT_LEARNING_KEYS = (
-    "physics", "fixed_point", "exclude", "split", "optimiser", "max_epochs", "max_fail",
-)  # fmt: skip
-CERTIFY_LEARNING_KEYS = ("exclude", "seeds", "fixed_point")
-
-
 def fixed_point_learning_params(wildcards):
-    """find_fixed_point's slice of the learning section: FIXED_POINT_LEARNING_KEYS, and
-    learning.small_deviation_formulations restricted to the formulations it studies."""
-    learning = config_section("learning")(wildcards)
-    studied = {v.split("_K")[0] for v in fixed_point_variants(wildcards)}
-    return {
-        **{key: learning[key] for key in FIXED_POINT_LEARNING_KEYS},
-        "small_deviation_formulations": [
-            f for f in learning["small_deviation_formulations"] if f in studied
-        ],
-    }
+    """find_fixed_point's slice of the learning section (nnems.pipeline.config)."""
+    studied = [v.split("_K")[0] for v in fixed_point_variants(wildcards)]
+    return fixed_point_learning(config_section("learning")(wildcards), studied)
 
 
 def certify_learning_params(wildcards):
-    """certify_loop_gain's slice of the learning section: CERTIFY_LEARNING_KEYS."""
-    learning = config_section("learning")(wildcards)
-    return {key: learning[key] for key in CERTIFY_LEARNING_KEYS}
+    """certify_loop_gain's slice of the learning section (nnems.pipeline.config)."""
+    return certify_learning(config_section("learning")(wildcards))
 
 
 def fixed_point_inputs(wildcards):

@@ -13,7 +13,7 @@ import copy
 import functools
 import hashlib
 import json
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -94,6 +94,35 @@ SOC_AWARE_CONTROLLERS = {
     "nn_central_load": "central-load",
     "nn_decentral_soc": "decentral-soc",
 }
+
+# What the fixed-point study and the loop-gain bound read of the learning section
+# (nnems.stages.learning.find_fixed_point, certify_loop_gain), and no more: their Snakemake
+# params, so that another formulation in learning.formulations or in
+# learning.small_deviation_formulations than those they study does not run them again. The
+# day-blocked split that find_fixed_point trains reads the training keys
+# (nnems.learning.dataset.training_config).
+FIXED_POINT_LEARNING_KEYS = (
+    "physics", "fixed_point", "exclude", "split", "optimiser", "max_epochs", "max_fail",
+)  # fmt: skip
+CERTIFY_LEARNING_KEYS = ("exclude", "seeds", "fixed_point")
+
+
+def fixed_point_learning(learning: Mapping[str, Any], studied: Iterable[str]) -> dict[str, Any]:
+    """find_fixed_point's slice of ``learning``: :data:`FIXED_POINT_LEARNING_KEYS`, and
+    ``small_deviation_formulations`` restricted to the ``studied`` formulations."""
+    studied = set(studied)
+    return {
+        **{key: learning[key] for key in FIXED_POINT_LEARNING_KEYS},
+        "small_deviation_formulations": [
+            f for f in learning["small_deviation_formulations"] if f in studied
+        ],
+    }
+
+
+def certify_learning(learning: Mapping[str, Any]) -> dict[str, Any]:
+    """certify_loop_gain's slice of ``learning``: :data:`CERTIFY_LEARNING_KEYS`."""
+    return {key: learning[key] for key in CERTIFY_LEARNING_KEYS}
+
 
 _CROSS_CHECKS: list[_CrossCheck] = [
     (

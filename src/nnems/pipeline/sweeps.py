@@ -361,11 +361,15 @@ def estimate_jobs(config: Mapping[str, Any], n_days: int) -> int:
         jobs += len(steps) * (len(formulations) - soc_aware) + len(imbalance_steps) * soc_aware
         jobs += 5  # ablation, fixed point, certificates, 2 plots
         jobs += any(f in ("decentral", "decentral-pset") for f in formulations)
+        # The labels at small deviations, solved where a listed formulation trains on them.
+        jobs += len(imbalance_steps) * bool(learning["small_deviation_formulations"])
     if "simulation" in stages:
         cases = config["simulation"]["cases"]
         month = config["simulation"]["month"]
         jobs += sum(len(spec["controllers"]) for spec in cases.values()) + 1 + len(cases)
         jobs += (1 + len(month["starts"])) * (len(month["controllers"]) + 2)
+        # The SoC droop's gain study, a job per start, and its summary.
+        jobs += len(month["starts"]) + bool(month["starts"])
         jobs += 1  # the comparison of every controller
     return jobs
 

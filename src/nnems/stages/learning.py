@@ -89,6 +89,16 @@ def _training_frame(
     return kept, counts, frame
 
 
+def rows_digest(kept: pd.DataFrame) -> str:
+    """A digest of the kept training rows, every column and row in order (SHA-256 of pandas'
+    row hashes): what a variant's ``metrics.json`` records, so that a study rebuilding the
+    rows can tell other rows of the same counts (another seed of the labels) from them."""
+    import hashlib
+
+    hashes = pd.util.hash_pandas_object(kept, index=False).to_numpy()
+    return hashlib.sha256(hashes.tobytes()).hexdigest()
+
+
 def _export_checked(
     trained: TrainedModel,
     x_test: np.ndarray,
@@ -186,7 +196,8 @@ def train_models(
         )
         logger.info(
             "K=%d %s: %d of %d rows kept (%d envelope, %d SoC-deviation envelope, %d from "
-            "perturbed starts; %d with shedding, %d with curtailment; excluded %d)",
+            "perturbed starts, %d at small deviations; %d with shedding, %d with curtailment; "
+            "excluded %d)",
             steps,
             formulation,
             len(kept),
@@ -194,12 +205,14 @@ def train_models(
             counts["rows_envelope"],
             counts["rows_envelope_soc"],
             counts["rows_perturbed"],
+            counts.get("rows_envelope_soc_small", 0),
             counts["rows_shedding"],
             counts["rows_curtailment"],
             counts["excluded_total"],
         )
         microgrid = Microgrid.from_config(model, network)
         inputs = expand_names(spec.inputs, microgrid.n_dg)
+        digest = rows_digest(kept)
         kept = add_input_columns(kept, inputs)
         limits = PhysicsLimits.from_config(model["opf"], learning["physics"])
         # An fn_lower input is computed in the loop by the rule the labels were solved with:
@@ -273,6 +286,7 @@ def train_models(
                 "envelope": envelope,
                 "imbalance": list(imbalance) if spec.soc_aware else [],
                 "rows": counts,
+                "rows_digest": digest,
                 "exclude": dict(learning["exclude"]),
                 "split": {k: int(v.size) for k, v in split.items()},
                 "split_fractions": list(learning["split"]),
@@ -398,18 +412,23 @@ def select_best_decentral(
     return selection
 
 
-def _check_trained_rows(variant: str, model_file: str, counts: Mapping[str, int]) -> None:
+def _check_trained_rows(
+    variant: str, model_file: str, counts: Mapping[str, int], digest: str
+) -> None:
     """Refuse a study whose rows are not the ones ``variant`` was trained on.
 
     The study rebuilds a variant's rows from the configuration and its inputs, and its test
     split's positions refer to them. The variant's ``metrics.json`` (beside ``model.pt``)
-    records the rows it was trained on; where they differ (a model from another configuration
-    left in place, say by ``--touch``), the positions would point at other rows.
+    records the rows it was trained on, their counts and their digest (:func:`rows_digest`);
+    where either differs (a model from another configuration left in place, say by
+    ``--touch``, or labels drawn with another seed), the positions would point at other rows.
+    A ``metrics.json`` without a digest (written before it was recorded) is held to its counts.
     """
     metrics = Path(model_file).with_name("metrics.json")
     if not metrics.is_file():
         return
-    recorded = json.loads(metrics.read_text()).get("rows")
+    facts = json.loads(metrics.read_text())
+    recorded = facts.get("rows")
 
     def nonzero(rows: Mapping[str, int]) -> dict[str, int]:  # a zero count, as an absent one
         return {key: value for key, value in rows.items() if value}
@@ -418,6 +437,12 @@ def _check_trained_rows(variant: str, model_file: str, counts: Mapping[str, int]
         raise ValueError(
             f"{variant}: the rows rebuilt for the study {dict(counts)} are not the rows it was "
             f"trained on {dict(recorded)} ({metrics}); train it again with this configuration"
+        )
+    if facts.get("rows_digest", digest) != digest:
+        raise ValueError(
+            f"{variant}: the rows rebuilt for the study have the counts it was trained on but "
+            f"other values (digest {digest[:12]} against {facts['rows_digest'][:12]}, "
+            f"{metrics}); train it again with this configuration"
         )
 
 
@@ -476,7 +501,7 @@ def find_fixed_point(
             kept, counts, _ = _training_frame(
                 dataset, envelope, learning["exclude"], rows_with_imbalance
             )
-            _check_trained_rows(variant, model_file, counts)
+            _check_trained_rows(variant, model_file, counts, rows_digest(kept))
             controller = load_controller(model_file, backend="numpy")
             kept = add_input_columns(kept, controller.input_names)
             seed = int(variant.rsplit("_s", 1)[1])
