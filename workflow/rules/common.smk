@@ -5,6 +5,7 @@
 import pandas as pd
 
 from nnems.pipeline.config import (
+    SOC_AWARE_FORMULATIONS,
     certify_learning,
     config_hash,
     fixed_point_learning,
@@ -244,11 +245,10 @@ def imbalance_counts(run):
 def formulations_at(run, steps):
     """The formulations trained at K = ``steps``: the SoC-aware ones only where the labels
     with imbalance are built."""
-    soc_aware = {"central-soc", "central-load", "decentral-soc"}
     return [
         f
         for f in scenario(run)["learning"]["formulations"]
-        if f not in soc_aware or int(steps) in imbalance_counts(run)
+        if f not in SOC_AWARE_FORMULATIONS or int(steps) in imbalance_counts(run)
     ]
 
 
@@ -276,7 +276,7 @@ def training_data(wildcards):
     if uses_envelope(wildcards.run):
         files["envelope"] = f"{folder}/envelope.parquet"
     formulation = wildcards.get("formulation")
-    if formulation in ("central-soc", "central-load", "decentral-soc"):
+    if formulation in SOC_AWARE_FORMULATIONS:
         files["imbalance"] = [
             f"{folder}/envelope_soc.parquet",
             f"{folder}/perturbed.parquet",
@@ -446,14 +446,13 @@ def fixed_point_inputs(wildcards):
     }
     if uses_envelope(wildcards.run):
         files["envelope"] = f"{folder}/envelope.parquet"
-    if any(v.split("_K")[0] in ("central-soc", "central-load") for v in variants):
+    studied = [v.split("_K")[0] for v in variants]
+    if any(f in SOC_AWARE_FORMULATIONS for f in studied):
         files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
-    # Only the variants of learning.small_deviation_formulations trained on these too.
-    small = [
-        path for v in variants for path in small_deviation_labels(wildcards, v.split("_K")[0])
-    ]
+    # One file a K, for the variants of learning.small_deviation_formulations.
+    small = {path for f in studied for path in small_deviation_labels(wildcards, f)}
     if small:
-        files["small_deviations"] = small[0]
+        (files["small_deviations"],) = small
     return files
 
 

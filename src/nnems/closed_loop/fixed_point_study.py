@@ -32,6 +32,7 @@ import pandas as pd
 from nnems.closed_loop.loop import iterate_fixed_point, loop_gain, loop_map, samples_to_settle
 from nnems.grid.microgrid import Microgrid
 from nnems.grid.powerflow import DroopSolution, PowerFlowDidNotConverge
+from nnems.learning.dataset import ENVELOPE_SOURCES
 from nnems.learning.physics import (
     PhysicsLimits,
     compare_with_labels,
@@ -384,7 +385,7 @@ def controller_study(
         top_pu=float(kept["fn_upper"].max()),
     )
     # The gain near the fixed point at every envelope row (train, val and test).
-    envelope_rows = kept[kept["source"].isin(["envelope", "envelope_soc", "envelope_soc_small"])]
+    envelope_rows = kept[kept["source"].isin(ENVELOPE_SOURCES)]
     gains = gain_at_labels(
         envelope_rows, controller, controller.input_names, microgrid, fd_step_pu=fd_step_pu
     )

@@ -193,6 +193,12 @@ def month_metrics(
         ref_rebalanced = soc_rebalancing(ref_spread, dt_h, rebalancing_threshold_pp)["time_h"]
         own_rebalanced = metrics["rebalancing"]["time_h"]
         after = int(round(ref_rebalanced / dt_h)) - 1 if ref_rebalanced is not None else None
+        # spread - spread_ref once both have rebalanced (None where either never does).
+        excess_after = (
+            excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :]
+            if after is not None and own_rebalanced is not None
+            else None
+        )
         metrics["rebalancing_vs_reference"] = {
             "reference_time_h": ref_rebalanced,
             "time_ratio": (
@@ -203,15 +209,9 @@ def month_metrics(
             # Once both have rebalanced: the largest |spread - spread_ref|, and the largest
             # spread - spread_ref (how much less balanced; negative: better balanced throughout).
             "max_abs_diff_after_pp": (
-                float(np.abs(excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :]).max())
-                if after is not None and own_rebalanced is not None
-                else None
+                float(np.abs(excess_after).max()) if excess_after is not None else None
             ),
-            "max_excess_after_pp": (
-                float(excess[max(after, int(round(own_rebalanced / dt_h)) - 1) :].max())
-                if after is not None and own_rebalanced is not None
-                else None
-            ),
+            "max_excess_after_pp": float(excess_after.max()) if excess_after is not None else None,
         }
         metrics["regret"] = {
             "soc_spread_mean_pp": float(spread.mean() - ref_spread.mean()),

@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from nnems.learning.training import TrainingConfig
 
 __all__ = [
+    "ENVELOPE_SOURCES",
     "FORMULATIONS",
     "LABEL_SOURCES",
     "combine_training_data",
@@ -40,6 +41,9 @@ __all__ = [
 #: labels with imbalance (the SoC-deviation envelope, the perturbed starts) and the labels at
 #: small deviations; the test fit is reported per source as well.
 LABEL_SOURCES = ("month", "envelope", "envelope_soc", "envelope_soc_small", "perturbed")
+#: The sources sampled over an operating envelope (not a time series): the balanced one, the
+#: SoC-deviation one and the labels at small deviations.
+ENVELOPE_SOURCES = ("envelope", "envelope_soc", "envelope_soc_small")
 
 
 def combine_training_data(

@@ -375,6 +375,8 @@ def spread_by_deviation(
     table shows where.
     """
     n_dg = sum(1 for c in labels.columns if re.fullmatch(r"SoC_prev_\d+", c))
+    if n_dg == 0:
+        raise ValueError("the labels have no SoC_prev_i columns: no deviation to table them by")
     soc = labels[[f"SoC_prev_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
     p_bat = labels[[f"P_bat_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
     unusable = ~(np.isfinite(soc).all(axis=1) & np.isfinite(p_bat).all(axis=1))

@@ -7,7 +7,7 @@ import logging
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -17,6 +17,10 @@ from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import write_json_atomic, write_parquet_atomic
 from nnems.pipeline.tracking import flatten_metrics
+
+if TYPE_CHECKING:  # imported by the jobs that solve (cvxpy, highspy)
+    from nnems.opf.envelope import EnvelopeSpec
+    from nnems.opf.step import StepSolver
 
 logger = logging.getLogger(__name__)
 
@@ -129,23 +133,15 @@ def solve_opf_envelope(
     ``envelope`` holds ``opf.envelope`` plus ``gains`` (``profiles.gains``) and
     ``n_panels`` (``pv.n_panels``).
     """
-    from nnems.opf.envelope import EnvelopeSpec, label_envelope
+    from nnems.opf.envelope import EnvelopeSpec
     from nnems.opf.step import StepSolver
     from nnems.opf.summary import envelope_summary
 
     with job.tracked() as run:
         spec = EnvelopeSpec.from_config(envelope)
         solver = StepSolver.from_config(model, Microgrid.from_config(model, network))
-        frame = label_envelope(
-            spec,
-            solver,
-            month=pd.read_parquet(profiles),
-            pv_line=json.loads(Path(pv_fit).read_text()),
-            gains=envelope["gains"],
-            n_panels=int(envelope["n_panels"]),
-            steps=steps,
-            band=model["opf"]["fn_band"],
-        )
+        month = pd.read_parquet(profiles)
+        frame = _label_points(spec, solver, month, pv_fit, envelope, steps, model, "envelope")
         summary = envelope_summary(frame, model["opf"]["label_check"])
         summary["K"] = steps
         write_parquet_atomic(frame, out_dataset)
@@ -281,8 +277,8 @@ def solve_opf_imbalance(
 
 
 def _label_points(
-    spec: Any,
-    solver: Any,
+    spec: EnvelopeSpec,
+    solver: StepSolver,
     month: pd.DataFrame,
     pv_fit: str,
     params: Mapping[str, Any],
