@@ -28,7 +28,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from nnems.closed_loop import load_bus_iteration
 from nnems.closed_loop.load_bus_iteration import solve_load_buses
+from nnems.numba_cache import cache_depends_on
 
 __all__ = [
     "MAX_DG",
@@ -208,3 +210,8 @@ def plant_step(
                 for i in range(n_dg):
                     x_next[row, i] = x[row, i] + dt * stage_rates[0, row, i]
     return STEP_DONE, n_stages, 0.0
+
+
+# plant_step's cached code contains the load-bus solve of the other module: an edit there must
+# recompile it too, which numba alone does not see (nnems.numba_cache).
+cache_depends_on(plant_step, load_bus_iteration)
