@@ -51,7 +51,8 @@ def test_jobs_compile_no_kernel_after_the_warm_up(tmp_path: Path, repo: Path) ->
         text=True,
         check=True,
     )
-    assert "compiled" in warm.stdout
+    # A fresh cache: the warm-up compiled each kernel itself.
+    assert warm.stdout.count(" 1 compiled,") == 2, warm.stdout
     jobs = subprocess.run(
         [sys.executable, "-c", JOB_CALLS, config],
         env=env,
