@@ -22,16 +22,16 @@ if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; 
   "$venv/bin/python" -m pip install --quiet --no-deps --no-build-isolation -e .
   echo "$want" >"$stamp"
 fi
-# The numba kernels (cache=True) compiled into their on-disk cache once per state of their
-# sources and of the environment, so that the pipeline's first jobs load them instead of each
+# The numba kernels (cache=True) compiled into their on-disk cache once per content of their
+# sources and state of the environment, so that the pipeline's first jobs load them instead of each
 # compiling them (src/nnems/pipeline/kernel_cache.py). Numba still checks every cached kernel
 # against its source; if this step fails, it says so and the jobs compile on demand as before.
 kernel_stamp="$venv/.kernels.sha256"
 kernel_state="$(
   {
     echo "$want"
-    stat -c '%n %Y %s' src/nnems/grid/droop_newton.py \
-      src/nnems/closed_loop/droop_inverter_step.py src/nnems/closed_loop/load_bus_iteration.py
+    cat src/nnems/grid/droop_newton.py src/nnems/closed_loop/droop_inverter_step.py \
+      src/nnems/closed_loop/load_bus_iteration.py
   } | sha256sum | cut -d' ' -f1
 )"
 if [ "$(cat "$kernel_stamp" 2>/dev/null)" != "$kernel_state" ]; then

@@ -56,12 +56,7 @@ def _write(package: Path, *, factor: float, follow: bool) -> None:
     kernels = package / "kernels"
     kernels.mkdir(parents=True, exist_ok=True)
     (kernels / "__init__.py").write_text("")
-    callee = kernels / "callee.py"
-    before = callee.stat() if callee.exists() else None
-    callee.write_text(CALLEE.format(factor=factor))
-    if before is not None:
-        # The edit as an editor leaves it: a later modification time (numba stamps the time).
-        os.utime(callee, ns=(before.st_atime_ns, before.st_mtime_ns + 10**9))
+    (kernels / "callee.py").write_text(CALLEE.format(factor=factor))
     caller = kernels / "caller.py"
     if not caller.exists():  # written once: only the callee changes
         caller.write_text(CALLER.format(follow=follow))
@@ -82,9 +77,51 @@ def test_cached_kernel_and_an_edited_callee(tmp_path: Path, follow: bool) -> Non
         assert _run(package, cache) == 7.0
 
 
-def test_the_dynamic_models_step_follows_the_load_bus_solve() -> None:
-    from nnems.closed_loop import droop_inverter_step, load_bus_iteration
+def _compiled_callees(dispatcher, seen: set[int] | None = None) -> set[str]:
+    """The modules of the compiled functions a kernel calls, directly or through others."""
+    from numba.core.registry import CPUDispatcher
+
+    seen = set() if seen is None else seen
+    modules: set[str] = set()
+    function = dispatcher.py_func
+    for name in function.__code__.co_names:
+        callee = function.__globals__.get(name)
+        if isinstance(callee, CPUDispatcher) and id(callee) not in seen:
+            seen.add(id(callee))
+            modules.add(callee.py_func.__module__)
+            modules |= _compiled_callees(callee, seen)
+    return modules - {function.__module__}
+
+
+def test_every_cached_kernel_stamps_the_files_of_its_compiled_callees(repo: Path) -> None:
+    """Every ``cache=True`` kernel of the package whose code calls into another module's
+    compiled function carries that module's stamp (a new cross-module call without
+    cache_depends_on fails here)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
     from nnems.numba_cache import source_stamp
 
-    stamp = droop_inverter_step.plant_step._cache._cache_file._source_stamp
-    assert stamp[1:] == (source_stamp(load_bus_iteration),)
+    sources = [
+        path
+        for path in (repo / "src" / "nnems").rglob("*.py")
+        if "from numba import" in path.read_text()
+    ]
+    checked = 0
+    for path in sources:
+        relative = path.relative_to(repo / "src").with_suffix("")
+        module = importlib.import_module(".".join(relative.parts))
+        for kernel in vars(module).values():
+            if not isinstance(kernel, CPUDispatcher) or kernel.__module__ != module.__name__:
+                continue
+            callees = _compiled_callees(kernel)
+            if not callees:
+                continue
+            stamp = kernel._cache._cache_file._source_stamp
+            stamped = set(stamp[1:]) if isinstance(stamp, tuple) else set()
+            wanted = {source_stamp(importlib.import_module(name)) for name in callees}
+            assert wanted <= stamped, f"{module.__name__}.{kernel.py_func.__name__}: {callees}"
+            checked += 1
+    # plant_step calls the load-bus solve; it is the one such kernel today.
+    assert checked >= 1

@@ -1,7 +1,7 @@
 """What numba's on-disk cache of a compiled kernel is checked against.
 
 numba (``cache=True``) stores a kernel's machine code with a stamp of the kernel's own source
-file (its modification time and size) and reuses the code while that stamp holds. A kernel
+file (numba 0.68: the SHA-256 of its contents) and reuses the code while that stamp holds. A kernel
 that calls a compiled function of another module carries that function's code inside its own,
 but numba does not check the other module's file: after an edit of the callee, the caller's
 cached code keeps running the old callee, silently (numba's documented caching limitation;
@@ -12,19 +12,20 @@ so that an edit of either makes numba compile the caller again, by numba's own c
 
 from __future__ import annotations
 
-import os
+import hashlib
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 __all__ = ["cache_depends_on", "source_stamp"]
 
 
-def source_stamp(module: ModuleType) -> tuple[float, int]:
-    """A module's source file as numba stamps a kernel's own: modification time and size."""
+def source_stamp(module: ModuleType) -> bytes:
+    """A module's source file as numba stamps a kernel's own: the SHA-256 of its contents
+    (so an edit changes it and a mere touch does not)."""
     if module.__file__ is None:
         raise ValueError(f"module {module.__name__} has no source file to stamp")
-    status = os.stat(module.__file__)
-    return status.st_mtime, status.st_size
+    return hashlib.sha256(Path(module.__file__).read_bytes()).digest()
 
 
 def cache_depends_on(dispatcher: Any, *modules: ModuleType) -> None:

@@ -19,8 +19,9 @@ It compiles by running the code paths the jobs run, on the configured microgrid:
 a warm-started droop power flow, a batch of them, and a short 40 s-case integration with the
 compiled network kernel. The same calls give the same argument types, so the same compiled
 signatures (``tests/test_kernel_cache.py`` checks that the jobs' calls add none). Numba
-itself decides whether a cached kernel is still valid (its source file's time stamp and
-size); this module only moves the compilation earlier, it never changes what is computed.
+itself decides whether a cached kernel is still valid (a hash of its source file, and of its
+callees' files where :func:`nnems.numba_cache.cache_depends_on` adds them); this module only
+moves the compilation earlier, it never changes what is computed.
 """
 
 from __future__ import annotations
