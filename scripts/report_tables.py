@@ -329,6 +329,13 @@ def target_table(base: Path) -> list[str]:
     if train:
         rows.append([f"learning: {len(train)} train_models jobs, summed [s]", sum(train.values()),
                      f"longest {max(train.values()):.0f} s"])  # fmt: skip
+    # The fits alone (each variant's train_seconds): at -c2 half of this is the learning
+    # stage's least wall time, whatever the rest of its jobs does.
+    fits = [_json(path) for path in sorted(base.glob("models/*/metrics.json"))]
+    fit_seconds = [np.sum(m["train_seconds"]) for m in fits if m and "train_seconds" in m]
+    if fit_seconds:
+        rows.append([f"learning: the {len(fit_seconds)} variants' fits, summed [s]",
+                     float(np.sum(fit_seconds)), "train_seconds of each metrics.json"])  # fmt: skip
     cases = _bench(root, "simulate_case/*.tsv")
     if cases:
         rows.append([f"40 s cases: {len(cases)} jobs, longest [s]", max(cases.values()),
