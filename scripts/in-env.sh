@@ -26,12 +26,13 @@ fi
 # sources and state of the environment, so that the pipeline's first jobs load them instead of each
 # compiling them (src/nnems/pipeline/kernel_cache.py). Numba still checks every cached kernel
 # against its source; if this step fails, it says so and the jobs compile on demand as before.
+# The kernels' sources are the package's modules that import numba (the rule
+# tests/test_numba_cache.py walks them by), so a new kernel module is covered without a list.
 kernel_stamp="$venv/.kernels.sha256"
 kernel_state="$(
   {
     echo "$want"
-    cat src/nnems/grid/droop_newton.py src/nnems/closed_loop/droop_inverter_step.py \
-      src/nnems/closed_loop/load_bus_iteration.py
+    grep -rl --include='*.py' 'from numba import' src/nnems | LC_ALL=C sort | xargs cat
   } | sha256sum | cut -d' ' -f1
 )"
 if [ "$(cat "$kernel_stamp" 2>/dev/null)" != "$kernel_state" ]; then

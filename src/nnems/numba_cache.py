@@ -33,8 +33,8 @@ def cache_depends_on(dispatcher: Any, *modules: ModuleType) -> None:
 
     Call it right after the kernel's definition, before its first call: the stamp numba
     compares a cached index with (and writes into a new one) becomes the kernel's own stamp
-    together with each module's. Without caching (``cache=False``, or numba's JIT disabled)
-    there is nothing to do.
+    together with each module's. Without caching (``cache=False``, or numba's JIT disabled,
+    where the kernel is a plain function) there is nothing to do.
 
     Parameters
     ----------
@@ -50,9 +50,13 @@ def cache_depends_on(dispatcher: Any, *modules: ModuleType) -> None:
         (numba 0.68's ``Cache._cache_file._source_stamp``): a cached kernel could then run
         stale callees, so the import stops instead.
     """
+    from numba.core.caching import NullCache
+
     cache = getattr(dispatcher, "_cache", None)
-    if cache is None or not getattr(cache, "_enabled", False):
-        return  # not cached: every process compiles, nothing can be stale
+    if cache is None or isinstance(cache, NullCache):
+        return  # not cached (a plain function, or cache=False): nothing can be stale
+    # Any other cache must be the one whose stamp this extends: an unknown layout is refused,
+    # not skipped, since skipping would leave the stale callee this function exists to catch.
     cache_file = getattr(cache, "_cache_file", None)
     if cache_file is None or not hasattr(cache_file, "_source_stamp"):
         import numba

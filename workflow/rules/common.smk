@@ -424,9 +424,14 @@ def fixed_point_variants(wildcards):
     ]
 
 
+def fixed_point_formulations(wildcards):
+    """The formulation of each variant the fixed-point study takes, in its order."""
+    return [v.split("_K")[0] for v in fixed_point_variants(wildcards)]
+
+
 def fixed_point_learning_params(wildcards):
     """find_fixed_point's slice of the learning section (nnems.pipeline.config)."""
-    studied = [v.split("_K")[0] for v in fixed_point_variants(wildcards)]
+    studied = fixed_point_formulations(wildcards)
     return fixed_point_learning(config_section("learning")(wildcards), studied)
 
 
@@ -446,7 +451,7 @@ def fixed_point_inputs(wildcards):
     }
     if uses_envelope(wildcards.run):
         files["envelope"] = f"{folder}/envelope.parquet"
-    studied = [v.split("_K")[0] for v in variants]
+    studied = fixed_point_formulations(wildcards)
     if any(f in SOC_AWARE_FORMULATIONS for f in studied):
         files["imbalance"] = [f"{folder}/envelope_soc.parquet", f"{folder}/perturbed.parquet"]
     # One file a K, for the variants of learning.small_deviation_formulations.

@@ -10,6 +10,7 @@ names are :mod:`nnems.learning.dataset`'s; the judging is :mod:`nnems.learning.e
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import shutil
@@ -93,8 +94,6 @@ def rows_digest(kept: pd.DataFrame) -> str:
     """A digest of the kept training rows, every column and row in order (SHA-256 of pandas'
     row hashes): what a variant's ``metrics.json`` records, so that a study rebuilding the
     rows can tell other rows of the same counts (another seed of the labels) from them."""
-    import hashlib
-
     hashes = pd.util.hash_pandas_object(kept, index=False).to_numpy()
     return hashlib.sha256(hashes.tobytes()).hexdigest()
 
@@ -486,6 +485,17 @@ def find_fixed_point(
         fixed = sorted({float(case["f_n_pu"]) for case in cases.values()})
         starts = ["band_centre", "neighbouring_band"] + [f"fixed_{f:g}" for f in fixed]
         studies = {}
+        # The rows of each set of label files, read and filtered once: the paper variant's
+        # are read again for the split comparison, and variants of one formulation share them.
+        frames: dict[tuple[str, ...], tuple[pd.DataFrame, dict[str, int], str]] = {}
+
+        def rows_of(label_files: Sequence[str]) -> tuple[pd.DataFrame, dict[str, int], str]:
+            key = tuple(label_files)
+            if key not in frames:
+                kept, counts, _ = _training_frame(dataset, envelope, learning["exclude"], key)
+                frames[key] = (kept, counts, rows_digest(kept))
+            return frames[key]
+
         for variant, model_file in zip(variants, model_files, strict=True):
             formulation = variant.split("_K")[0]
             spec = FORMULATIONS[formulation]
@@ -498,10 +508,8 @@ def find_fixed_point(
                         "(learning.small_deviation_formulations), which the study was not given"
                     )
                 rows_with_imbalance.append(small_deviations)
-            kept, counts, _ = _training_frame(
-                dataset, envelope, learning["exclude"], rows_with_imbalance
-            )
-            _check_trained_rows(variant, model_file, counts, rows_digest(kept))
+            kept, counts, digest = rows_of(rows_with_imbalance)
+            _check_trained_rows(variant, model_file, counts, digest)
             controller = load_controller(model_file, backend="numpy")
             kept = add_input_columns(kept, controller.input_names)
             seed = int(variant.rsplit("_s", 1)[1])
@@ -534,7 +542,7 @@ def find_fixed_point(
             )
         paper = studies[variants[0]]
         summary = {**paper, "variants": {v: s for v, s in studies.items() if v != variants[0]}}
-        paper_rows, _, _ = _training_frame(dataset, envelope, learning["exclude"])
+        paper_rows, _, _ = rows_of(())
         summary["split_comparison"] = split_comparison(
             variants[0], model_files[0], paper_rows, learning, microgrid
         )
