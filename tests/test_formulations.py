@@ -160,6 +160,42 @@ def test_the_named_policy_runs_central_and_local():
         NamedInputPolicy(joint, ["P_pv_1", "V_1"], local=False)
 
 
+def _tanh_joint(n_inputs: int, seed: int):
+    """A two-layer tanh map (n, n_inputs) -> (n, 3): every input moves every output."""
+    rng = np.random.default_rng(seed)
+    w1, b1 = rng.normal(size=(8, n_inputs)) * 0.05, rng.normal(size=8)
+    w2, b2 = rng.normal(size=(3, 8)) * 1e-3, 1.0 + rng.normal(size=3) * 1e-3
+
+    def joint(x: np.ndarray) -> np.ndarray:
+        return (np.tanh(np.atleast_2d(x) @ w1.T + b1) @ w2.T + b2).squeeze()
+
+    return joint
+
+
+@pytest.mark.parametrize("local", [False, True])
+def test_the_policy_at_a_frequency_is_the_policy_bit_for_bit(local):
+    # The month evaluates the policy at many frequencies with every other input held; the
+    # vector built once must give the very set-points of a fresh measurement at each f.
+    names = ["P_pv_1", "P_pv_2", "P_pv_3", "P_load", "fn_lower", "SoC_dev_1", "SoC_dev_2",
+             "SoC_dev_3", "P_inv_1", "P_inv_2", "P_inv_3", "SoC_1", "f"]  # fmt: skip
+    rule = band_rule(20, BAND, 1.5)
+    policy = NamedInputPolicy(_tanh_joint(len(names), 3), names, local=local, band=rule)
+    held = Measurement(
+        f=0.9991, f_local=np.full(3, 0.9991), p_pv_kw=np.array([12.5, 3.25, 40.0]),
+        p_inv_kw=np.array([20.0, 18.5, 31.0]), soc_pct=np.array([54.0, 47.5, 49.0]),
+        f_n=np.ones(3), load_pu=0.8, p_load_kw=61.0,
+    )  # fmt: skip
+    at_f = policy.at_frequency(held)
+    for f in (0.9991, 0.9987, 1.0013, 0.9991):
+        fresh = replace(held, f=f, f_local=np.full(3, f))
+        expected = policy(fresh)
+        got = at_f(f)
+        assert got.tobytes() == expected.tobytes()
+        assert got.shape == (3,)
+    # The frequency does move the set-points (the test would pass for a map without f).
+    assert not np.array_equal(at_f(0.9987), at_f(1.0013))
+
+
 def test_a_decentral_network_on_soc_inputs_exports_its_interface(tmp_path):
     torch.manual_seed(0)
     module = DecentralisedEMS([ScaledMLP(3, 1, 4) for _ in range(3)], local_positions(SOC_NAMES, 3),

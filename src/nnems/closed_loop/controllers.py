@@ -283,6 +283,43 @@ class NamedInputPolicy(StatelessPolicy):
             raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
         return f_n
 
+    def at_frequency(self, measurement: Measurement) -> Callable[[float], np.ndarray]:
+        """The set-points as a function of the measured frequency, every other input held.
+
+        ``at_frequency(m)(f)`` is ``self(m')`` bit for bit, where ``m'`` is ``m`` with
+        ``f = f`` and every DG's ``f_local = f``: the same vector, and so the same network
+        call. The month's loop evaluates the policy at many frequencies per step with the PV,
+        SoC, inverter powers and load of the step fixed; assembling the vector from the
+        measurement at every evaluation cost more than the network (a third of a decision
+        of ``nn_decentral_soc``'s month, sampled by py-spy), so it is assembled here once.
+        """
+        n_dg = np.size(measurement.p_pv_kw)
+        # The f entries are overwritten at every call; 0.0 only fills them until then.
+        vector = self._vector(measurement, 0.0)
+        f_positions = self._vector_of.f_positions
+        joint = self.joint
+        if not self.local:
+
+            def central(f: float) -> np.ndarray:
+                x = vector.copy()
+                x[f_positions] = f
+                f_n = np.asarray(joint(x), dtype=float).reshape(-1)
+                if f_n.shape != (n_dg,):
+                    raise ValueError(f"the policy returned {f_n.size} set-points for {n_dg} DGs")
+                return f_n
+
+            return central
+        template = np.empty((n_dg, vector.size))
+        template[:] = vector
+
+        def local(f: float) -> np.ndarray:
+            rows = template.copy()
+            rows[:, f_positions] = f
+            out = np.asarray(joint(rows), dtype=float).reshape(n_dg, n_dg)
+            return np.diag(out).copy()
+
+        return local
+
 
 class SampledController:
     """Run a stateless policy as a sampled controller with zero-order hold and delay.

@@ -60,7 +60,6 @@ from nnems.closed_loop.loop import (
     controller_inputs,
     iterate_delayed,
     loop_gain,
-    loop_map,
     samples_to_settle,
     steffensen,
 )
@@ -409,6 +408,7 @@ def closed_loop_month(
     n_samples = max(1, int(np.floor(step_s / loop.sample_period_s + 1e-9)))
     delay = int(loop.delay_samples)
     applied_f_n = {"value": f_n_initial_array}
+    at_frequency = getattr(controller, "at_frequency", None)
 
     def decide(
         k: int,
@@ -432,6 +432,26 @@ def closed_loop_month(
             )  # fmt: skip
             return np.asarray(controller.setpoints(t, m), dtype=float)
 
+        if at_frequency is not None:
+            # Everything but f is fixed over the step: the controller's vector is built once
+            # (NamedInputPolicy.at_frequency), the same set-points bit for bit.
+            policy_f = at_frequency(
+                Measurement(
+                    f=float(previous.f),
+                    f_local=np.full(n_dg, float(previous.f)),
+                    p_pv_kw=controller_inputs(p_pv, float(previous.f))[:-1],
+                    p_inv_kw=p_inv_prev,
+                    soc_pct=soc,
+                    f_n=held,
+                    load_pu=load,
+                    p_load_kw=p_load_kw,
+                )  # fmt: skip
+            )
+        else:
+
+            def policy_f(f: float) -> np.ndarray:
+                return policy(controller_inputs(p_pv, f))
+
         # Within a step every power flow starts from the previous step's solution, so a
         # set-point seen before has the same solution: Steffensen's last evaluations and the
         # final re-solve repeat earlier ones. ``power_flows`` counts evaluations (reported as
@@ -453,16 +473,18 @@ def closed_loop_month(
             solution = solve(f_n)
             return float("nan") if solution is None else float(solution.f)
 
-        g = loop_map(policy, plant_f, p_pv)
+        def g(f: float) -> float:  # loop_map(policy, plant_f, p_pv), through policy_f
+            return float(plant_f(np.asarray(policy_f(f), dtype=np.float64)))
+
         f0 = float(previous.f)
-        f_n1 = policy(controller_inputs(p_pv, f0))
+        f_n1 = policy_f(f0)
         first = solve(f_n1)
         if first is None:
             # No operating point at the first set-points: the inverters keep the last ones.
             solution = plant.solve(held, load, x0=previous)
             return _Decision(held, solution, iterations=power_flows, converged=False,
                              extra={"pf_failed": True, "loop_samples": np.nan})  # fmt: skip
-        f_n2 = policy(controller_inputs(p_pv, first.f))
+        f_n2 = policy_f(first.f)
         if np.array_equal(f_n2, f_n1):
             # The controller does not read f: its first set-points arrive after the delay.
             applied_f_n["value"] = f_n1
@@ -477,7 +499,7 @@ def closed_loop_month(
             samples = samples_to_settle(gain, abs(f0 - f_star), loop.tol_pu, delay)
             converged = bool(gain < 1.0 and samples <= n_samples)
         if converged:
-            f_n = policy(controller_inputs(p_pv, f_star))
+            f_n = policy_f(f_star)
             solution = solve(f_n)
             if solution is None:
                 converged = False
@@ -485,10 +507,6 @@ def closed_loop_month(
             # Iterate the samples themselves, with the delay; the last one is the operating
             # point. Without delay the first sample is the one taken above.
             budget = min(loop.max_iter, n_samples)
-
-            def policy_f(f: float) -> np.ndarray:
-                return policy(controller_inputs(p_pv, f))
-
             if delay == 0:
                 f_n, _, failed = iterate_delayed(
                     plant_f, policy_f, float(first.f), f_n1, budget - 1, 0
