@@ -11,6 +11,7 @@ from nnems.grid.powerflow import (
     LoadModel,
     PowerFlowDidNotConverge,
     droop_mismatch_jacobian,
+    droop_power_flow_at,
     droop_power_flow_batch,
     solve_droop_power_flow,
 )
@@ -136,6 +137,38 @@ def test_frequency_column_includes_the_admittance_derivative(net: Network) -> No
     network_part = jacobian[:, -1].copy()
     network_part[net.dg_bus] -= 1.0 / DROOP.m_p
     assert np.abs(network_part).max() > 1e-3
+
+
+def _same_solution(a: DroopSolution, b: DroopSolution) -> bool:
+    arrays = ("v", "theta", "p_inv", "q_inv", "p_load", "q_load", "f_n")
+    scalars = ("f", "p_loss", "q_loss", "iterations", "mismatch")
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in arrays) and all(
+        getattr(a, k) == getattr(b, k) for k in scalars
+    )
+
+
+@pytest.mark.parametrize("load_model", [LoadModel(), LoadModel(a_p=1.2, a_q=2.0, k_pf=1.5)])
+@pytest.mark.parametrize("warm", [False, True])
+def test_the_power_flow_at_fixed_loads_is_the_single_solve_bit_for_bit(
+    net: Network, unequal: DroopSolution, load_model: LoadModel, warm: bool
+) -> None:
+    # The month solves many set-points from one start at one load through one prepared
+    # solver; each solve must be the single solve's, and must not disturb the next one
+    # (the iterate is updated in place: the start must be copied every time).
+    x0 = unequal if warm else None
+    at_load = droop_power_flow_at(net, droop=DROOP, load_scale=1.1, load_model=load_model, x0=x0)
+    for f_n in ([1.0052, 1.0050, 1.0049], [1.0047, 1.0051, 1.0050], [1.0052, 1.0050, 1.0049]):
+        single = solve_droop_power_flow(
+            net, f_n, droop=DROOP, load_scale=1.1, load_model=load_model, x0=x0
+        )
+        assert _same_solution(at_load(f_n), single)
+    if warm:
+        assert np.array_equal(unequal.v, solve_droop_power_flow(
+            net, [1.0052, 1.0050, 1.0049], droop=DROOP, load_scale=1.3).v)  # fmt: skip
+    with pytest.raises(PowerFlowDidNotConverge, match="after 1 Newton iterations"):
+        droop_power_flow_at(net, droop=DROOP, load_scale=1.5, max_iter=1)(1.0)
+    with pytest.raises(ValueError, match="f_n"):
+        at_load([1.0, 1.0])
 
 
 def test_impossible_load_raises_with_the_operating_point(net: Network) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -15,6 +17,7 @@ from nnems.closed_loop.quasi_static import (
     closed_loop_month,
     resample_profiles,
 )
+from nnems.grid.microgrid import PowerFlowSettings
 from nnems.grid.network import Network
 from nnems.grid.powerflow import solve_droop_power_flow
 
@@ -35,6 +38,30 @@ def _profiles(n: int = 4, p_pv=(40.0, 38.0, 36.0), load: float = 1.0) -> pd.Data
 
 def _cols(prefix: str) -> list[str]:
     return [f"{prefix}_{i}" for i in (1, 2, 3)]
+
+
+def test_the_plant_at_a_step_load_solves_and_retries_as_its_solve() -> None:
+    # Within a step the month solves every set-point from the last step's solution; the
+    # per-step solver must give the very solutions and the same count, retries included.
+    previous = _plant().solve(np.full(3, 1.005), 1.2)
+    one, step = _plant(), _plant()
+    at_step = step.at_load(1.25, previous)
+    for f_n in ([1.0052, 1.0050, 1.0049], [1.0046, 1.0051, 1.005]):
+        expected = one.solve(np.array(f_n), 1.25, x0=previous)
+        got = at_step(np.array(f_n))
+        assert got.f == expected.f and np.array_equal(got.v, expected.v)
+        assert np.array_equal(got.p_inv, expected.p_inv) and got.iterations == expected.iterations
+    assert step.solves == one.solves == 2
+    assert step.last is None  # a step's solves leave the plant's own warm start alone
+    # A start from which Newton fails within three steps (voltages at half their values),
+    # while a flat start converges: both retry from the flat start, and count it.
+    bad = replace(previous, v=previous.v * 0.5)
+    tight = MonthPlant(replace(MICROGRID, power_flow=PowerFlowSettings(max_iter=3)))
+    expected = tight.solve(np.full(3, 1.004), 1.2, x0=bad)
+    assert tight.solves == 2
+    tight.solves = 0
+    got = tight.at_load(1.2, bad)(np.full(3, 1.004))
+    assert got.f == expected.f and np.array_equal(got.v, expected.v) and tight.solves == 2
 
 
 def test_resample_profiles_interpolates_linearly() -> None:

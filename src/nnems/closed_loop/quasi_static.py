@@ -147,6 +147,29 @@ class MonthPlant:
             self.last = solution
         return solution
 
+    def at_load(
+        self, load_scale: float, x0: DroopSolution | None
+    ) -> Callable[[np.ndarray], DroopSolution]:
+        """``f_n -> self.solve(f_n, load_scale, x0=x0)``: the same solutions, retries and
+        count, with the part of the power flow that does not depend on ``f_n`` done once
+        (:meth:`nnems.grid.microgrid.Microgrid.solver_at`)."""
+        warm = self.microgrid.solver_at(load_scale=load_scale, x0=x0)
+        flat: list[Callable[[np.ndarray], DroopSolution]] = []
+
+        def solve(f_n: np.ndarray) -> DroopSolution:
+            self.solves += 1
+            try:
+                return warm(f_n)
+            except PowerFlowDidNotConverge:
+                if x0 is None:
+                    raise
+                self.solves += 1
+                if not flat:
+                    flat.append(self.microgrid.solver_at(load_scale=load_scale, x0=None))
+                return flat[0](f_n)
+
+        return solve
+
 
 def resample_profiles(profiles: pd.DataFrame, step_minutes: int) -> pd.DataFrame:
     """The profiles at ``step_minutes`` by linear interpolation in time.
@@ -225,19 +248,21 @@ def _apply_limits(
         solution = plant.solve(decision.f_n, load_pu * served, x0=solution)
     p_inv = solution.p_inv * s_base
     p_bat = p_inv - p_pv_plan
+    # np.maximum / np.minimum for np.clip, which numpy documents as their composition: the
+    # same values at a fifth of the call's cost, paid several times per step of every month.
     # Full battery: the DG's PV gives up what the battery cannot take.
-    over = np.clip(-p_bat - max_ch, 0.0, None)
-    p_pv = np.clip(p_pv_plan - over, 0.0, None)
+    over = np.maximum(-p_bat - max_ch, 0.0)
+    p_pv = np.maximum(p_pv_plan - over, 0.0)
     p_bat = p_inv - p_pv
     # What no local action could resolve (clipped, counted).
-    unbalanced = np.clip(-p_bat - max_ch, 0.0, None) + np.clip(p_bat - max_dis, 0.0, None)
-    p_bat_applied = np.clip(p_bat, -max_ch, max_dis)
+    unbalanced = np.maximum(-p_bat - max_ch, 0.0) + np.maximum(p_bat - max_dis, 0.0)
+    p_bat_applied = np.minimum(np.maximum(p_bat, -max_ch), max_dis)
     return {
         "solution": solution,
         "served": served,
         "p_pv": p_pv,
         "p_bat": p_bat_applied,
-        "curtail_kw": float(np.clip(p_pv_avail - p_pv, 0.0, None).sum()),
+        "curtail_kw": float(np.maximum(p_pv_avail - p_pv, 0.0).sum()),
         "shed_kw": (1.0 - served) * p_load_nom_kw,
         "unbalanced_kw": float(unbalanced.sum()),
         "n_dg": n_dg,
@@ -304,18 +329,20 @@ def _run_month(
     # The state before the first step: fixed set-points at the first step's load.
     previous = plant.solve(np.asarray(f_n_initial, dtype=float), float(load_all[0]))
     rows = []
+    # The steps' timestamps at once: indexing the DatetimeIndex per step cost several
+    # microseconds a step.
+    times = list(time_index)
     started = time.perf_counter()
     for k in range(len(profiles)):
         p_pv_avail = p_pv_all[k]
         load_pu = float(load_all[k])
         decision = decide(k, dt_h, p_pv_avail, load_pu, soc, previous)
         applied = _apply_limits(decision, plant, p_pv_avail, load_pu, soc, battery, dt_h)
-        soc = np.clip(
-            soc + battery.soc_change_pct(applied["p_bat"], dt_h),
-            battery.soc_min_pct,
+        soc = np.minimum(
+            np.maximum(soc + battery.soc_change_pct(applied["p_bat"], dt_h), battery.soc_min_pct),
             battery.soc_max_pct,
         )
-        rows.append(_row(time_index[k], load_pu, p_pv_avail, decision, applied, soc, s_base))
+        rows.append(_row(times[k], load_pu, p_pv_avail, decision, applied, soc, s_base))
         previous = applied["solution"]
         if progress_every and (k + 1) % progress_every == 0:
             rate = (k + 1) / (time.perf_counter() - started)
@@ -457,6 +484,7 @@ def closed_loop_month(
         # final re-solve repeat earlier ones. ``power_flows`` counts evaluations (reported as
         # loop_iterations), solved or recalled.
         solved: dict[bytes, DroopSolution | None] = {}
+        solve_at_step = plant.at_load(load, previous)
 
         def solve(f_n: np.ndarray) -> DroopSolution | None:
             nonlocal power_flows
@@ -464,7 +492,7 @@ def closed_loop_month(
             key = np.asarray(f_n, dtype=float).tobytes()
             if key not in solved:
                 try:
-                    solved[key] = plant.solve(f_n, load, x0=previous)
+                    solved[key] = solve_at_step(f_n)
                 except PowerFlowDidNotConverge:
                     solved[key] = None
             return solved[key]

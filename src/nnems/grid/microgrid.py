@@ -15,7 +15,7 @@ the total in proportion to its rating (:meth:`Microgrid.sharing_error_pct`).
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,7 @@ from nnems.grid.powerflow import (
     DroopSolution,
     LoadModel,
     PowerFlowDidNotConverge,
+    droop_power_flow_at,
     droop_power_flow_batch,
     per_dg,
     solve_droop_power_flow,
@@ -291,6 +292,21 @@ class Microgrid:
             if not retry_flat or x0 is None:
                 raise
         return solve_droop_power_flow(self.network, f_n, x0=None, **kwargs)
+
+    def solver_at(
+        self, *, load_scale: float = 1.0, x0: DroopSolution | None = None
+    ) -> Callable[[float | Sequence[float] | np.ndarray], DroopSolution]:
+        """``f_n -> self.solve(f_n, load_scale=load_scale, x0=x0)``, with what does not depend
+        on ``f_n`` done once (:func:`nnems.grid.powerflow.droop_power_flow_at`)."""
+        return droop_power_flow_at(
+            self.network,
+            droop=self.droop,
+            load_scale=load_scale,
+            load_model=self.load_model,
+            x0=x0,
+            tol=self.power_flow.tol_pu,
+            max_iter=self.power_flow.max_iter,
+        )
 
     def solve_batch(self, f_n_rows: np.ndarray, load_scale_rows: np.ndarray) -> dict:
         """Many operating points, warm-started in sequence

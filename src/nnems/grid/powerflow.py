@@ -19,7 +19,7 @@ load consumes them.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -743,73 +743,121 @@ def solve_droop_power_flow(
         If the mismatch is not below ``tol`` after ``max_iter`` steps, the iterate stops
         being finite, the Jacobian is singular, or a voltage magnitude becomes non-positive.
     """
+    return droop_power_flow_at(
+        net,
+        droop=droop,
+        load_scale=load_scale,
+        p_load_pu=p_load_pu,
+        q_load_pu=q_load_pu,
+        load_model=load_model,
+        x0=x0,
+        tol=tol,
+        max_iter=max_iter,
+        kernel=kernel,
+    )(f_n)
+
+
+def droop_power_flow_at(
+    net: Network,
+    *,
+    droop: DroopParams,
+    load_scale: float = 1.0,
+    p_load_pu: np.ndarray | Sequence[float] | None = None,
+    q_load_pu: np.ndarray | Sequence[float] | None = None,
+    load_model: LoadModel = LoadModel(),
+    x0: DroopSolution | None = None,
+    tol: float = 1e-10,
+    max_iter: int = 20,
+    kernel: str = "compiled",
+) -> Callable[[float | Sequence[float] | np.ndarray], DroopSolution]:
+    """:func:`solve_droop_power_flow` at fixed loads and start, as a function of ``f_n``.
+
+    ``droop_power_flow_at(net, ..., x0=x0)(f_n)`` is ``solve_droop_power_flow(net, f_n, ...,
+    x0=x0)``, the same operations (the latter calls the former). What does not depend on
+    the set-points (the nominal loads, the demand at the start's voltages, the checks) is
+    done once: the month's loop solves several set-points per step from one start at one
+    load, and that part was about a third of each solve's Python work (py-spy, the month of
+    ``nn_decentral_soc``).
+
+    The parameters are :func:`solve_droop_power_flow`'s but ``f_n``; the returned function
+    raises as it does.
+    """
     static = _static(net)
     arrays = _droop_arrays(net, droop)
-    f_n_array = per_dg(f_n, net.n_dg, "f_n")
     p0, q0 = _nominal_loads(net, load_scale, p_load_pu, q_load_pu)
-    n_bus = static.n_bus
+    n_bus, n_dg = static.n_bus, static.n_dg
 
     if x0 is None:
-        v = np.ones(n_bus)
-        theta = np.zeros(n_bus)
+        v0 = theta0 = None
         p_demand = float(p0.sum())
     else:
         if np.shape(x0.v) != (n_bus,):
             raise ValueError(f"x0 has {np.size(x0.v)} bus voltages, the network {n_bus} buses")
-        v = np.array(x0.v, dtype=float)
-        theta = np.array(x0.theta, dtype=float)
+        v0, theta0 = x0.v, x0.theta
         # The new demand at the old voltages: the droop law then predicts f almost exactly.
         # Constant power (the default) multiplies p0 by exactly 1.0 twice; skipping the
         # products gives the same sum, bit for bit, at a fifth of this line's cost.
         if load_model.a_p == 0.0 and load_model.k_pf == 0.0:
             p_demand = x0.p_loss + float(p0.sum())
         else:
+            v_start = np.array(v0, dtype=float)
             p_demand = x0.p_loss + float(
-                (p0 * v**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
+                (p0 * v_start**load_model.a_p * (1.0 + load_model.k_pf * (x0.f - 1.0))).sum()
             )
     m_p, n_q = arrays.m_p, arrays.n_q
-    # Equal slopes (a float, _slopes). getattr, and sum / n for the mean: np.ndim's and
-    # np.mean's results to the bit, without their overhead, which this line paid per solve.
-    if getattr(m_p, "ndim", 0) == 0:
-        f = float(f_n_array.sum() / static.n_dg - m_p * p_demand / static.n_dg)
-    else:
-        # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.
-        f = float(((f_n_array / m_p).sum() - p_demand) / (1.0 / m_p).sum())
-
+    equal_slopes = getattr(m_p, "ndim", 0) == 0
     if kernel not in ("compiled", "numpy"):
         raise ValueError(f"kernel must be 'compiled' or 'numpy', got {kernel!r}")
     newton = _newton_numpy if kernel == "numpy" else _newton_compiled
-    status, iterations, largest, f, p_load, q_load, p_loss, q_loss = newton(
-        static, arrays, f_n_array, p0, q0, load_model, v, theta, f, tol, max_iter
-    )
-    if status != NEWTON_CONVERGED:
-        raise PowerFlowDidNotConverge(
+
+    def solve(f_n: float | Sequence[float] | np.ndarray) -> DroopSolution:
+        f_n_array = per_dg(f_n, n_dg, "f_n")
+        if v0 is None:
+            v = np.ones(n_bus)
+            theta = np.zeros(n_bus)
+        else:
+            # Copies: the Newton iteration updates its iterate in place.
+            v = np.array(v0, dtype=float)
+            theta = np.array(theta0, dtype=float)
+        # Equal slopes (a float, _slopes). sum / n for the mean: np.mean's result to the bit,
+        # without its overhead, which this line paid per solve.
+        if equal_slopes:
+            f = float(f_n_array.sum() / n_dg - m_p * p_demand / n_dg)
+        else:
+            # Where the droop lines meet the demand: sum_i (f_n_i - f) / m_p_i = P.
+            f = float(((f_n_array / m_p).sum() - p_demand) / (1.0 / m_p).sum())
+        status, iterations, largest, f, p_load, q_load, p_loss, q_loss = newton(
+            static, arrays, f_n_array, p0, q0, load_model, v, theta, f, tol, max_iter
+        )
+        if status != NEWTON_CONVERGED:
+            raise PowerFlowDidNotConverge(
+                iterations=iterations,
+                mismatch=largest,
+                tol=tol,
+                f_n=f_n_array,
+                load_scale=load_scale,
+                p_load_total_pu=float(p0.sum()),
+                f_last=f,
+                reason=_NEWTON_FAILURES[status],
+            )
+        return DroopSolution(
+            f=f,
+            v=v,
+            theta=theta,
+            p_inv=(f_n_array - f) / m_p,
+            q_inv=(arrays.v_n - v[static.dg_bus]) / n_q,
+            p_load=p_load,
+            q_load=q_load,
+            p_loss=p_loss,
+            q_loss=q_loss,
             iterations=iterations,
             mismatch=largest,
-            tol=tol,
-            f_n=f_n_array,
-            load_scale=load_scale,
-            p_load_total_pu=float(p0.sum()),
-            f_last=f,
-            reason=_NEWTON_FAILURES[status],
+            f_n=f_n_array.copy(),
+            s_base_kva=net.s_base_kva,
+            f_base_hz=net.f_base_hz,
         )
 
-    return DroopSolution(
-        f=f,
-        v=v,
-        theta=theta,
-        p_inv=(f_n_array - f) / m_p,
-        q_inv=(arrays.v_n - v[static.dg_bus]) / n_q,
-        p_load=p_load,
-        q_load=q_load,
-        p_loss=p_loss,
-        q_loss=q_loss,
-        iterations=iterations,
-        mismatch=largest,
-        f_n=f_n_array.copy(),
-        s_base_kva=net.s_base_kva,
-        f_base_hz=net.f_base_hz,
-    )
+    return solve
 
 
 def droop_power_flow_batch(
