@@ -11,6 +11,22 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _step_model_cache(tmp_path_factory: pytest.TempPathFactory):
+    """The compiled step OPF (nnems.opf.step_model_cache) in a folder of the test session,
+    not the user's cache; the subprocesses and pipelines the tests start inherit it."""
+    import os
+
+    folder = tmp_path_factory.mktemp("nnems_cache")
+    before = os.environ.get("NNEMS_CACHE_DIR")
+    os.environ["NNEMS_CACHE_DIR"] = str(folder)
+    yield folder
+    if before is None:
+        os.environ.pop("NNEMS_CACHE_DIR", None)
+    else:
+        os.environ["NNEMS_CACHE_DIR"] = before
+
+
 @pytest.fixture(scope="session")
 def repo() -> Path:
     return REPO

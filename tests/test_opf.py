@@ -8,7 +8,7 @@ from paper_microgrid import DROOP, paper_battery, paper_microgrid, paper_network
 
 from nnems.grid.powerflow import DroopParams, solve_droop_power_flow
 from nnems.opf.bands import fn_band
-from nnems.opf.step import OpfInfeasible, OpfSettings, StepInputs, StepSolver
+from nnems.opf.step import OpfInfeasible, OpfSettings, StepInputs, StepOpf, StepSolver
 
 NET = paper_network()
 MICROGRID = paper_microgrid()
@@ -120,12 +120,17 @@ def test_the_labels_voltages_and_losses_are_cvxpys_own_values(solver, pv_kw, loa
     from cvxpy's evaluation of the expressions: the same values to the bit, also with shedding."""
     result = solver.solve(step(pv_kw, load_pu=load_pu, soc=soc))
     assert (result.shed_kw > 1.0) == sheds
+    # The solver's compiled LP holds plain values; the cvxpy problem it was compiled from,
+    # given those values, evaluates its expressions.
     opf = solver.relaxed
-    v_bus = opf.expr["v_bus"].value
+    reference = StepOpf(MICROGRID, solver.settings, integral=False)
+    for name, holder in opf._terms.items():
+        reference._terms[name].save_value(holder.value)
+    v_bus = reference.expr["v_bus"].value
     assert np.array_equal(opf.v_bus_value(), v_bus)
-    assert opf.p_loss_value() == float(opf.expr["p_loss"].value)
+    assert opf.p_loss_value() == float(reference.expr["p_loss"].value)
     assert (result.v_min, result.v_max) == (v_bus.min(), v_bus.max())
-    assert result.p_loss == float(opf.expr["p_loss"].value) * NET.s_base_kva
+    assert result.p_loss == float(reference.expr["p_loss"].value) * NET.s_base_kva
 
 
 def test_full_battery_curtails_pv_and_flags_it(solver):

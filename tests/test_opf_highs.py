@@ -71,7 +71,7 @@ def test_the_patterns_load_the_lp_of_the_current_parameters_when_it_is_not_there
 
     def patterns(*, after: StepInputs | None) -> float:
         opf = StepSolver(MICROGRID, OpfSettings(backend="highs")).relaxed
-        highs = HighsStep(opf.problem, opf.var, opf.var["charging"], {"threads": 1})
+        highs = HighsStep(opf.model, opf.par, opf.var, {"threads": 1})
         if after is not None:
             opf.set_parameters(after, lin)
             highs.solve_relaxation()  # HiGHS now holds that step's LP

@@ -27,7 +27,6 @@ from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Any
 
-import cvxpy as cp
 import numpy as np
 
 from nnems.grid.microgrid import Microgrid
@@ -37,9 +36,28 @@ from nnems.grid.powerflow import (
     LoadModel,
     PowerFlowDidNotConverge,
 )
-from nnems.opf.highs_model import HighsStep, complementary
+from nnems.opf.highs_model import HighsStep, StepModel, complementary
 
 logger = logging.getLogger(__name__)
+
+
+class _Cvxpy:
+    """cvxpy, imported at its first use (``cp.Parameter`` and the like below).
+
+    The HiGHS backend takes its step model from the compiled cache
+    (:mod:`nnems.opf.step_model_cache`) and never builds the cvxpy problem, so a job that
+    solves steps that were compiled before does not pay cvxpy's import, about a second of an
+    OPF job's start. The cvxpy backend, the compilation and the infeasibility diagnosis import
+    it as before.
+    """
+
+    def __getattr__(self, name: str) -> Any:
+        import cvxpy
+
+        return getattr(cvxpy, name)
+
+
+cp = _Cvxpy()
 
 CONSTRAINT_FAMILIES = (
     "droop",
@@ -157,6 +175,40 @@ class _UncheckedParameter:
     @value.setter
     def value(self, value: Any) -> None:
         self._parameter.save_value(np.asarray(value, dtype=float))
+
+
+class _Value:
+    """A parameter's or a variable's value in a compiled step model (no cvxpy object)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value: Any = None
+
+
+class _Checked:
+    """Writes a value holder as :class:`_UncheckedParameter` writes a cvxpy Parameter: a
+    float array, the same numbers the compiled LP then reads."""
+
+    __slots__ = ("_holder",)
+
+    def __init__(self, holder: _Value) -> None:
+        self._holder = holder
+
+    @property
+    def value(self) -> Any:
+        return self._holder.value
+
+    @value.setter
+    def value(self, value: Any) -> None:
+        self._holder.value = np.asarray(value, dtype=float)
+
+
+def _neutral_inputs(microgrid: Microgrid) -> StepInputs:
+    """A step to give the parameters values with: no PV, rated load, mid SoC, the paper's
+    band."""
+    n_dg = microgrid.n_dg
+    return StepInputs(np.zeros(n_dg), 1.0, np.full(n_dg, 50.0), 0.995, 1.005)
 
 
 def _scalar_if_equal(values: np.ndarray) -> float | np.ndarray:
@@ -333,6 +385,7 @@ class StepOpf:
         settings: OpfSettings,
         families: Sequence[str] = CONSTRAINT_FAMILIES,
         integral: bool = True,
+        build: bool = True,
     ) -> None:
         unknown = set(families) - set(CONSTRAINT_FAMILIES)
         if unknown:
@@ -371,8 +424,44 @@ class StepOpf:
         self.rated_share = (
             None if microgrid.equal_ratings else microgrid.rating_kva / microgrid.rating_kva.sum()
         )
+        #: The compiled LP (:class:`~nnems.opf.highs_model.StepModel`) of a step model made by
+        #: :meth:`for_highs`; None for a cvxpy problem.
+        self.model: StepModel | None = None
+        if build:
+            self._build()
 
-        self._build()
+    @classmethod
+    def for_highs(cls, microgrid: Microgrid, settings: OpfSettings) -> StepOpf:
+        """The LP relaxation for the HiGHS backend, from its compiled model.
+
+        The compiled model comes from the cache (:func:`nnems.opf.step_model_cache.
+        compiled_step_model`), which compiles the cvxpy problem only where no model was
+        compiled for these inputs. Its parameters and variables are value holders
+        (``par[name].value``, ``var[name].value``, as on the cvxpy problem); there is no
+        ``problem`` and no ``expr``: :meth:`v_bus_value` and :meth:`p_loss_value` evaluate the
+        same expressions in numpy.
+        """
+        from nnems.opf.step_model_cache import compiled_step_model
+
+        opf = cls(microgrid, settings, integral=False, build=False)
+
+        def compile_now() -> StepModel:
+            reference = cls(microgrid, settings, integral=False)
+            # get_problem_data applies the parameters: any values do, the compiled map does
+            # not depend on them.
+            reference.set_parameters(
+                _neutral_inputs(microgrid), LinearisationPoint.no_load(opf.net)
+            )
+            return StepModel.from_problem(
+                reference.problem, reference.par, reference.var, reference.var["charging"]
+            )
+
+        opf.model = compiled_step_model(microgrid, settings, opf.families, compile_now)
+        opf.par = {name: _Value() for name in opf.model.parameter_names}
+        opf.var = {name: _Value() for name in opf.model.variables}
+        opf._terms = {**opf.par, **opf.var}
+        opf._unchecked = {name: _Checked(holder) for name, holder in opf.par.items()}
+        return opf
 
     # .. variables and parameters ..
 
@@ -754,12 +843,24 @@ class StepSolver:
     def __init__(self, microgrid: Microgrid, settings: OpfSettings) -> None:
         self.microgrid, self.settings = microgrid, settings
         self.net = microgrid.network
-        self.opf = StepOpf(microgrid, settings)
         # The LP relaxation first: when its optimum already charges or discharges each
         # battery (never both), it is feasible for the MILP at the MILP's lower bound, hence
         # optimal, and HiGHS's branch-and-bound set-up (most of a MILP solve here) is saved.
-        self.relaxed = StepOpf(microgrid, settings, integral=False)
+        # Backend highs: the compiled LP and the binaries' patterns (StepOpf.for_highs);
+        # backend cvxpy: the cvxpy problems, the MILP solved by HiGHS's branch and bound.
+        if settings.backend == "highs":
+            self.relaxed = StepOpf.for_highs(microgrid, settings)
+        else:
+            self.relaxed = StepOpf(microgrid, settings, integral=False)
+        self._milp: StepOpf | None = None
         self._highs: HighsStep | None = None  # built at the first solve (backend highs)
+
+    @property
+    def opf(self) -> StepOpf:
+        """The MILP as a cvxpy problem (the reference backend's; built at first use)."""
+        if self._milp is None:
+            self._milp = StepOpf(self.microgrid, self.settings)
+        return self._milp
 
     @classmethod
     def from_config(
@@ -803,7 +904,7 @@ class StepSolver:
         if self.settings.backend == "highs":
             if self._highs is None:
                 self._highs = HighsStep(
-                    opf.problem, opf.var, opf.var["charging"], dict(self.settings.highs_options)
+                    opf.model, opf.par, opf.var, dict(self.settings.highs_options)
                 )
             relaxed = self._highs.solve_relaxation()
             if relaxed.status == "optimal" and _complementary(opf):
