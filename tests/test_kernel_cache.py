@@ -52,7 +52,7 @@ def test_jobs_compile_no_kernel_after_the_warm_up(tmp_path: Path, repo: Path) ->
         check=True,
     )
     # A fresh cache: the warm-up compiled each kernel itself.
-    assert warm.stdout.count(" 1 compiled,") == 2, warm.stdout
+    assert warm.stdout.count(" 1 compiled,") == 3, warm.stdout
     jobs = subprocess.run(
         [sys.executable, "-c", JOB_CALLS, config],
         env=env,
@@ -63,6 +63,7 @@ def test_jobs_compile_no_kernel_after_the_warm_up(tmp_path: Path, repo: Path) ->
     status = json.loads(jobs.stdout.strip().splitlines()[-1])
     assert {row["name"] for row in status} == {
         "nnems.grid.droop_newton.solve_droop_newton",
+        "nnems.grid.droop_newton.solve_droop_newton_rows",
         "nnems.closed_loop.droop_inverter_step.plant_step",
     }
     for row in status:

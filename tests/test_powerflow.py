@@ -254,6 +254,34 @@ def test_batch_reports_a_failed_row_without_raising(net: Network) -> None:
     assert batch["reason"][2] == ""
 
 
+@pytest.mark.parametrize("slopes", ["equal", "per DG"])
+def test_the_compiled_batch_is_the_row_by_row_batch_bit_for_bit(net: Network, slopes: str) -> None:
+    # Many rows in a random order (the learning stage's test rows), with failures: from the
+    # warm start alone (a budget of 3 steps after a far row), from both starts (an impossible
+    # load), and rows after them, which start from the last success.
+    droop = DROOP if slopes == "equal" else DroopParams.from_physical(
+        rating_kva=np.array([100.0, 80.0, 120.0]), rating_ref_kva=100.0
+    )  # fmt: skip
+    rng = np.random.default_rng(3)
+    n = 60
+    f_n_rows = 1.0 + rng.uniform(-0.01, 0.01, (n, 1)) + rng.uniform(-2e-4, 2e-4, (n, 3))
+    load_scale_rows = rng.uniform(0.05, 1.6, n)
+    load_scale_rows[[7, 8, 30]] = [50.0, 60.0, 45.0]
+    for max_iter in (20, 3):
+        compiled = droop_power_flow_batch(
+            net, f_n_rows, load_scale_rows, droop, max_iter=max_iter,
+            load_model=LoadModel(a_q=2.0, k_qf=1.0),
+        )  # fmt: skip
+        by_row = droop_power_flow_batch(
+            net, f_n_rows, load_scale_rows, droop, max_iter=max_iter,
+            load_model=LoadModel(a_q=2.0, k_qf=1.0), compiled_loop=False,
+        )  # fmt: skip
+        for key in ("f", "p_inv", "q_inv", "v_min", "v_max", "p_loss", "iterations", "converged"):
+            assert np.array_equal(compiled[key], by_row[key], equal_nan=key != "converged"), key
+        assert compiled["reason"].tolist() == by_row["reason"].tolist()
+        assert 3 <= (~compiled["converged"]).sum() < n  # failures, and rows after them
+
+
 def test_warm_start_from_another_network_is_rejected(net: Network, unequal: DroopSolution) -> None:
     foreign = DroopSolution(**{**unequal.__dict__, "v": unequal.v[:5], "theta": unequal.theta[:5]})
     with pytest.raises(ValueError, match="x0 has 5 bus voltages"):

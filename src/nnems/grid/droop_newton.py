@@ -30,6 +30,7 @@ __all__ = [
     "NEWTON_NON_POSITIVE_VOLTAGE",
     "droop_mismatch_jacobian_compiled",
     "solve_droop_newton",
+    "solve_droop_newton_rows",
 ]
 
 # Outcomes of solve_droop_newton; the caller turns every one but the first into an error.
@@ -275,3 +276,84 @@ def solve_droop_newton(
         p_loss += s_network[k].real
         q_loss += s_network[k].imag
     return status, iterations, largest, f, p_load, q_load, p_loss, q_loss
+
+
+@njit(cache=True, error_model="numpy")
+def solve_droop_newton_rows(
+    from_bus, to_bus, r, x, dg_bus, f_n_rows, v_n, m_p, n_q, p0_rows, q0_rows, p0_sums,
+    f_start_terms, equal_slopes, m_p_mean, slopes_sum, a_p, a_q, k_pf, k_qf, droop_p_bus,
+    droop_q_bus, tol, max_iter,
+):  # fmt: skip
+    """:func:`solve_droop_newton` for many operating points in sequence, each from the last
+    success, retried from a flat start where that fails (the batch of
+    :func:`nnems.grid.powerflow.droop_power_flow_batch`, for loads whose active power does not
+    depend on the voltage or the frequency, so that the start's demand is ``P_loss + sum p0``).
+
+    The per-row sums that numpy takes in its own order are given (``p0_sums``: each row's
+    ``p0.sum()``; ``f_start_terms``: ``f_n.sum() / N`` with equal slopes, else
+    ``(f_n / m_p).sum()``), so that each row's start is the single solve's to the bit:
+    ``f = term - m_p_mean * P / N`` with equal slopes (``m_p_mean`` the scalar slope), else
+    ``(term - P) / slopes_sum`` (``slopes_sum = (1 / m_p).sum()``).
+
+    Returns
+    -------
+    status, iterations : numpy.ndarray of int64, shape (n,)
+        The last attempt's outcome and steps (its failure where both attempts failed).
+    largest, f : numpy.ndarray, shape (n,)
+        The last attempt's largest mismatch and frequency.
+    v, theta : numpy.ndarray, shape (n, n_bus)
+        The solutions' voltages and angles (the last attempt's iterate where it failed).
+    p_loss : numpy.ndarray, shape (n,)
+        The solutions' losses.
+    """
+    n_rows = f_n_rows.shape[0]
+    n_bus = p0_rows.shape[1]
+    n_dg = f_n_rows.shape[1]
+    status = np.zeros(n_rows, dtype=np.int64)
+    iterations = np.zeros(n_rows, dtype=np.int64)
+    largest = np.zeros(n_rows)
+    f_out = np.zeros(n_rows)
+    p_loss = np.zeros(n_rows)
+    v_out = np.zeros((n_rows, n_bus))
+    theta_out = np.zeros((n_rows, n_bus))
+    have_previous = False
+    previous_v = np.ones(n_bus)
+    previous_theta = np.zeros(n_bus)
+    previous_p_loss = 0.0
+    v = np.empty(n_bus)
+    theta = np.empty(n_bus)
+    for row in range(n_rows):
+        attempts = 2 if have_previous else 1
+        for attempt in range(attempts):
+            warm = have_previous and attempt == 0
+            if warm:
+                v[:] = previous_v
+                theta[:] = previous_theta
+                p_demand = previous_p_loss + p0_sums[row]
+            else:
+                v[:] = 1.0
+                theta[:] = 0.0
+                p_demand = p0_sums[row]
+            if equal_slopes:
+                f = f_start_terms[row] - m_p_mean * p_demand / n_dg
+            else:
+                f = (f_start_terms[row] - p_demand) / slopes_sum
+            outcome, steps, worst, f, _, _, loss, _ = solve_droop_newton(
+                from_bus, to_bus, r, x, dg_bus, f_n_rows[row], v_n, m_p, n_q, p0_rows[row],
+                q0_rows[row], a_p, a_q, k_pf, k_qf, droop_p_bus, droop_q_bus, v, theta, f,
+                tol, max_iter,
+            )  # fmt: skip
+            status[row] = outcome
+            iterations[row] = steps
+            largest[row] = worst
+            f_out[row] = f
+            v_out[row] = v
+            theta_out[row] = theta
+            if outcome == NEWTON_CONVERGED:
+                p_loss[row] = loss
+                previous_v[:] = v
+                previous_theta[:] = theta
+                previous_p_loss = loss
+                have_previous = True
+                break
+    return status, iterations, largest, f_out, v_out, theta_out, p_loss

@@ -32,6 +32,7 @@ from nnems.grid.droop_newton import (
     NEWTON_NOT_FINITE,
     NEWTON_SINGULAR,
     solve_droop_newton,
+    solve_droop_newton_rows,
 )
 from nnems.grid.network import Network, incidence
 
@@ -869,6 +870,7 @@ def droop_power_flow_batch(
     load_model: LoadModel = LoadModel(),
     tol: float = 1e-10,
     max_iter: int = 20,
+    compiled_loop: bool = True,
 ) -> dict[str, np.ndarray]:
     """Solve many operating points in sequence, each warm-started from the last success.
 
@@ -891,6 +893,10 @@ def droop_power_flow_batch(
         Largest admissible absolute power mismatch [p.u.].
     max_iter : int
         Most Newton steps per attempt.
+    compiled_loop : bool
+        Loop over the rows in compiled code (:func:`_compiled_batch`) where the loads allow
+        it; False: one :func:`solve_droop_power_flow` per row, the reference it is tested
+        against. Both give the same results to the bit.
 
     Returns
     -------
@@ -915,6 +921,9 @@ def droop_power_flow_batch(
         "converged": np.zeros(n_rows, dtype=bool),
         "reason": np.full(n_rows, "", dtype=object),
     }
+    if compiled_loop and load_model.a_p == 0.0 and load_model.k_pf == 0.0:
+        _compiled_batch(net, f_n_rows, load_scale_rows, droop, load_model, tol, max_iter, result)
+        return result
     previous: DroopSolution | None = None
     for row in range(n_rows):
         solution: DroopSolution | None = None
@@ -947,3 +956,88 @@ def droop_power_flow_batch(
         result["converged"][row] = True
         previous = solution
     return result
+
+
+def _compiled_batch(
+    net: Network,
+    f_n_rows: np.ndarray,
+    load_scale_rows: np.ndarray,
+    droop: DroopParams,
+    load_model: LoadModel,
+    tol: float,
+    max_iter: int,
+    result: dict[str, np.ndarray],
+) -> None:
+    """:func:`droop_power_flow_batch`'s loop in one compiled call, into ``result``.
+
+    For loads whose active power depends on neither the voltage nor the frequency, the start's
+    demand is the last solution's losses plus the nominal load, and each row is what
+    :func:`solve_droop_power_flow` gives it: the same start (the sums numpy takes are taken
+    here, by numpy, per row), the same Newton iteration, the same outputs computed the same way
+    (``tests/test_powerflow.py`` compares them to the bit, failures included). Its Python
+    around each solve was about a third of a training job's physics check.
+    """
+    static = _static(net)
+    arrays = _droop_arrays(net, droop)
+    n_rows, n_dg = f_n_rows.shape
+    m_p, n_q = arrays.m_p, arrays.n_q
+    equal_slopes = getattr(m_p, "ndim", 0) == 0
+    f_n_checked = np.empty((n_rows, n_dg))
+    p0_rows = net.p_load_rated_pu[None, :] * load_scale_rows[:, None]
+    q0_rows = net.q_load_rated_pu[None, :] * load_scale_rows[:, None]
+    p0_sums = np.empty(n_rows)
+    f_terms = np.empty(n_rows)
+    for row in range(n_rows):
+        f_n_array = per_dg(f_n_rows[row], n_dg, "f_n")
+        f_n_checked[row] = f_n_array
+        p0_sums[row] = float(p0_rows[row].sum())
+        # As solve_droop_power_flow's start: f_n.sum() / N, or (f_n / m_p).sum().
+        f_terms[row] = f_n_array.sum() / n_dg if equal_slopes else (f_n_array / m_p).sum()
+    status, iterations, largest, f, v, _, p_loss = solve_droop_newton_rows(
+        static.from_bus,
+        static.to_bus,
+        static.r,
+        static.x,
+        static.dg_bus,
+        f_n_checked,
+        arrays.v_n,
+        arrays.m_p_per_dg,
+        arrays.n_q_per_dg,
+        p0_rows,
+        q0_rows,
+        p0_sums,
+        f_terms,
+        equal_slopes,
+        float(m_p) if equal_slopes else 0.0,
+        0.0 if equal_slopes else float((1.0 / m_p).sum()),
+        float(load_model.a_p),
+        float(load_model.a_q),
+        float(load_model.k_pf),
+        float(load_model.k_qf),
+        arrays.droop_p_bus,
+        arrays.droop_q_bus,
+        float(tol),
+        int(max_iter),
+    )
+    ok = status == NEWTON_CONVERGED
+    result["converged"][:] = ok
+    result["f"][ok] = f[ok]
+    result["p_inv"][ok] = (f_n_checked[ok] - f[ok, None]) / m_p
+    result["q_inv"][ok] = (arrays.v_n - v[ok][:, static.dg_bus]) / n_q
+    result["v_min"][ok] = v[ok].min(axis=1)
+    result["v_max"][ok] = v[ok].max(axis=1)
+    result["p_loss"][ok] = p_loss[ok]
+    result["iterations"][ok] = iterations[ok]
+    for row in np.flatnonzero(~ok):
+        result["reason"][row] = str(
+            PowerFlowDidNotConverge(
+                iterations=int(iterations[row]),
+                mismatch=float(largest[row]),
+                tol=tol,
+                f_n=f_n_checked[row],
+                load_scale=float(load_scale_rows[row]),
+                p_load_total_pu=float(p0_sums[row]),
+                f_last=float(f[row]),
+                reason=_NEWTON_FAILURES[int(status[row])],
+            )
+        )

@@ -1,7 +1,8 @@
 """The compiled kernels built into numba's on-disk cache before the pipeline's jobs need them.
 
 Three modules are compiled by numba with ``cache=True``: the droop power flow's Newton
-iteration (:mod:`nnems.grid.droop_newton`), the dynamic model's integration step
+iteration and its loop over a batch of operating points (:mod:`nnems.grid.droop_newton`),
+the dynamic model's integration step
 (:mod:`nnems.closed_loop.droop_inverter_step`) and its load-bus iteration
 (:mod:`nnems.closed_loop.load_bus_iteration`). The first process that calls a kernel compiles
 it and writes the machine code to ``__pycache__`` beside its source; every later process loads
@@ -47,10 +48,11 @@ def kernel_dispatchers() -> dict[str, Any]:
     cached with them; no job calls them from Python.
     """
     from nnems.closed_loop.droop_inverter_step import plant_step
-    from nnems.grid.droop_newton import solve_droop_newton
+    from nnems.grid.droop_newton import solve_droop_newton, solve_droop_newton_rows
 
     return {
         "nnems.grid.droop_newton.solve_droop_newton": solve_droop_newton,
+        "nnems.grid.droop_newton.solve_droop_newton_rows": solve_droop_newton_rows,
         "nnems.closed_loop.droop_inverter_step.plant_step": plant_step,
     }
 
