@@ -90,6 +90,36 @@ def test_sampled_controller_samples_every_period() -> None:
     np.testing.assert_allclose(sample_times, 0.25 + 0.1 * np.arange(8), atol=1e-12)
 
 
+@pytest.mark.parametrize("fixed_f_n", [None, 1.003])
+def test_a_sampled_controller_measures_only_where_it_reads_the_measurement(fixed_f_n) -> None:
+    # The 40 s cases measure lazily (setpoints_when); the set-points must be setpoints'
+    # at every call, and the measurement taken only at the samples and, without fixed
+    # set-points, where the fixed ones are the measured f_n (before enable and the delay).
+    times = np.round(np.arange(0.0, 0.6, 0.001), 9)
+    eager = SampledController(_Clock(), 0.01, delay_s=0.02, enable_t_s=0.25, fixed_f_n=fixed_f_n)
+    lazy = SampledController(_Clock(), 0.01, delay_s=0.02, enable_t_s=0.25, fixed_f_n=fixed_f_n)
+    eager.reset(3)
+    lazy.reset(3)
+    measured_at = []
+
+    def measure_at(t: float):
+        def measure() -> Measurement:
+            measured_at.append(t)
+            return _measurement(f_n=0.9876)
+
+        return measure
+
+    for t in times:
+        expected = eager.setpoints(float(t), _measurement(f_n=0.9876))
+        assert np.array_equal(lazy.setpoints_when(float(t), measure_at(float(t))), expected)
+    samples = [round(t_k, 9) for t_k, _ in lazy.samples]
+    assert samples == [round(0.25 + 0.01 * k, 9) for k in range(35)]
+    # Fixed set-points of their own need no measurement once the DG count is known.
+    unfixed = [t for t in times if t < 0.25 + 0.02 - 1e-9] if fixed_f_n is None else []
+    assert sorted(set(measured_at)) == sorted(set(samples) | set(unfixed))
+    assert len(measured_at) == len(set(measured_at))  # at most once per call
+
+
 def test_sampled_controller_holds_between_samples() -> None:
     controller = SampledController(_Clock(), 0.1, enable_t_s=0.0)
     f_n = _run(controller, TIMES)

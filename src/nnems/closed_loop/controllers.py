@@ -135,6 +135,12 @@ class FixedDroop:
         """Broadcast the set-points to ``n_dg`` DGs."""
         self._f_n = per_dg(self.f_n, n_dg, "f_n", copy=True)
 
+    def setpoints_when(self, t: float, measure: Callable[[], Measurement]) -> np.ndarray:
+        """:meth:`setpoints`, measuring only before :meth:`reset` (for the DG count)."""
+        if self._f_n is None:
+            return self.setpoints(t, measure())
+        return self._f_n.copy()
+
     def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
         """The constant set-points [p.u.]."""
         if self._f_n is None:
@@ -373,17 +379,28 @@ class SampledController:
         #: Sample instants [s] and the set-points computed there, for inspection.
         self.samples: list[tuple[float, np.ndarray]] = []
 
-    def _fixed(self, measurement: Measurement) -> np.ndarray:
+    def _fixed(self, measure: Callable[[], Measurement]) -> np.ndarray:
         if self.fixed_f_n is None:
-            return np.array(measurement.f_n, dtype=float)
-        return per_dg(self.fixed_f_n, np.size(measurement.f_n), "fixed_f_n", copy=True)
+            return np.array(measure().f_n, dtype=float)
+        # The DG count of reset(); measured only where the controller was not reset.
+        n_dg = self._n_dg if self._n_dg else np.size(measure().f_n)
+        return per_dg(self.fixed_f_n, n_dg, "fixed_f_n", copy=True)
 
     def setpoints(self, t: float, measurement: Measurement) -> np.ndarray:
         """Set-points to apply at ``t`` [s]: the last arrived sample, or the fixed ones."""
+        return self.setpoints_when(t, lambda: measurement)
+
+    def setpoints_when(self, t: float, measure: Callable[[], Measurement]) -> np.ndarray:
+        """:meth:`setpoints` with the measurement taken only where it is read: ``measure()``
+        is called (during this call, at most once) at a sample instant and where the fixed
+        set-points come from the measurement. Between samples, most of a case's integration
+        steps, nothing is measured; the set-points are the same."""
         if t < self.enable_t_s - _T_EPS:
-            return self._fixed(measurement)
+            return self._fixed(measure)
         t_k = self.enable_t_s + self._next_k * self.sample_period_s
+        measurement: Measurement | None = None
         if t >= t_k - _T_EPS:
+            measurement = measure()
             value = np.asarray(self.inner(measurement), dtype=float).reshape(-1)
             self._in_flight.append((t_k + self.delay_s, value))
             self.samples.append((t_k, value.copy()))
@@ -393,7 +410,7 @@ class SampledController:
         while self._in_flight and self._in_flight[0][0] <= t + _T_EPS:
             self._held = self._in_flight.popleft()[1]
         if self._held is None:
-            return self._fixed(measurement)
+            return self._fixed(measure if measurement is None else lambda: measurement)
         return self._held.copy()
 
 

@@ -635,7 +635,8 @@ class _Plant:
     def frequencies(self, x: np.ndarray, f_n: np.ndarray) -> tuple[np.ndarray, float]:
         """Each inverter's frequency and the common one, ``mean_i omega_i`` [p.u.]."""
         omega = f_n - self.m_p * x[1]
-        return omega, float(omega.mean())
+        # sum / n: numpy's mean to the bit (its own definition), without its overhead.
+        return omega, float(omega.sum() / omega.size)
 
     def rhs(
         self,
@@ -944,6 +945,7 @@ def simulate(
     out = np.empty((n_steps // stride + 1, len(columns)))
     row = 0
     controller.reset(n_dg)
+    setpoints_when = getattr(controller, "setpoints_when", None)
     f_n = f_n_fixed.copy()
     next_event = 0
     rk4 = params.method == "rk4"
@@ -955,18 +957,27 @@ def simulate(
             _apply_event(*events[next_event], inputs, mppt, s_base)
             next_event += 1
         if inputs.enabled:
-            omega, f_measured = plant.frequencies(x, f_n)
-            measurement = Measurement(
-                f=f_measured,
-                f_local=omega,
-                p_pv_kw=x[3].copy(),
-                p_inv_kw=x[1] * s_base,
-                soc_pct=x[4].copy(),
-                f_n=f_n.copy(),
-                load_pu=float(inputs.p0.sum() / rated_p_total),
-                p_load_kw=float(inputs.p0.sum() * s_base),
-            )
-            new_f_n = np.asarray(controller.setpoints(t, measurement), dtype=float)
+
+            def measure(x: np.ndarray = x, f_n: np.ndarray = f_n) -> Measurement:
+                # This step's state, bound here; called during this step's call of the
+                # controller, if at all.
+                omega, f_measured = plant.frequencies(x, f_n)
+                return Measurement(
+                    f=f_measured,
+                    f_local=omega,
+                    p_pv_kw=x[3].copy(),
+                    p_inv_kw=x[1] * s_base,
+                    soc_pct=x[4].copy(),
+                    f_n=f_n.copy(),
+                    load_pu=float(inputs.p0.sum() / rated_p_total),
+                    p_load_kw=float(inputs.p0.sum() * s_base),
+                )
+
+            if setpoints_when is not None:
+                # A sampled controller reads the measurement at its samples only.
+                new_f_n = np.asarray(setpoints_when(t, measure), dtype=float)
+            else:
+                new_f_n = np.asarray(controller.setpoints(t, measure()), dtype=float)
             if new_f_n.shape != (n_dg,):
                 raise ValueError(
                     f"controller returned set-points of shape {new_f_n.shape}, expected ({n_dg},)"

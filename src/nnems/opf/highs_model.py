@@ -24,8 +24,8 @@ its solutions equal to ``problem.solve``'s.
 What HiGHS needs of the compiled problem is kept as :class:`StepModel`: the map's matrices and
 the columns of every parameter and variable, by name. It is plain numpy and scipy, written to a
 file once (:mod:`nnems.opf.step_model_cache`), so that a job whose problem was compiled before
-needs neither cvxpy's import nor its compilation (about a second of an OPF job's start); the
-numbers HiGHS receives are the same.
+needs neither cvxpy's import nor its compilation (about half a second of an OPF job's start);
+the numbers HiGHS receives are the same.
 """
 
 from __future__ import annotations

@@ -46,9 +46,9 @@ class _Cvxpy:
 
     The HiGHS backend takes its step model from the compiled cache
     (:mod:`nnems.opf.step_model_cache`) and never builds the cvxpy problem, so a job that
-    solves steps that were compiled before does not pay cvxpy's import, about a second of an
-    OPF job's start. The cvxpy backend, the compilation and the infeasibility diagnosis import
-    it as before.
+    solves steps that were compiled before does not pay cvxpy's import and compilation, about
+    half a second of an OPF job's start (0.5-0.6 s measured). The cvxpy backend, the
+    compilation and the infeasibility diagnosis import it as before.
     """
 
     def __getattr__(self, name: str) -> Any:

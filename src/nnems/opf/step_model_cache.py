@@ -1,7 +1,7 @@
 """The compiled step OPF kept on disk, keyed by everything its compilation reads.
 
 Compiling the step problem (:class:`nnems.opf.step.StepOpf`) needs cvxpy, whose import and
-compilation are about a second of an OPF job's start, while the result, the LP's map from
+compilation are about half a second of an OPF job's start, while the result, the LP's map from
 the parameters to HiGHS's data (:class:`nnems.opf.highs_model.StepModel`), is the same for
 every job of a scenario. The first job that needs a model compiles it and writes it here;
 the next ones read it and do not import cvxpy.
