@@ -134,15 +134,7 @@ class MonthPlant:
     ) -> DroopSolution:
         """Solve at ``f_n`` [p.u.] and uniform load scale [-], warm-started from ``x0`` or the
         last solution; retried from a flat start. ``x0`` given: the last solution is kept."""
-        start = self.last if x0 is None else x0
-        self.solves += 1
-        try:
-            solution = self.microgrid.solve(f_n, load_scale=load_scale, x0=start)
-        except PowerFlowDidNotConverge:
-            if start is None:
-                raise
-            self.solves += 1
-            solution = self.microgrid.solve(f_n, load_scale=load_scale, x0=None)
+        solution = self.at_load(load_scale, self.last if x0 is None else x0)(f_n)
         if x0 is None:
             self.last = solution
         return solution
@@ -150,9 +142,11 @@ class MonthPlant:
     def at_load(
         self, load_scale: float, x0: DroopSolution | None
     ) -> Callable[[np.ndarray], DroopSolution]:
-        """``f_n -> self.solve(f_n, load_scale, x0=x0)``: the same solutions, retries and
-        count, with the part of the power flow that does not depend on ``f_n`` done once
-        (:meth:`nnems.grid.microgrid.Microgrid.solver_at`)."""
+        """``f_n ->`` the solution from ``x0`` at this load, retried from a flat start where
+        that fails (not where ``x0`` is None), each attempt counted in ``solves``; the part of
+        the power flow that does not depend on ``f_n`` is done once
+        (:meth:`nnems.grid.microgrid.Microgrid.solver_at`). The month's steps call it for
+        their several set-points; :meth:`solve` is one call of it."""
         warm = self.microgrid.solver_at(load_scale=load_scale, x0=x0)
         flat: list[Callable[[np.ndarray], DroopSolution]] = []
 

@@ -301,8 +301,8 @@ def solve_droop_newton_rows(
         The last attempt's outcome and steps (its failure where both attempts failed).
     largest, f : numpy.ndarray, shape (n,)
         The last attempt's largest mismatch and frequency.
-    v, theta : numpy.ndarray, shape (n, n_bus)
-        The solutions' voltages and angles (the last attempt's iterate where it failed).
+    v : numpy.ndarray, shape (n, n_bus)
+        The solutions' voltages (the last attempt's iterate where it failed).
     p_loss : numpy.ndarray, shape (n,)
         The solutions' losses.
     """
@@ -315,7 +315,6 @@ def solve_droop_newton_rows(
     f_out = np.zeros(n_rows)
     p_loss = np.zeros(n_rows)
     v_out = np.zeros((n_rows, n_bus))
-    theta_out = np.zeros((n_rows, n_bus))
     have_previous = False
     previous_v = np.ones(n_bus)
     previous_theta = np.zeros(n_bus)
@@ -348,7 +347,6 @@ def solve_droop_newton_rows(
             largest[row] = worst
             f_out[row] = f
             v_out[row] = v
-            theta_out[row] = theta
             if outcome == NEWTON_CONVERGED:
                 p_loss[row] = loss
                 previous_v[:] = v
@@ -356,4 +354,4 @@ def solve_droop_newton_rows(
                 previous_p_loss = loss
                 have_previous = True
                 break
-    return status, iterations, largest, f_out, v_out, theta_out, p_loss
+    return status, iterations, largest, f_out, v_out, p_loss

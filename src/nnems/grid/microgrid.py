@@ -32,7 +32,6 @@ from nnems.grid.powerflow import (
     droop_power_flow_at,
     droop_power_flow_batch,
     per_dg,
-    solve_droop_power_flow,
 )
 
 __all__ = [
@@ -277,31 +276,33 @@ class Microgrid:
         PowerFlowDidNotConverge
             No steady state within the iteration budget (from both starts).
         """
-        kwargs = {
-            "droop": self.droop,
-            "load_scale": load_scale,
-            "p_load_pu": p_load_pu,
-            "q_load_pu": q_load_pu,
-            "load_model": self.load_model,
-            "tol": self.power_flow.tol_pu,
-            "max_iter": self.power_flow.max_iter,
-        }
         try:
-            return solve_droop_power_flow(self.network, f_n, x0=x0, **kwargs)
+            return self.solver_at(
+                load_scale=load_scale, p_load_pu=p_load_pu, q_load_pu=q_load_pu, x0=x0
+            )(f_n)
         except PowerFlowDidNotConverge:
             if not retry_flat or x0 is None:
                 raise
-        return solve_droop_power_flow(self.network, f_n, x0=None, **kwargs)
+        return self.solver_at(
+            load_scale=load_scale, p_load_pu=p_load_pu, q_load_pu=q_load_pu, x0=None
+        )(f_n)
 
     def solver_at(
-        self, *, load_scale: float = 1.0, x0: DroopSolution | None = None
+        self,
+        *,
+        load_scale: float = 1.0,
+        p_load_pu: np.ndarray | None = None,
+        q_load_pu: np.ndarray | None = None,
+        x0: DroopSolution | None = None,
     ) -> Callable[[float | Sequence[float] | np.ndarray], DroopSolution]:
-        """``f_n -> self.solve(f_n, load_scale=load_scale, x0=x0)``, with what does not depend
-        on ``f_n`` done once (:func:`nnems.grid.powerflow.droop_power_flow_at`)."""
+        """``f_n -> self.solve(f_n, ..., x0=x0)`` at these loads (no retry), with what does not
+        depend on ``f_n`` done once (:func:`nnems.grid.powerflow.droop_power_flow_at`)."""
         return droop_power_flow_at(
             self.network,
             droop=self.droop,
             load_scale=load_scale,
+            p_load_pu=p_load_pu,
+            q_load_pu=q_load_pu,
             load_model=self.load_model,
             x0=x0,
             tol=self.power_flow.tol_pu,

@@ -993,7 +993,7 @@ def _compiled_batch(
         p0_sums[row] = float(p0_rows[row].sum())
         # As solve_droop_power_flow's start: f_n.sum() / N, or (f_n / m_p).sum().
         f_terms[row] = f_n_array.sum() / n_dg if equal_slopes else (f_n_array / m_p).sum()
-    status, iterations, largest, f, v, _, p_loss = solve_droop_newton_rows(
+    status, iterations, largest, f, v, p_loss = solve_droop_newton_rows(
         static.from_bus,
         static.to_bus,
         static.r,

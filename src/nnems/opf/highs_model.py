@@ -283,6 +283,25 @@ class StepModel:
         unknown = {name for name, *_ in self.parameters} - set(self.parameter_names)
         if unknown:
             problems.append(f"theta holds unnamed parameters {sorted(unknown)}")
+        # A slice past the end would be silently short: every range must lie inside.
+        outside = [
+            name
+            for name, col, size, _ in self.parameters
+            if not (0 <= col and col + size <= self.theta_size and size > 0)
+        ] + [
+            name
+            for name, (col, size, _) in self.variables.items()
+            if not (0 <= col and col + size <= self.n_col and size > 0)
+        ]
+        if outside:
+            problems.append(f"the columns of {sorted(outside)} lie outside the LP")
+        if not 0 <= self.constant_col < self.theta_size:
+            problems.append("theta's constant lies outside theta")
+        if (
+            self.charging_cols.size == 0
+            or not ((self.charging_cols >= 0) & (self.charging_cols < self.n_col)).all()
+        ):
+            problems.append("the selectors' columns lie outside the LP")
         if problems:
             raise StepModelFileError("; ".join(problems))
 

@@ -158,14 +158,15 @@ class OpfSettings:
 
 
 class _UncheckedParameter:
-    """Writes a cvxpy Parameter's value without cvxpy's checks of shape and sign at every
+    """Writes a cvxpy Parameter's (or a compiled model's :class:`_Value`'s) value without
+    cvxpy's checks of shape and sign at every
     assignment, which cost more than HiGHS's solve of the step; ``set_parameters`` builds
     every value in its parameter's shape, and its signs from positive impedances, voltages and
     loads."""
 
     __slots__ = ("_parameter",)
 
-    def __init__(self, parameter: cp.Parameter) -> None:
+    def __init__(self, parameter: cp.Parameter | _Value) -> None:
         self._parameter = parameter
 
     @property
@@ -178,35 +179,21 @@ class _UncheckedParameter:
 
 
 class _Value:
-    """A parameter's or a variable's value in a compiled step model (no cvxpy object)."""
+    """A parameter's or a variable's value in a compiled step model (no cvxpy object); it
+    takes ``save_value`` as a cvxpy leaf does, so :class:`_UncheckedParameter` writes both."""
 
     __slots__ = ("value",)
 
     def __init__(self) -> None:
         self.value: Any = None
 
-
-class _Checked:
-    """Writes a value holder as :class:`_UncheckedParameter` writes a cvxpy Parameter: a
-    float array, the same numbers the compiled LP then reads."""
-
-    __slots__ = ("_holder",)
-
-    def __init__(self, holder: _Value) -> None:
-        self._holder = holder
-
-    @property
-    def value(self) -> Any:
-        return self._holder.value
-
-    @value.setter
-    def value(self, value: Any) -> None:
-        self._holder.value = np.asarray(value, dtype=float)
+    def save_value(self, value: Any) -> None:
+        self.value = value
 
 
 def _neutral_inputs(microgrid: Microgrid) -> StepInputs:
-    """A step to give the parameters values with: no PV, rated load, mid SoC, the paper's
-    band."""
+    """A step to give the parameters values with before the compilation, which needs values
+    but does not depend on them: no PV, rated load, mid SoC, a band around 1 p.u."""
     n_dg = microgrid.n_dg
     return StepInputs(np.zeros(n_dg), 1.0, np.full(n_dg, 50.0), 0.995, 1.005)
 
@@ -460,7 +447,7 @@ class StepOpf:
         opf.par = {name: _Value() for name in opf.model.parameter_names}
         opf.var = {name: _Value() for name in opf.model.variables}
         opf._terms = {**opf.par, **opf.var}
-        opf._unchecked = {name: _Checked(holder) for name, holder in opf.par.items()}
+        opf._unchecked = {name: _UncheckedParameter(holder) for name, holder in opf.par.items()}
         return opf
 
     # .. variables and parameters ..

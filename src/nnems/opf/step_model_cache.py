@@ -28,6 +28,7 @@ The folder is ``$NNEMS_CACHE_DIR/step_opf`` or, without that variable,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import logging
 import os
@@ -114,9 +115,10 @@ def _source_files() -> list[Path]:
     return sorted(path for folder in folders for path in folder.glob("*.py"))
 
 
-def step_model_key(microgrid: Any, settings: Any, families: Sequence[str]) -> str:
-    """The SHA-256 key of the LP relaxation of ``microgrid``'s step OPF under ``settings``
-    with these constraint families (module docstring)."""
+@functools.cache
+def _code_digest() -> bytes:
+    """The packages' versions and the modules' contents, read once per process: a job that
+    builds several step OPFs (the imbalance study's variants) hashes its sources once."""
     digest = hashlib.sha256(_FORMAT.encode())
     for package in _PACKAGES:
         digest.update(f"{package} {metadata.version(package)}\0".encode())
@@ -124,6 +126,13 @@ def step_model_key(microgrid: Any, settings: Any, families: Sequence[str]) -> st
     for path in _source_files():
         digest.update(str(path.resolve().relative_to(root)).encode() + b"\0")
         digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.digest()
+
+
+def step_model_key(microgrid: Any, settings: Any, families: Sequence[str]) -> str:
+    """The SHA-256 key of the LP relaxation of ``microgrid``'s step OPF under ``settings``
+    with these constraint families (module docstring)."""
+    digest = hashlib.sha256(_code_digest())
     for part in (*_canonical(microgrid), *_canonical(settings), *_canonical(tuple(families))):
         digest.update(len(part).to_bytes(8, "little") + part)
     return digest.hexdigest()
