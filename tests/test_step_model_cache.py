@@ -171,6 +171,10 @@ def test_a_damaged_or_foreign_file_is_reported_and_compiled_again(cache, caplog)
         StepModel.from_bytes(
             replace(model, theta_size=model.theta_size + 1).to_bytes(key), key, "x"
         )
+    # A variable's columns past the LP's end would read a short slice, not fail: refused.
+    shifted = dict(model.variables, f_n=(model.n_col - 1, 3, 1))
+    with pytest.raises(StepModelFileError, match=r"the columns of \['f_n'\] lie outside the LP"):
+        StepModel.from_bytes(replace(model, variables=shifted).to_bytes(key), key, "x")
 
 
 def test_a_folder_that_cannot_be_written_compiles_in_memory(tmp_path, monkeypatch, caplog):
