@@ -268,8 +268,11 @@ learning:
   # SoC-aware ones (nnems.learning.formulations), at the K of opf.imbalance.steps only and on
   # the labels with imbalance too: central-soc (P_pv_i, f, SoC_dev_i), central-load (P_pv_i,
   # P_load, fn_lower, SoC_dev_i: the measured load and its f_n band in place of f, so no
-  # input passes back through the network's own output) and decentral-soc (per DG P_pv_i, f, SoC_dev_i; the mean SoC
-  # broadcast).
+  # input passes back through the network's own output) and decentral-soc (per DG P_pv_i,
+  # SoC_dev_i, the mean SoC broadcast; it learns the battery's share beyond its rated part of
+  # the batteries' total and feeds P_pv forward, so every battery takes its rated share
+  # whatever the PV; decentral-soc-fn, its form learned as f_n from P_pv_i, f, SoC_dev_i, is
+  # not trained by default).
   formulations: [central, decentral, decentral-pset, central-soc, central-load, decentral-soc]
   # The ablation grid; it is shared by all scenarios (it names the rules' outputs).
   hidden: [5, 10, 20]
@@ -313,11 +316,12 @@ learning:
   # The best decentralised variant (smallest mean P_bat error through the physics) is
   # chosen among the decentralised formulations at this K and kept as best_decentral.
   best_decentral_K: 20
-  # The SoC-aware formulations that train on opf.imbalance.small_deviations' labels as well.
-  # Only central-soc: it learns the droop set-point, where the proportional part's kW are
-  # order-one outputs; the formulations learned as f_n fitted equal SoCs worse with them
-  # (docs/stages/learning.md, "Labels at small deviations").
-  small_deviation_formulations: [central-soc]
+  # The SoC-aware formulations that train on opf.imbalance.small_deviations' labels as well:
+  # central-soc (the droop set-point) and decentral-soc (the battery share), whose outputs
+  # carry the proportional part's kW at order one; the formulations learned as f_n fitted
+  # equal SoCs worse with them (docs/stages/learning.md, "Labels at small deviations").
+  # Without them decentral-soc held SoC deviations of about 0.1 pp it had never seen.
+  small_deviation_formulations: [central-soc, decentral-soc]
 
 # --- Closed-loop simulation (issue 5): the paper's 40 s cases and the month in closed loop --
 simulation:

@@ -33,7 +33,11 @@ SOC_NAMES = ["P_pv_1", "P_pv_2", "P_pv_3", "f", "SoC_dev_1", "SoC_dev_2", "SoC_d
 
 
 def test_names_expand_per_dg_in_order():
-    assert expand_names(FORMULATIONS["decentral-soc"].inputs, 3) == SOC_NAMES
+    assert expand_names(FORMULATIONS["decentral-soc-fn"].inputs, 3) == SOC_NAMES
+    # decentral-soc feeds each DG's P_pv forward: it comes first, and f is not an input
+    assert expand_names(FORMULATIONS["decentral-soc"].inputs, 3) == [
+        "P_pv_1", "P_pv_2", "P_pv_3", "SoC_dev_1", "SoC_dev_2", "SoC_dev_3",
+    ]  # fmt: skip
     # central-soc learns the set-point, which converts back with f: f comes last
     assert expand_names(FORMULATIONS["central-soc"].inputs, 3) == [
         "P_pv_1", "P_pv_2", "P_pv_3", "SoC_dev_1", "SoC_dev_2", "SoC_dev_3", "f",

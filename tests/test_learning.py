@@ -320,7 +320,7 @@ def test_decentralised_net_sees_only_its_own_pv_and_f() -> None:
 
 
 @pytest.mark.parametrize("kind", ["central", "decentral"])
-@pytest.mark.parametrize("target", ["f_n", "power_setpoint"])
+@pytest.mark.parametrize("target", ["f_n", "power_setpoint", "battery_share"])
 def test_numpy_mlp_reproduces_the_module(kind: str, target: str) -> None:
     module = fitted_central(target) if kind == "central" else fitted_decentral(target)
     x = raw_inputs()
@@ -360,7 +360,7 @@ def test_loaded_controller_takes_single_and_batch_numpy_inputs(
 
 
 @pytest.mark.parametrize("kind", ["central", "decentral"])
-@pytest.mark.parametrize("target", ["f_n", "power_setpoint"])
+@pytest.mark.parametrize("target", ["f_n", "power_setpoint", "battery_share"])
 def test_the_folded_network_in_the_file_is_the_one_folded_from_its_weights(
     kind: str, target: str, tmp_path: Path
 ) -> None:
@@ -372,6 +372,11 @@ def test_the_folded_network_in_the_file_is_the_one_folded_from_its_weights(
     through_torch = load_controller(path, backend="torchscript")
     for name in ("w1", "b1", "w2", "b2", "f_coeff"):
         assert np.array_equal(getattr(stored.numpy, name), getattr(through_torch.numpy, name))
+    for name in ("feed_index", "feed_coeff"):  # P_pv fed forward by the battery share only
+        fed = getattr(stored.numpy, name)
+        assert (fed is None) == (target != "battery_share")
+        if fed is not None:
+            assert np.array_equal(fed, getattr(through_torch.numpy, name))
     assert stored.local_index == through_torch.local_index
     assert (stored.local_index is None) == (kind == "central")
     x = raw_inputs(16).numpy()

@@ -60,7 +60,7 @@ wildcard_constraints:
     case="|".join(SIM_CASES),
     controller="[a-z_]+",
     start="[a-z0-9]+",
-    formulation="central|decentral|central-pset|decentral-pset|central-soc|central-load|decentral-soc",
+    formulation="central|decentral|central-pset|decentral-pset|central-soc|central-load|decentral-soc|decentral-soc-f|decentral-soc-fn",
 
 
 def scenario(run):

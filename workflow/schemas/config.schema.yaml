@@ -837,12 +837,15 @@ properties:
           SoC-aware ones, trained at the K of opf.imbalance.steps only, on the labels with
           imbalance too: central-soc (P_pv_i, SoC_dev_i, f; it learns the set-point),
           central-load (P_pv_i, P_load, fn_lower, SoC_dev_i; loop-conditioned), decentral-soc
-          (per DG P_pv_i, f, SoC_dev_i)."
+          (per DG P_pv_i, SoC_dev_i; it learns the battery share, PV fed forward),
+          decentral-soc-f (the same with f, in the battery-share frame, as an input) and
+          decentral-soc-fn (per DG P_pv_i, f, SoC_dev_i learned as f_n, decentral-soc's form
+          before the battery share)."
         type: array
         minItems: 1
         uniqueItems: true
         items: {enum: [central, decentral, central-pset, decentral-pset, central-soc,
-                       central-load, decentral-soc]}
+                       central-load, decentral-soc, decentral-soc-f, decentral-soc-fn]}
       hidden:
         description: "Hidden tanh neurons per network, the ablation grid; the same in all scenarios
           (it names the rules' outputs)."
@@ -980,7 +983,8 @@ properties:
           labels at small SoC deviations (opf.imbalance.small_deviations) as well."
         type: array
         uniqueItems: true
-        items: {enum: [central-soc, central-load, decentral-soc]}
+        items: {enum: [central-soc, central-load, decentral-soc, decentral-soc-f,
+                       decentral-soc-fn]}
   simulation:
     description: "Closed loop: the paper's 40 s cases in a dynamic model, and the month in
       quasi-static closed loop."
@@ -1213,7 +1217,8 @@ properties:
                 minLength: 1
               nn_decentral_soc:
                 description: "Variant run as nn_decentral_soc, a decentral-soc network
-                  (per DG P_pv_i, f, SoC_dev_i -> f_n_i, the mean SoC broadcast)."
+                  (per DG P_pv_i, SoC_dev_i -> f_n_i, the mean SoC broadcast; or a
+                  decentral-soc-fn variant, per DG P_pv_i, f, SoC_dev_i)."
                 type: string
                 minLength: 1
           soc_adaptive_droop:

@@ -330,8 +330,8 @@ REGISTRY: dict[str, ControllerEntry] = {
     ),
     "nn_decentral_soc": _nn_entry(
         "nn_decentral_soc",
-        "a decentral-soc network on each DG, (P_pv_i, f_i, SoC_i - mean SoC) -> "
-        "f_n_i; the mean SoC is the one broadcast value",
+        "a decentral-soc network on each DG, (P_pv_i, SoC_i - mean SoC) -> f_n_i, the "
+        "battery share with P_pv fed forward; the mean SoC is the one broadcast value",
         local=True,
     ),
     "soc_adaptive_droop": ControllerEntry(

@@ -167,7 +167,20 @@ class FoldedNetwork:
     @classmethod
     def from_numpy_mlp(cls, mlp: Any) -> FoldedNetwork:
         """The network of a :class:`~nnems.learning.models.NumpyMLP`, whose direct term
-        ``f_coeff * x[-1]`` acts on the last input."""
+        ``f_coeff * x[-1]`` acts on the last input.
+
+        Raises
+        ------
+        ValueError
+            The network feeds an input forward (a battery-share target), a direct term this
+            network does not hold: its bounds would leave that term out.
+        """
+        if getattr(mlp, "feed_index", None) is not None:
+            raise ValueError(
+                "the network feeds its inputs "
+                f"{np.asarray(mlp.feed_index).tolist()} forward (a battery-share target); "
+                "its bounds are not implemented"
+            )
         return cls(mlp.w1, mlp.b1, mlp.w2, mlp.b2, mlp.f_coeff, mlp.w1.shape[1] - 1)
 
 

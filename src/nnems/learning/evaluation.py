@@ -21,7 +21,7 @@ import pandas as pd
 from nnems.grid.microgrid import Microgrid
 from nnems.learning.dataset import LABEL_SOURCES
 from nnems.learning.export import write_model_card
-from nnems.learning.formulations import input_units
+from nnems.learning.formulations import FORMULATIONS, input_units
 from nnems.learning.metrics import evaluate_trained, module_predictor, regression_metrics
 from nnems.learning.physics import PhysicsLimits, compare_with_labels, evaluate_set_points
 
@@ -318,7 +318,8 @@ def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[
     the exact power flow (``val_phys_p_bat_abs_err_mean_kW``), ties broken by validation
     MSE: the test split, on which the chosen variant is then reported, plays no part in the
     choice. The candidates are the decentralised formulations without SoC inputs
-    (``decentral``, ``decentral-pset``); ``decentral-soc`` is a controller of its own. The
+    (``decentral``, ``decentral-pset``); the SoC-aware ones (``decentral-soc``,
+    ``decentral-soc-fn``) are controllers of their own. The
     record also compares the formulations (median over hidden sizes and seeds) with the
     centralised model, the paper's decentralised hypothesis.
 
@@ -328,7 +329,8 @@ def rank_decentral(table: pd.DataFrame, steps: int) -> tuple[pd.DataFrame, dict[
         No decentralised variant at that K.
     """
     at_k = table[table["K"] == steps]
-    paper_structure = (at_k["kind"] == "decentral") & ~at_k["formulation"].str.endswith("-soc")
+    soc_aware = at_k["formulation"].map(lambda name: FORMULATIONS[name].soc_aware)
+    paper_structure = (at_k["kind"] == "decentral") & ~soc_aware.astype(bool)
     candidates = at_k[paper_structure].sort_values(
         ["val_phys_p_bat_abs_err_mean_kW", "val_mse_pu2"]
     )

@@ -37,9 +37,11 @@ FOLDED_FILE = "folded_network.npz"
 class NumpyMLP:
     """A trained controller as one folded two-layer network in numpy (float64).
 
-    ``f_n = W2 tanh(W1 x + b1) + b2 + c * f``, with the mapminmax scaling folded into the
-    weights and biases, ``c_i = 1`` for outputs learned as power set-points (their
-    ``m_p / S_base`` folded into ``W2``, ``b2``) and 0 otherwise. A
+    ``f_n = W2 tanh(W1 x + b1) + b2 + c * f + d * x[q]``, with the mapminmax scaling folded
+    into the weights and biases, ``c_i = 1`` for outputs learned as power set-points (their
+    ``m_p / S_base`` folded into ``W2``, ``b2``) and 0 otherwise, and ``d_i = m_p,i /
+    S_base`` on DG i's ``P_pv_i`` (position ``q_i``) for outputs learned as battery shares
+    (``f_ref`` folded into ``b2``), absent otherwise. A
     :class:`DecentralisedEMS` becomes one block-structured network: DG ``i``'s hidden
     rows have non-zero weights only on ``P_pv_i`` and ``f``, so a single decision costs
     the same few numpy calls as the centralised model. The folding changes the rounding
@@ -57,6 +59,9 @@ class NumpyMLP:
         Output biases, shape (N,) [p.u.].
     f_coeff : numpy.ndarray
         Coefficient of the input ``f`` added to each output, shape (N,) [-].
+    feed_index, feed_coeff : numpy.ndarray, optional
+        Per output, the input fed forward and its coefficient, shape (N,) each [-, p.u./kW]
+        (both or neither; None: no output feeds an input forward).
     local_index : list of list of int, optional
         A decentralised network's structure: the inputs each DG's network sees, by position
         (None: a central network).
@@ -74,6 +79,8 @@ class NumpyMLP:
         f_coeff: np.ndarray,
         local_index: list[list[int]] | None = None,
         tensor_digest: str | None = None,
+        feed_index: np.ndarray | None = None,
+        feed_coeff: np.ndarray | None = None,
     ) -> None:
         self.w1, self.b1, self.w2, self.b2 = w1, b1, w2, b2
         self.f_coeff = f_coeff
@@ -81,8 +88,24 @@ class NumpyMLP:
         self.tensor_digest = tensor_digest
         self.n_inputs = w1.shape[1]
         self.n_outputs = w2.shape[0]
+        if (feed_index is None) != (feed_coeff is None):
+            raise ValueError("feed_index and feed_coeff go together")
+        if feed_index is not None:
+            feed_index = np.asarray(feed_index, dtype=np.int64)
+            feed_coeff = np.asarray(feed_coeff, dtype=np.float64)
+            if feed_index.shape != (self.n_outputs,) or feed_coeff.shape != (self.n_outputs,):
+                raise ValueError(
+                    f"feed_index {feed_index.shape} and feed_coeff {feed_coeff.shape} must "
+                    f"have one entry per output ({self.n_outputs})"
+                )
+            if np.any((feed_index < 0) | (feed_index >= self.n_inputs)):
+                raise ValueError(
+                    f"feed_index {feed_index.tolist()} names inputs outside 0..{self.n_inputs - 1}"
+                )
+        self.feed_index, self.feed_coeff = feed_index, feed_coeff
         # Skip the f term when no output needs it (the "f_n" target).
         self._uses_f = bool(np.any(f_coeff != 0))
+        self._feeds = feed_index is not None
 
     @staticmethod
     def _fold(net: ScaledMLP) -> tuple[np.ndarray, ...]:
@@ -100,11 +123,17 @@ class NumpyMLP:
         w2_raw = w2 / g_out[:, None]
         b2_raw = (b2 + 1.0) / g_out + m_out
         coeff = np.zeros(w2.shape[0])
+        feed = None
         if net.power_setpoint:  # f_n = f + m_p / S_base * y, one slope per output
             scale = arr(net.m_p_out) / float(net.s_base_kva)
             w2_raw, b2_raw = scale[:, None] * w2_raw, scale * b2_raw
             coeff = np.ones(w2.shape[0])
-        return w1_raw, b1_raw, w2_raw, b2_raw, coeff
+        elif getattr(net, "battery_share", False):
+            # f_n = f_ref + m_p / S_base * (P_pv + y): output i feeds input i forward.
+            scale = arr(net.m_p_out) / float(net.s_base_kva)
+            w2_raw, b2_raw = scale[:, None] * w2_raw, scale * b2_raw + float(net.f_ref)
+            feed = scale
+        return w1_raw, b1_raw, w2_raw, b2_raw, coeff, feed
 
     @classmethod
     def from_module(cls, module: ScaledMLP | DecentralisedEMS) -> NumpyMLP:
@@ -136,9 +165,21 @@ class NumpyMLP:
             b1 = np.concatenate([p[1] for p in parts])
             b2 = np.concatenate([p[3] for p in parts])
             coeff = np.concatenate([p[4] for p in parts])
-            return cls(w1, b1, w2, b2, coeff, local_index=local.tolist())
+            feeds = [p[5] is not None for p in parts]
+            if any(feeds) and not all(feeds):
+                raise ValueError("the DGs' networks mix battery-share and other targets")
+            feed_index = feed_coeff = None
+            if all(feeds):  # each DG's net feeds its first local input (its P_pv_i) forward
+                feed_index = np.array([row[0] for row in local], dtype=np.int64)
+                feed_coeff = np.concatenate([p[5] for p in parts])
+            return cls(
+                w1, b1, w2, b2, coeff, local_index=local.tolist(),
+                feed_index=feed_index, feed_coeff=feed_coeff,
+            )  # fmt: skip
         if hasattr(module, "hidden") and hasattr(module, "in_gain"):
-            return cls(*cls._fold(module))
+            w1, b1, w2, b2, coeff, feed = cls._fold(module)
+            feed_index = None if feed is None else np.arange(w2.shape[0], dtype=np.int64)
+            return cls(w1, b1, w2, b2, coeff, feed_index=feed_index, feed_coeff=feed)
         raise TypeError(f"expected ScaledMLP or DecentralisedEMS, got {type(module).__name__}")
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -147,6 +188,8 @@ class NumpyMLP:
         if x.ndim == 1:
             return self.single(x)
         y = np.tanh(x @ self.w1.T + self.b1) @ self.w2.T + self.b2
+        if self._feeds:
+            y = y + self.feed_coeff * x[:, self.feed_index]
         return y + self.f_coeff * x[:, -1:] if self._uses_f else y
 
     def single(self, x: np.ndarray) -> np.ndarray:
@@ -156,6 +199,8 @@ class NumpyMLP:
         decision.
         """
         y = self.w2 @ np.tanh(self.w1 @ x + self.b1) + self.b2
+        if self._feeds:
+            y = y + self.feed_coeff * x[self.feed_index]
         return y + self.f_coeff * x[-1] if self._uses_f else y
 
     def to_npz_bytes(self) -> bytes:
@@ -164,6 +209,8 @@ class NumpyMLP:
         arrays["f_coeff"] = self.f_coeff
         if self.local_index is not None:
             arrays["local_index"] = np.asarray(self.local_index, dtype=np.int64)
+        if self._feeds:
+            arrays["feed_index"], arrays["feed_coeff"] = self.feed_index, self.feed_coeff
         if self.tensor_digest is not None:
             arrays["tensor_digest"] = np.asarray(self.tensor_digest)
         buffer = io.BytesIO()
@@ -189,6 +236,8 @@ class NumpyMLP:
             f_coeff = np.asarray(arrays["f_coeff"], dtype=np.float64)
             local = arrays["local_index"].tolist() if "local_index" in arrays else None
             digest = str(arrays["tensor_digest"]) if "tensor_digest" in arrays else None
+            feed_index = arrays["feed_index"] if "feed_index" in arrays else None
+            feed_coeff = arrays["feed_coeff"] if "feed_coeff" in arrays else None
         hidden, n_outputs = w1.shape[0], w2.shape[0]
         if b1.shape != (hidden,) or w2.shape != (n_outputs, hidden) or b2.shape != (n_outputs,):
             raise ValueError(
@@ -204,7 +253,10 @@ class NumpyMLP:
             # A position outside the input vector would fail only when the controller first
             # runs, with numpy's IndexError instead of a message naming the entry.
             raise ValueError(f"local_index {local} names inputs outside 0..{n_inputs - 1}")
-        return cls(w1, b1, w2, b2, f_coeff, local_index=local, tensor_digest=digest)
+        return cls(
+            w1, b1, w2, b2, f_coeff, local_index=local, tensor_digest=digest,
+            feed_index=feed_index, feed_coeff=feed_coeff,
+        )  # fmt: skip
 
 
 def read_archive_entry(path: str | Path, name: str) -> bytes | None:

@@ -35,8 +35,22 @@ inputs), what the network learns (``f_n`` or the droop power set-point) and its 
   load (K jumps), which f carries for the paper's network and a smooth network of the load
   alone cannot fit; the EMS knows the band, since it sets it (:func:`band_lower_pu`, with the
   rule the exported model carries);
-- ``decentral-soc``: per DG ``(P_pv_i, f, SoC_dev_i) -> f_n_i``, local measurements plus
-  one broadcast value, the mean SoC (``SoC_dev_i = SoC_i - mean``).
+- ``decentral-soc``: per DG ``(P_pv_i, SoC_dev_i) -> f_n_i``, its own PV power and SoC
+  plus one broadcast value, the mean SoC (``SoC_dev_i = SoC_i - mean``). It learns the
+  battery share (:mod:`nnems.learning.models`): DG i's battery power beyond its rated share
+  of the batteries' total, with ``f_n_i = f_ref + m_p,i (P_pv_i + share_i) / S_base``. The
+  droop law then gives every battery its rated share of the total plus the learned share,
+  whatever the PV and the load, and f does not pass back through the output. A local map
+  of ``(P_pv_i, f)`` cannot learn that from the OPF's labels: their common level follows the
+  band of the total load, and what equal battery powers need of DG i, ``P_pv_i`` against
+  the other DGs' PV, is not local; the labels are therefore converted to the controller's
+  frame (:func:`battery_share_labels`), which keeps their dispatch and moves only the
+  common frequency;
+- ``decentral-soc-f``: ``decentral-soc`` with the frequency as an input as well, in the
+  battery-share frame, where it reads the batteries' total power (a loop again, though of
+  small gain); not trained by default;
+- ``decentral-soc-fn``: per DG ``(P_pv_i, f, SoC_dev_i) -> f_n_i`` learned as f_n, the
+  formulation ``decentral-soc`` had before (kept for the ablation; not trained by default).
 
 Training rows come from OPF datasets: ``SoC_dev_i`` is computed from the SoC the step
 started from (``SoC_prev_i``), which is what a controller measures when it decides. The
@@ -65,6 +79,7 @@ __all__ = [
     "add_input_columns",
     "band_lower_pu",
     "band_rule",
+    "battery_share_labels",
     "expand_names",
     "input_units",
     "local_positions",
@@ -95,7 +110,7 @@ class Formulation:
         The configuration's name (``learning.formulations``), the variant's prefix.
     kind : {"central", "decentral"}
         One network for all DGs, or one per DG on its local inputs.
-    target : {"f_n", "power_setpoint"}
+    target : {"f_n", "power_setpoint", "battery_share"}
         What the network learns (:class:`nnems.learning.models.ScaledMLP`).
     inputs : tuple of str
         Input kinds from :data:`VOCABULARY`, in the module's order.
@@ -105,7 +120,7 @@ class Formulation:
 
     name: str
     kind: Literal["central", "decentral"]
-    target: Literal["f_n", "power_setpoint"]
+    target: Literal["f_n", "power_setpoint", "battery_share"]
     inputs: tuple[str, ...]
     communication: str
 
@@ -138,7 +153,16 @@ FORMULATIONS: dict[str, Formulation] = {
             "from it), every f_n back",
         ),
         Formulation(
-            "decentral-soc", "decentral", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
+            "decentral-soc", "decentral", "battery_share", ("P_pv_i", "SoC_dev_i"),
+            "one broadcast value, the mean SoC (from each DG's SoC); otherwise local (its "
+            "own PV power and SoC)",
+        ),
+        Formulation(
+            "decentral-soc-f", "decentral", "battery_share", ("P_pv_i", "SoC_dev_i", "f"),
+            "one broadcast value, the mean SoC (from each DG's SoC); otherwise local",
+        ),
+        Formulation(
+            "decentral-soc-fn", "decentral", "f_n", ("P_pv_i", "f", "SoC_dev_i"),
             "one broadcast value, the mean SoC (from each DG's SoC); otherwise local",
         ),
     )
@@ -249,6 +273,72 @@ def add_input_columns(frame: pd.DataFrame, names: Sequence[str]) -> pd.DataFrame
         if name not in out.columns:
             raise ValueError(f"input {name} is not a column of the training rows")
     return out
+
+
+def battery_share_labels(
+    frame: pd.DataFrame,
+    *,
+    m_p: float | Sequence[float],
+    s_base_kva: float,
+    f_ref: float,
+) -> pd.DataFrame:
+    """The OPF's labels in a battery-share controller's frame (:mod:`nnems.learning.models`).
+
+    A label's battery powers follow from its own droop lines, ``P_bat_i = (f_n_i - f)
+    S_base / m_p,i - P_pv_i`` [kW]. Its share is what DG i's battery gives beyond its rated
+    part of the total, ``share_i = P_bat_i - w_i sum_j P_bat_j`` with ``w_i = (1 / m_p,i) /
+    sum_j (1 / m_p,j)``, and the label in the controller's frame is
+    ``f_n_i = f_ref + m_p,i (P_pv_i + share_i) / S_base``. Through the droop law it gives
+    the same ``P_inv_i`` and ``P_bat_i`` as the OPF's label, at the frequency
+    ``f = f_ref - m_p,i w_i sum_j P_bat_j / S_base`` instead of the label's: only the common
+    frequency moves, by a few 1e-4 p.u., and with it the lines' reactances (``X f``), which
+    shifts the losses by a few watts.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        Rows with ``P_pv_1..N`` [kW], ``f`` [p.u.] and ``f_n_1..N`` [p.u.].
+    m_p : float or sequence of float
+        The droop slopes, one or one per DG [p.u./p.u.].
+    s_base_kva : float
+        Power base [kVA].
+    f_ref : float
+        The controller's frequency of no battery power in total [p.u.].
+
+    Returns
+    -------
+    pandas.DataFrame
+        The frame with ``f_n_1..N`` and ``f`` in the controller's frame (``f`` where the
+        converted droop lines meet, without the losses' shift), the OPF's kept as
+        ``f_n_opf_1..N`` and ``f_opf``, and the shares as ``P_bat_share_1..N`` [kW].
+    """
+    n_dg = sum(1 for c in frame.columns if re.fullmatch(r"f_n_\d+", str(c)))
+    if n_dg == 0:
+        raise ValueError("the rows have no f_n_i labels to convert")
+    f_n_cols = [f"f_n_{i}" for i in range(1, n_dg + 1)]
+    pv_cols = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+    missing = [c for c in [*pv_cols, "f"] if c not in frame.columns]
+    if missing:
+        raise ValueError(f"the labels' battery shares need the columns {missing}")
+    slopes = np.broadcast_to(np.asarray(m_p, dtype=float), (n_dg,))
+    if not np.all(slopes > 0):
+        raise ValueError(f"the droop slopes must be positive, got {slopes.tolist()}")
+    f_n = frame[f_n_cols].to_numpy(float)
+    p_pv = frame[pv_cols].to_numpy(float)
+    f = frame["f"].to_numpy(float)[:, None]
+    p_bat = (f_n - f) * s_base_kva / slopes - p_pv
+    weight = (1.0 / slopes) / (1.0 / slopes).sum()
+    share = p_bat - weight * p_bat.sum(axis=1, keepdims=True)
+    equivalent = f_ref + slopes * (p_pv + share) / s_base_kva
+    # The droop lines of every DG meet there: (f_ref - f) S_base / m_p,i = w_i sum_j P_bat_j.
+    f_frame = f_ref - p_bat.sum(axis=1) / (s_base_kva * (1.0 / slopes).sum())
+    return frame.assign(
+        **{f"f_n_opf_{i + 1}": f_n[:, i] for i in range(n_dg)},
+        **{f"P_bat_share_{i + 1}": share[:, i] for i in range(n_dg)},
+        **{f_n_cols[i]: equivalent[:, i] for i in range(n_dg)},
+        f_opf=f[:, 0],
+        f=f_frame,
+    )
 
 
 class InputVector:

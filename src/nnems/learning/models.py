@@ -19,6 +19,19 @@ Two formulations of the target (constructor option ``target``):
   information that matters is a tiny difference between large, nearly equal numbers;
   the set-point is kW-sized and carries that information at order one. This tests the
   paper's explanation of its decentralised failure.
+- ``"battery_share"``: the network learns DG i's battery power beyond its rated share of
+  the batteries' total, ``dP_bat_i = P_bat_i - w_i sum_j P_bat_j`` [kW] (``w_i = S_i /
+  sum_j S_j``, by the droop slopes), and the module returns
+  ``f_n_i = f_ref + m_p,i (P_pv_i + dP_bat_i) / S_base``. Through the droop law
+  ``P_inv_i = (f_n_i - f) S_base / m_p,i`` the battery then gives
+  ``P_bat_i = P_inv_i - P_pv_i = (f_ref - f) S_base / m_p,i + dP_bat_i``: the batteries
+  share their total by rating plus what the network adds, whatever the PV and the load,
+  and the common frequency becomes the signal of the batteries' total power (``f_ref`` at
+  none). ``f`` is not an input, so the loop ``f -> f_n -> f`` has no gain. The first
+  ``n_outputs`` inputs must be ``P_pv_1..N`` (of a decentralised net: its own ``P_pv_i``).
+  The OPF's labels are converted to this frame by
+  :func:`nnems.learning.formulations.battery_share_labels`
+  (docs/model/learned_controller.md, "The battery-share formulation").
 
 Everything is float64: the labels need a resolution of about 1e-7 p.u. (0.6 kW moves
 1e-5 p.u.), float32's spacing at 1.0 is 1.2e-7 p.u. (7.5 W of droop power), and
@@ -43,6 +56,7 @@ from nnems.learning.folded_mlp import NumpyMLP
 
 __all__ = [
     "DTYPE",
+    "F_REF_PU",
     "M_P_PU",
     "S_BASE_KVA",
     "DecentralisedEMS",
@@ -57,8 +71,11 @@ DTYPE = torch.float64
 S_BASE_KVA = 100.0  # [kVA] docs/model/bases.md
 M_P_PU = DroopParams.from_physical(s_base_kva=S_BASE_KVA).m_p  # [p.u./p.u.] 1.5915e-3
 
-Target = Literal["f_n", "power_setpoint"]
-TARGETS: tuple[str, ...] = ("f_n", "power_setpoint")
+Target = Literal["f_n", "power_setpoint", "battery_share"]
+TARGETS: tuple[str, ...] = ("f_n", "power_setpoint", "battery_share")
+#: The frequency at which a battery-share controller's batteries give no power in total
+#: [p.u.]: the nominal frequency, so that f's deviation from it reads their total power.
+F_REF_PU = 1.0
 
 
 def mapminmax_params(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -92,19 +109,23 @@ class ScaledMLP(nn.Module):
     Parameters
     ----------
     n_inputs : int
-        Number of inputs; the last one must be the measured frequency ``f`` [p.u.]
-        (the ``power_setpoint`` target needs it to convert back).
+        Number of inputs. The ``power_setpoint`` target converts back with the last one,
+        which must be the measured frequency ``f`` [p.u.]; the ``battery_share`` target
+        feeds the first ``n_outputs`` forward, which must be the DGs' ``P_pv`` [kW].
     n_outputs : int
         Number of outputs ``f_n`` [p.u.].
     hidden : int
         Hidden tanh neurons (the paper: 10).
-    target : {"f_n", "power_setpoint"}
-        What the network learns; the module returns ``f_n`` [p.u.] in both cases.
+    target : {"f_n", "power_setpoint", "battery_share"}
+        What the network learns; the module returns ``f_n`` [p.u.] in every case.
     m_p : float or sequence of float
         P-f droop slope, one for all outputs or one per output [p.u./p.u.], used only by
-        ``power_setpoint`` (DGs of unequal ratings have unequal slopes).
+        ``power_setpoint`` and ``battery_share`` (DGs of unequal ratings have unequal
+        slopes).
     s_base_kva : float
-        Power base [kVA], used only by ``power_setpoint``.
+        Power base [kVA], used only by ``power_setpoint`` and ``battery_share``.
+    f_ref : float
+        ``battery_share`` only: the frequency of no battery power in total [p.u.].
 
     Notes
     -----
@@ -122,15 +143,23 @@ class ScaledMLP(nn.Module):
         target: Target = "f_n",
         m_p: float | Sequence[float] = M_P_PU,
         s_base_kva: float = S_BASE_KVA,
+        f_ref: float = F_REF_PU,
     ) -> None:
         super().__init__()
         if target not in TARGETS:
             raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+        if target == "battery_share" and n_inputs < n_outputs:
+            raise ValueError(
+                f"the battery-share target feeds the first {n_outputs} inputs (P_pv) forward, "
+                f"but the network has {n_inputs} inputs"
+            )
         self.n_inputs = n_inputs
         self.n_outputs = n_outputs
         self.hidden_size = hidden
         self.target = target
         self.power_setpoint = target == "power_setpoint"
+        self.battery_share = target == "battery_share"
+        self.f_ref = float(f_ref)
         m_p_out = torch.as_tensor(
             np.broadcast_to(np.asarray(m_p, dtype=float), (n_outputs,)).copy()
         )
@@ -158,10 +187,13 @@ class ScaledMLP(nn.Module):
         Returns
         -------
         torch.Tensor
-            ``f_n`` [p.u.] or ``P_set = (f_n - f) / m_p * S_base`` [kW], shape (n, n_outputs).
+            ``f_n`` [p.u.], ``P_set = (f_n - f) / m_p * S_base`` [kW] or
+            ``dP_bat = (f_n - f_ref) / m_p * S_base - P_pv`` [kW], shape (n, n_outputs).
         """
         if self.power_setpoint:
             return (f_n - x[:, -1:]) / self.m_p_out * self.s_base_kva
+        if self.battery_share:
+            return (f_n - self.f_ref) / self.m_p_out * self.s_base_kva - x[:, : self.n_outputs]
         return f_n
 
     def fit_scaling(self, x: torch.Tensor, f_n: torch.Tensor) -> None:
@@ -201,7 +233,7 @@ class ScaledMLP(nn.Module):
         Parameters
         ----------
         x : torch.Tensor
-            Shape (n, n_inputs): ``P_pv`` [kW] columns, then ``f`` [p.u.].
+            Shape (n, n_inputs): the raw inputs in the module's order.
 
         Returns
         -------
@@ -216,6 +248,8 @@ class ScaledMLP(nn.Module):
         y = self.unscale_outputs(z)
         if self.power_setpoint:
             return x[:, -1:] + self.m_p_out * y / self.s_base_kva
+        if self.battery_share:
+            return self.f_ref + self.m_p_out * (x[:, : self.n_outputs] + y) / self.s_base_kva
         return y
 
 

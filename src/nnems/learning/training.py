@@ -442,8 +442,10 @@ def train_model(
         optionally, ``status``.
     kind : {"central", "decentral"}
         One network for all DGs, or one network per DG on ``(P_pv_i, f)``.
-    target : {"f_n", "power_setpoint"}
-        Learn ``f_n`` directly, or the droop power ``(f_n - f) / m_p * S_base`` [kW].
+    target : {"f_n", "power_setpoint", "battery_share"}
+        Learn ``f_n`` directly, the droop power ``(f_n - f) / m_p * S_base`` [kW], or the
+        battery share (:mod:`nnems.learning.models`; the labels must be in its frame,
+        :func:`nnems.learning.formulations.battery_share_labels`).
     config : TrainingConfig, optional
         Defaults to ``TrainingConfig()``.
     statuses : sequence of str
@@ -476,6 +478,19 @@ def train_model(
             f"the power-setpoint target converts back with f, which must be the last input; "
             f"inputs are {inputs}"
         )
+    if target == "battery_share":
+        # Each network feeds its first inputs forward as its DGs' P_pv.
+        pv = [f"P_pv_{i}" for i in range(1, n_dg + 1)]
+        first = (
+            inputs[:n_dg]
+            if kind == "central"
+            else [inputs[row[0]] for row in local_positions(inputs, n_dg)]
+        )
+        if first != pv:
+            raise ValueError(
+                f"the battery-share target feeds each DG's P_pv forward, which must come "
+                f"first ({pv}); inputs are {inputs}"
+            )
     missing = [c for c in inputs + outputs if c not in frame.columns]
     if missing:
         raise ValueError(f"the training rows lack the columns {missing}")

@@ -87,7 +87,13 @@ _CrossCheck = tuple[str, Callable[[Mapping[str, Any]], bool], str]
 
 # The formulations that see the SoC (nnems.learning.formulations; not imported here, so that
 # reading a configuration does not load torch).
-SOC_AWARE_FORMULATIONS = ("central-soc", "central-load", "decentral-soc")
+SOC_AWARE_FORMULATIONS = (
+    "central-soc",
+    "central-load",
+    "decentral-soc",
+    "decentral-soc-f",
+    "decentral-soc-fn",
+)
 #: The closed-loop controllers that run them (simulation.controllers.models).
 SOC_AWARE_CONTROLLERS = {
     "nn_central_soc": "central-soc",

@@ -45,10 +45,11 @@ from nnems.learning.formulations import (
     FORMULATIONS,
     add_input_columns,
     band_rule,
+    battery_share_labels,
     expand_names,
 )
 from nnems.learning.metrics import module_predictor
-from nnems.learning.physics import PhysicsLimits
+from nnems.learning.physics import PhysicsLimits, compare_with_labels, evaluate_set_points
 from nnems.pipeline.job import Job
 from nnems.pipeline.outputs import atomic_path, write_json_atomic
 from nnems.pipeline.tracking import flatten_metrics
@@ -123,6 +124,52 @@ def _export_checked(
             f"{path}: the folded numpy network differs from the module by {diff_folded:.2e}"
         )
     return diff
+
+
+def _label_frame_check(
+    kept: pd.DataFrame, rows: np.ndarray, microgrid: Microgrid, limits: PhysicsLimits
+) -> dict[str, Any]:
+    """The battery-share labels (``f_n_i``) against the OPF's (``f_n_opf_i``) through the
+    exact power flow on ``rows``: the battery powers should agree to about the losses'
+    shift with the frequency (:func:`nnems.learning.formulations.battery_share_labels`).
+
+    Raises
+    ------
+    ValueError
+        A converted label moves a battery's power by more than 1 kW: the conversion would
+        train the network on another dispatch than the OPF's.
+    """
+    n_dg = microgrid.n_dg
+    frame = kept.iloc[rows]
+    converted = frame[[f"f_n_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    opf = frame[[f"f_n_opf_{i}" for i in range(1, n_dg + 1)]].to_numpy(float)
+    compared = compare_with_labels(
+        evaluate_set_points(microgrid, converted, frame),
+        evaluate_set_points(microgrid, opf, frame),
+        limits,
+    )
+    check = {
+        "test_rows_checked": int(len(rows)),
+        "p_bat_abs_diff_max_kW": compared["p_bat_abs_err_kW"]["max"],
+        "p_bat_abs_diff_mean_kW": compared["p_bat_abs_err_kW"]["mean"],
+        "f_shift_max_pu": compared["f_abs_err_pu"]["max"],
+        "violations": compared["violations"]["pred"],
+        "violations_opf_labels": compared["violations"]["label"],
+        "pf_failed": compared["pf_failed"]["pred"],
+    }
+    if not check["p_bat_abs_diff_max_kW"] <= 1.0:
+        raise ValueError(
+            f"the battery-share labels move a battery's power by up to "
+            f"{check['p_bat_abs_diff_max_kW']:.3g} kW against the OPF's labels (> 1 kW)"
+        )
+    logger.info(
+        "battery-share labels against the OPF's on %d test rows: |P_bat diff| max %.3g kW, "
+        "f shifted by up to %.3g p.u.",
+        len(rows),
+        check["p_bat_abs_diff_max_kW"],
+        check["f_shift_max_pu"],
+    )
+    return check
 
 
 def _signature_frames(trained: TrainedModel, x: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -227,6 +274,14 @@ def train_models(
         )
         droop = microgrid.droop
         m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg)
+        label_frame = None
+        if target == "battery_share":
+            from nnems.learning.models import F_REF_PU
+
+            kept = battery_share_labels(
+                kept, m_p=m_p, s_base_kva=microgrid.s_base_kva, f_ref=F_REF_PU
+            )
+            label_frame = {"f_ref_pu": F_REF_PU, "labels": "battery_share_labels"}
         references = {}
         rows = []
         variant_metrics_to_log: list[tuple[dict[str, float], str | None]] = []
@@ -257,6 +312,8 @@ def train_models(
                     limits=limits,
                 )
             reference = references[seed]
+            if label_frame is not None and "test_rows_checked" not in label_frame:
+                label_frame.update(_label_frame_check(kept, split["test"], microgrid, limits))
             evaluation = evaluate_variant(
                 trained, kept, reference, microgrid=microgrid, limits=limits
             )
@@ -291,6 +348,9 @@ def train_models(
                 "split_fractions": list(learning["split"]),
                 # The rule the loop computes fn_lower by (also in model.pt's interface).
                 **({"band_rule": band} if band is not None else {}),
+                # The labels converted to the battery-share frame, and how their dispatch
+                # compares with the OPF's through the exact power flow.
+                **({"label_frame": dict(label_frame)} if label_frame is not None else {}),
             }
             write_json_atomic(
                 variant_metrics(facts, evaluation, reference, export_diff), folder / "metrics.json"
