@@ -22,6 +22,7 @@ from nnems.pipeline.outputs import write_json_atomic
 from nnems.stages.learning import (
     assemble_ablation,
     find_fixed_point,
+    rows_digest,
     select_best_decentral,
     train_models,
 )
@@ -282,3 +283,14 @@ def test_envelope_rows_join_the_split_and_are_scored_apart(workspace: dict) -> N
     other.to_parquet(other_file)
     with pytest.raises(ValueError, match=f"{name}: .* the counts it was trained on but other"):
         study(str(other_file), "refused_values.json")
+
+
+def test_the_rows_digest_follows_the_labels_and_not_the_solvers_wall_time():
+    """The same labels solved again (another solve_time_s) digest the same, so that two runs
+    of one configuration record one digest; a label that moves by one ulp does not."""
+    rows = synthetic_dataset(40, seed=3).assign(solve_time_s=np.linspace(0.01, 0.02, 40))
+    again = rows.assign(solve_time_s=rows["solve_time_s"] * 1.7)
+    assert rows_digest(again) == rows_digest(rows)
+    moved = rows.copy()
+    moved.loc[7, "f_n_2"] = np.nextafter(moved.loc[7, "f_n_2"], 2.0)
+    assert rows_digest(moved) != rows_digest(rows)

@@ -91,11 +91,19 @@ def _training_frame(
     return kept, counts, frame
 
 
+#: Columns of the label files that are measurements of the run, not of the labels: the
+#: digest of the rows leaves them out, so that the same labels solved again digest the same.
+RUN_TIMING_COLUMNS = ("solve_time_s",)
+
+
 def rows_digest(kept: pd.DataFrame) -> str:
-    """A digest of the kept training rows, every column and row in order (SHA-256 of pandas'
-    row hashes): what a variant's ``metrics.json`` records, so that a study rebuilding the
-    rows can tell other rows of the same counts (another seed of the labels) from them."""
-    hashes = pd.util.hash_pandas_object(kept, index=False).to_numpy()
+    """A digest of the kept training rows, every column but the solver's wall time
+    (:data:`RUN_TIMING_COLUMNS`) and every row in order (SHA-256 of pandas' row hashes): what
+    a variant's ``metrics.json`` records, so that a study rebuilding the rows can tell other
+    rows of the same counts (another seed of the labels) from them, while a run that solved
+    the same labels again records the same digest."""
+    labels = kept.drop(columns=[c for c in RUN_TIMING_COLUMNS if c in kept.columns])
+    hashes = pd.util.hash_pandas_object(labels, index=False).to_numpy()
     return hashlib.sha256(hashes.tobytes()).hexdigest()
 
 
