@@ -1,4 +1,4 @@
-"""The paper's charging and discharging cases with every centralised network of one K.
+"""The paper's charging and discharging cases with every network of one formulation and K.
 
 Usage::
 
@@ -7,7 +7,8 @@ Usage::
 
 Runs each ``{formulation}_K{K}_h{hidden}_s{seed}`` of the ablation grid (``learning.hidden`` x
 ``learning.seeds``) as the NN-EMS of the ``charging`` and ``discharging`` cases (as its
-closed-loop controller: ``nn_central``, ``nn_central_soc`` or ``nn_central_load``), with the
+closed-loop controller: ``nn_central``, ``nn_central_soc``, ``nn_central_load`` or
+``nn_decentral_soc``), with the
 case settings of the scenario ``--run`` (``config.yaml`` with its overrides), and prints the
 P_bat spread cut against the case's fixed droop trace
 (``results/{run}/sim/{case}/fixed_droop.metrics.json``, written by ``snakemake -c2 simulate``).
@@ -34,15 +35,12 @@ CASES = ("charging", "discharging")
 MODEL_SECTIONS = ("bases", "network", "droop", "power_flow", "battery", "period", "opf")
 
 
-# The central formulations and the closed-loop controller that runs each.
+# The formulations with a closed-loop controller of their own, and that controller (central
+# or local, as the pipeline runs it).
 CONTROLLERS = {
     "central": "nn_central",
     "central-pset": "nn_central",
-    **{
-        formulation: controller
-        for controller, formulation in SOC_AWARE_CONTROLLERS.items()
-        if not formulation.startswith("decentral")
-    },
+    **{formulation: controller for controller, formulation in SOC_AWARE_CONTROLLERS.items()},
 }
 
 
