@@ -356,7 +356,8 @@ simulation:
         - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
         - {kind: enable, t_s: 6.0}
       controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
-                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
+                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, pv_feedforward_droop,
+                    opf]
       ems: nn_central
     charging_imbalanced: # the charging case from unequal SoCs: does SoC_dif fall toward zero?
       duration_s: 40.0
@@ -371,7 +372,7 @@ simulation:
         - {kind: irradiation, t_s: 4.0, dg: 3, irr_w_m2: 550.0}
         - {kind: enable, t_s: 6.0}
       controllers: [fixed_droop, nn_central, nn_central_soc, nn_central_load, nn_decentral_soc,
-                    soc_adaptive_droop, opf]
+                    soc_adaptive_droop, pv_feedforward_droop, opf]
       ems: nn_central_soc
     discharging:
       duration_s: 40.0
@@ -387,7 +388,8 @@ simulation:
         - {kind: enable, t_s: 6.0}
         - {kind: load, t_s: 30.0, bus: 15, p_kw: 5.0, q_kvar: 3.0}
       controllers: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
-                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
+                    nn_central_load, nn_decentral_soc, soc_adaptive_droop, pv_feedforward_droop,
+                    opf]
       ems: nn_central
     charging_decentralised: # the charging plant, run with the decentralised controllers
       duration_s: 40.0
@@ -433,6 +435,16 @@ simulation:
       k_soc_pu_per_pct: 1.0e-4
       f_n_min_pu: 0.98
       f_n_max_pu: 1.02
+    # Communication-free droop with each DG's PV power fed forward, decentral-soc's structure
+    # without its learned share (nnems.closed_loop.controllers.PvFeedforwardDroop):
+    # f_n_i = f_ref + m_p,i P_pv_i / S_base + k (SoC_i - SoC_ref), clipped; SoC_ref as the SoC
+    # droop's. Every battery takes its rated part of the total whatever the PV; k rebalances.
+    # 1e-5 p.u./% is the SoC droop's fastest gain within the limits (soc_droop_gain_study).
+    pv_feedforward_droop:
+      f_ref_pu: 1.0
+      k_soc_pu_per_pct: 1.0e-5
+      f_n_min_pu: 0.98
+      f_n_max_pu: 1.02
     # The MILP step OPF (opf section) solved at each EMS sample, with the case's capacity and
     # T_s as its step: the reference. Its f_n band: K bands over opf.fn_band, the measured load
     # normalised by load_norm_pu (the training month's peak load, profiles.load.rescale_pu[1]).
@@ -457,7 +469,7 @@ simulation:
   month:
     step_minutes: 5 # 5 (the profiles) or 1 (profiles interpolated linearly)
     controllers: [fixed_droop, nn_central, nn_decentral_best, nn_central_soc, nn_central_load,
-                  nn_decentral_soc, soc_adaptive_droop, opf]
+                  nn_decentral_soc, soc_adaptive_droop, pv_feedforward_droop, opf]
     fixed_droop_f_n_pu: 1.0 # fixed droop set-point, also f_n0 of the SoC droop [p.u.]
     soc_ref_pct: 50.0 # SoC droop reference [%]
     opf_steps: 20 # K of the OPF controller's f_n bands (the month's own load maximum)

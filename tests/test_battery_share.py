@@ -216,3 +216,37 @@ def test_the_best_decentral_variant_is_chosen_among_the_papers_structure_only():
     candidates, selection = rank_decentral(pd.DataFrame(rows), 20)
     assert selection["chosen"] == "decentral-pset_K20_h10_s0"
     assert set(candidates["variant"]) == {"decentral_K20_h10_s0", "decentral-pset_K20_h10_s0"}
+
+
+def test_the_pv_feedforward_droop_is_the_structure_with_an_soc_share(microgrid):
+    """The communication-free baseline: with k = 0 its set-points are the zero-share
+    network's to rounding; with k > 0 a fuller battery gives more, by k dSoC S_base / m_p."""
+    from nnems.closed_loop.controllers import Measurement, PvFeedforwardDroop
+
+    m_p = microgrid.droop.m_p
+    rows = _operating_points(30, seed=4)
+    p_pv = rows[["P_pv_1", "P_pv_2", "P_pv_3"]].to_numpy()
+    soc = np.array([55.0, 45.0, 50.0])
+
+    def measured(p: np.ndarray) -> Measurement:
+        return Measurement(f=1.0, f_local=np.ones(3), p_pv_kw=p, p_inv_kw=np.zeros(3),
+                           soc_pct=soc, f_n=np.ones(3))  # fmt: skip
+
+    plain = PvFeedforwardDroop(m_p, S_BASE, k_soc_pu_per_pct=0.0)
+    x = np.column_stack([p_pv, np.zeros((30, 3))])
+    with torch.no_grad():
+        structure = _zero_share_ems(np.full(3, m_p))(torch.from_numpy(x)).numpy()
+    f_n = np.array([plain(measured(p)) for p in p_pv])
+    np.testing.assert_allclose(f_n, structure, rtol=0, atol=1e-15)
+    k = 1e-5
+    with_soc = np.array([PvFeedforwardDroop(m_p, S_BASE, k_soc_pu_per_pct=k)(measured(p))
+                         for p in p_pv])  # fmt: skip
+    result = evaluate_set_points(microgrid, with_soc, rows)
+    p_bat = result[["P_bat_1", "P_bat_2", "P_bat_3"]].to_numpy()
+    share = k * (soc - soc.mean()) * S_BASE / m_p  # 3.1 kW per 5 pp
+    np.testing.assert_allclose(p_bat - p_bat.mean(axis=1, keepdims=True), np.tile(share, (30, 1)),
+                               atol=1e-8)  # fmt: skip
+    with pytest.raises(ValueError, match="must not be negative"):
+        PvFeedforwardDroop(m_p, S_BASE, k_soc_pu_per_pct=-1.0)
+    with pytest.raises(ValueError, match="positive droop slopes"):
+        PvFeedforwardDroop(0.0, S_BASE)

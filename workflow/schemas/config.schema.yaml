@@ -33,14 +33,16 @@ $defs:
       nn_central (the paper's network), nn_decentral, nn_decentral_best, nn_central_soc and
       nn_central_load (central networks with SoC-deviation inputs; the second sees the load
       instead of f), nn_decentral_soc (local networks with the SoC deviation from a broadcast
-      mean), soc_adaptive_droop (communication-free), opf (the MILP step OPF, the reference).
+      mean), soc_adaptive_droop (communication-free), pv_feedforward_droop (communication-free,
+      each DG's PV power fed forward, decentral-soc's structure without the learned share), opf
+      (the MILP step OPF, the reference).
       tests/test_registry.py holds this list equal to the registry."
     enum: [fixed_droop, nn_central, nn_decentral, nn_decentral_best, nn_central_soc,
-           nn_central_load, nn_decentral_soc, soc_adaptive_droop, opf]
+           nn_central_load, nn_decentral_soc, soc_adaptive_droop, pv_feedforward_droop, opf]
   ems_name:
     description: "A controller drawn against fixed droop: any controller_name but fixed_droop."
     enum: [nn_central, nn_decentral, nn_decentral_best, nn_central_soc, nn_central_load,
-           nn_decentral_soc, soc_adaptive_droop, opf]
+           nn_decentral_soc, soc_adaptive_droop, pv_feedforward_droop, opf]
   per_dg_soc:
     description: "One state of charge in [0, 100] [%] for every DG, or a list of one per DG
       (network.dg_buses, in that order)."
@@ -1144,7 +1146,8 @@ properties:
             controllers:
               description: "Controllers the case is simulated with, one run each: fixed_droop
                 (constant f_n, the metrics' baseline), nn_central, nn_decentral, nn_decentral_best,
-                soc_adaptive_droop, opf (the MILP step OPF, the reference)."
+                the SoC-aware networks, soc_adaptive_droop, pv_feedforward_droop, opf (the MILP step
+                OPF, the reference)."
               type: array
               minItems: 1
               uniqueItems: true
@@ -1158,7 +1161,7 @@ properties:
         description: "Settings of the controllers that the cases and the month run."
         type: object
         additionalProperties: false
-        required: [ems, models, soc_adaptive_droop, opf]
+        required: [ems, models, soc_adaptive_droop, pv_feedforward_droop, opf]
         properties:
           ems:
             description: "Sampling and communication of the EMS. The loop f -> NN -> f_n -> f has a
@@ -1240,6 +1243,33 @@ properties:
                 maximum: 1.1
               f_n_max_pu:
                 description: "Upper clip of the SoC droop's f_n [p.u.]."
+                type: number
+                minimum: 0.9
+                maximum: 1.1
+          pv_feedforward_droop:
+            description: "Communication-free droop with each DG's PV power fed forward: f_n_i =
+              f_ref + m_p,i P_pv_i / S_base + k (SoC_i - SoC_ref), clipped to [f_n_min_pu,
+              f_n_max_pu]; SoC_ref as the SoC droop's."
+            type: object
+            additionalProperties: false
+            required: [f_ref_pu, k_soc_pu_per_pct, f_n_min_pu, f_n_max_pu]
+            properties:
+              f_ref_pu:
+                description: "Frequency at which the batteries give no power in total [p.u.]."
+                type: number
+                minimum: 0.9
+                maximum: 1.1
+              k_soc_pu_per_pct:
+                description: "SoC gain k [p.u. per %]; 0 keeps the SoCs as they are."
+                type: number
+                minimum: 0
+              f_n_min_pu:
+                description: "Lower clip of f_n [p.u.]."
+                type: number
+                minimum: 0.9
+                maximum: 1.1
+              f_n_max_pu:
+                description: "Upper clip of f_n [p.u.]."
                 type: number
                 minimum: 0.9
                 maximum: 1.1

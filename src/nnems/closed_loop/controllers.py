@@ -41,6 +41,7 @@ __all__ = [
     "OpfInTheLoop",
     "Policy",
     "PolicyFromCallable",
+    "PvFeedforwardDroop",
     "SampledController",
     "SocAdaptiveDroop",
 ]
@@ -412,6 +413,72 @@ class SampledController:
         if self._held is None:
             return self._fixed(measure if measurement is None else lambda: measurement)
         return self._held.copy()
+
+
+class PvFeedforwardDroop(StatelessPolicy):
+    """Communication-free droop with each DG's PV power fed forward, and an SoC term.
+
+    ``f_n_i = f_ref + m_p,i P_pv_i / S_base + k_soc (SoC_i - SoC_ref)``, clipped to
+    ``[f_n_min, f_n_max]``: the battery-share structure of ``decentral-soc``
+    (docs/model/learned_controller.md, "The battery-share formulation") with a share of
+    ``k_soc (SoC_i - SoC_ref) S_base / m_p,i`` [kW] in place of the learned one. Through the
+    droop law ``P_bat_i = (f_ref - f) S_base / m_p,i + k_soc (SoC_i - SoC_ref) S_base / m_p,i``:
+    with ``k_soc = 0`` every battery takes its rated part of the batteries' total whatever the
+    PV (equal battery powers at equal ratings), so the SoCs stay as balanced as they start;
+    ``k_soc > 0`` rebalances as :class:`SocAdaptiveDroop` does with the same gain. It is the
+    baseline that tells what a learned share adds.
+
+    Parameters
+    ----------
+    m_p : float or sequence of float
+        The DGs' P-f droop slopes [p.u./p.u.].
+    s_base_kva : float
+        Power base [kVA].
+    f_ref_pu : float
+        Frequency of no battery power in total [p.u.].
+    k_soc_pu_per_pct : float
+        SoC gain [p.u. per %], not negative.
+    soc_ref_pct : float
+        Reference SoC [%]; it shifts every f_n together (the frequency), not the sharing.
+    f_n_min, f_n_max : float
+        Set-point limits [p.u.].
+    """
+
+    def __init__(
+        self,
+        m_p: float | Sequence[float],
+        s_base_kva: float,
+        f_ref_pu: float = 1.0,
+        k_soc_pu_per_pct: float = 0.0,
+        soc_ref_pct: float = 50.0,
+        f_n_min: float = 0.98,
+        f_n_max: float = 1.02,
+    ) -> None:
+        if k_soc_pu_per_pct < 0:
+            raise ValueError(f"k_soc_pu_per_pct must not be negative, got {k_soc_pu_per_pct}")
+        if not f_n_min < f_n_max:
+            raise ValueError(f"need f_n_min < f_n_max, got {f_n_min}, {f_n_max}")
+        if not (np.all(np.asarray(m_p, dtype=float) > 0) and s_base_kva > 0):
+            raise ValueError(f"need positive droop slopes and power base, got {m_p}, {s_base_kva}")
+        self.m_p = m_p
+        self.s_base_kva = float(s_base_kva)
+        self.f_ref_pu = float(f_ref_pu)
+        self.k_soc_pu_per_pct = float(k_soc_pu_per_pct)
+        self.soc_ref_pct = float(soc_ref_pct)
+        self.f_n_min = float(f_n_min)
+        self.f_n_max = float(f_n_max)
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """Set-points from each DG's own PV power and SoC [p.u.]."""
+        p_pv = np.asarray(measurement.p_pv_kw, dtype=float)
+        soc = np.asarray(measurement.soc_pct, dtype=float)
+        m_p = per_dg(self.m_p, p_pv.size, "m_p", copy=True)
+        f_n = (
+            self.f_ref_pu
+            + m_p * p_pv / self.s_base_kva
+            + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
+        )
+        return np.clip(f_n, self.f_n_min, self.f_n_max)
 
 
 class SocAdaptiveDroop(StatelessPolicy):

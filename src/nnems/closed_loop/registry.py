@@ -35,6 +35,7 @@ from nnems.closed_loop.controllers import (
     FixedDroop,
     NamedInputPolicy,
     OpfInTheLoop,
+    PvFeedforwardDroop,
     SampledController,
     SocAdaptiveDroop,
 )
@@ -267,6 +268,21 @@ def _soc_droop(f_n0: float, soc_ref_pct: float, settings: Mapping[str, Any]) -> 
     )
 
 
+def _pv_feedforward_droop(
+    microgrid: Microgrid, soc_ref_pct: float, settings: Mapping[str, Any]
+) -> PvFeedforwardDroop:
+    droop = microgrid.droop
+    return PvFeedforwardDroop(
+        droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg),
+        microgrid.s_base_kva,
+        f_ref_pu=settings["f_ref_pu"],
+        k_soc_pu_per_pct=settings["k_soc_pu_per_pct"],
+        soc_ref_pct=soc_ref_pct,
+        f_n_min=settings["f_n_min_pu"],
+        f_n_max=settings["f_n_max_pu"],
+    )
+
+
 def _nn_case(ctx: CaseContext, name: str, *, local: bool) -> Controller:
     policy = _nn_policy(ctx.model_file, name, local=local)
     if local:
@@ -349,6 +365,25 @@ REGISTRY: dict[str, ControllerEntry] = {
                 ctx.month["fixed_droop_f_n_pu"],
                 ctx.month["soc_ref_pct"],
                 ctx.controllers["soc_adaptive_droop"],
+            ),
+            loop_gain=False,
+            local=True,  # each DG's own law, no communication
+        ),
+    ),
+    "pv_feedforward_droop": ControllerEntry(
+        name="pv_feedforward_droop",
+        description="communication-free droop with each DG's PV power fed forward (every "
+        "battery its rated part of the total) and an SoC term: decentral-soc's structure "
+        "without the learned share",
+        build_case=lambda ctx: _pv_feedforward_droop(
+            ctx.microgrid,
+            float(np.mean(ctx.case.soc_pct)),
+            ctx.controllers["pv_feedforward_droop"],
+        ),
+        build_month=lambda ctx: policy_month(
+            ctx,
+            _pv_feedforward_droop(
+                ctx.microgrid, ctx.month["soc_ref_pct"], ctx.controllers["pv_feedforward_droop"]
             ),
             loop_gain=False,
             local=True,  # each DG's own law, no communication
