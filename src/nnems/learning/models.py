@@ -9,7 +9,7 @@ no-load frequencies:
 - inputs, in this order: ``P_pv_1 .. P_pv_N`` [kW] (PV power used), then ``f`` [p.u.];
 - outputs: ``f_n_1 .. f_n_N`` [p.u. of 50 Hz].
 
-Two formulations of the target (constructor option ``target``):
+Three formulations of the target (constructor option ``target``):
 
 - ``"f_n"``: the network learns the no-load frequencies directly (the paper);
 - ``"power_setpoint"``: the network learns the power the droop law implies,
