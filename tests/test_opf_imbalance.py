@@ -109,7 +109,8 @@ def test_the_rebalancing_time_on_a_hand_made_run():
             small_deviation_formulations=["central-load", "central-soc"]),
          r"small_deviation_formulations: \['central-soc'\] are not in learning\.formulations"),
         (lambda c: c["opf"]["imbalance"]["small_deviations"].update(samples=0),
-         r"small_deviation_formulations: \['central-soc'\] train .*deviations\.samples is 0"),
+         r"small_deviation_formulations: \['central-soc', 'decentral-soc'\] train "
+         r".*deviations\.samples is 0"),
         (lambda c: c["opf"]["imbalance"]["small_deviations"].update(soc_deviation_min_pp=8.0),
          r"soc_deviation_min_pp \(8\.0 pp\) must be below .*soc_deviation_pp \(8\.0 pp\)"),
         (lambda c: c["learning"].update(small_deviation_formulations=["central"]),
