@@ -59,6 +59,27 @@ def test_only_the_listed_formulations_train_on_the_small_deviation_labels(repo, 
     assert job_counts(result.stdout)["solve_opf_imbalance"] >= 1
 
 
+def _rule_inputs(workdir, target: str, rule: str) -> set[str]:
+    """The rules whose outputs ``rule`` reads, from Snakemake's rule graph of ``target``."""
+    result = snakemake(workdir, "--rulegraph", "--forceall", target)
+    assert result.returncode == 0, result.stderr + result.stdout
+    names = dict(re.findall(r'^\s*(\d+)\[label = "(\w+)"', result.stdout, re.MULTILINE))
+    edges = re.findall(r"^\s*(\d+) -> (\d+)$", result.stdout, re.MULTILINE)
+    return {names[a] for a, b in edges if names[b] == rule}
+
+
+def test_the_loop_gain_bound_waits_only_for_what_it_reads(repo, tmp_path):
+    """The certificate reads the models, the month and the envelope; the labels with imbalance
+    are read by the fixed-point study (its SoC-aware variants' rows), not by the bound."""
+    workdir = clean_checkout(repo, tmp_path)
+    certify = _rule_inputs(workdir, "results/paper/models/loop_certificates_K20.json",
+                           "certify_loop_gain")  # fmt: skip
+    assert {"train_models", "assemble_opf_dataset", "solve_opf_envelope"} <= certify
+    assert not certify & {"solve_opf_imbalance", "solve_opf_small_deviations"}
+    study = _rule_inputs(workdir, "results/paper/models/fixed_point_K20.json", "find_fixed_point")
+    assert {"solve_opf_imbalance", "solve_opf_small_deviations"} <= study
+
+
 def test_invalid_config_stops_the_run_naming_the_key(repo, tmp_path):
     workdir = clean_checkout(repo, tmp_path)
     override = workdir / "bad.yaml"

@@ -461,6 +461,14 @@ def fixed_point_inputs(wildcards):
     return files
 
 
+def certificate_inputs(wildcards):
+    """What certify_loop_gain reads: the study's models, the month's dataset (its largest PV
+    bounds the box) and the envelope's labels (where the plant's sensitivities are measured);
+    not the labels with imbalance, which the fixed-point study reads and the bound does not."""
+    files = fixed_point_inputs(wildcards)
+    return {key: files[key] for key in ("dataset", "models", "envelope") if key in files}
+
+
 def paper_hidden(wildcards):
     return scenario(wildcards.run)["learning"]["paper_variant"]["hidden"]
 

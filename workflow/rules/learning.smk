@@ -143,7 +143,7 @@ rule certify_loop_gain:
         soc_deviation_pp=config_section("opf", "imbalance", "envelope", "soc_deviation_pp"),
         load_pu=config_section("opf", "envelope", "load_pu"),
     input:
-        unpack(fixed_point_inputs),
+        unpack(certificate_inputs),
         network="results/{run}/network/network.json",
         tracking=tracking_parent,
     output:
