@@ -28,9 +28,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from nnems.closed_loop.month import month_metrics_under_opf_limits
 from nnems.closed_loop.quasi_static import resample_profiles
-from nnems.closed_loop.registry import MonthContext, build_month_driver
+from nnems.closed_loop.registry import MonthContext, judged_month
 from nnems.grid.battery import initial_soc_pct
 from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.config import SOC_AWARE_CONTROLLERS, scenario_config
@@ -53,24 +52,17 @@ def _one(job: tuple[str, str, str, str, dict]) -> tuple[str, str, dict]:
         if start == "default"
         else np.asarray(sim["month"]["starts"][start], dtype=float)
     )
-    drive = build_month_driver(
+    profiles = pd.read_parquet(f"results/{run}/profiles/profiles_5min.parquet")
+    folder = f"results/{run}/sim/month" + ("" if start == "default" else f"/start-{start}")
+    _, metrics = judged_month(
         controller,
         MonthContext(
             microgrid, sim["controllers"], month, f"results/{run}/models/{variant}/model.pt",
             cfg, soc,
         ),
-    )  # fmt: skip
-    profiles = pd.read_parquet(f"results/{run}/profiles/profiles_5min.parquet")
-    frame = drive(resample_profiles(profiles, month["step_minutes"]))
-    folder = f"results/{run}/sim/month" + ("" if start == "default" else f"/start-{start}")
-    metrics = month_metrics_under_opf_limits(
-        frame,
-        battery=microgrid.battery,
-        rating_kva=microgrid.rating_kva,
-        opf=cfg["opf"],
+        resample_profiles(profiles, month["step_minutes"]),
         reference=pd.read_parquet(f"{folder}/opf.parquet"),
-        rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
-    )
+    )  # fmt: skip
     return start, variant, metrics
 
 

@@ -10,7 +10,7 @@ Runs ``pv_feedforward_droop`` (``f_n_i = f_ref + m_p,i P_pv_i / S_base + k (SoC_
 from each named start of ``simulation.month.starts`` at each gain ``k`` [p.u. per %], and prints
 the hours to rebalance below ``simulation.month.rebalancing_threshold_pp``, the voltage above the
 ceiling and the steps beyond the sharing limit, judged as the pipeline judges every month
-(``month_metrics_under_opf_limits``, against the OPF's month from that start in
+(``nnems.closed_loop.registry.judged_month``, against the OPF's month from that start in
 ``results/{run}/sim/month/start-{start}/opf.parquet``, written by ``snakemake -c2 simulate``).
 It tells how fast the communication-free structure of ``decentral-soc`` rebalances with a
 proportional SoC term at the voltage excess a learned share runs at. Two processes.
@@ -27,9 +27,8 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from nnems.closed_loop.month import month_metrics_under_opf_limits
 from nnems.closed_loop.quasi_static import resample_profiles
-from nnems.closed_loop.registry import MonthContext, build_month_driver
+from nnems.closed_loop.registry import MonthContext, judged_month
 from nnems.grid.microgrid import Microgrid
 from nnems.pipeline.config import scenario_config
 
@@ -40,23 +39,16 @@ def _one(job: tuple[str, float, str, dict]) -> tuple[str, float, dict]:
     microgrid = Microgrid.from_config(cfg, f"results/{run}/network/network.json")
     month = {k: v for k, v in sim["month"].items() if k != "starts"}
     settings = {**sim["controllers"]["pv_feedforward_droop"], "k_soc_pu_per_pct": gain}
-    drive = build_month_driver(
+    profiles = pd.read_parquet(f"results/{run}/profiles/profiles_5min.parquet")
+    _, metrics = judged_month(
         "pv_feedforward_droop",
         MonthContext(
             microgrid, {**sim["controllers"], "pv_feedforward_droop": settings}, month, None,
             cfg, np.asarray(sim["month"]["starts"][start], dtype=float),
         ),
-    )  # fmt: skip
-    profiles = pd.read_parquet(f"results/{run}/profiles/profiles_5min.parquet")
-    frame = drive(resample_profiles(profiles, month["step_minutes"]))
-    metrics = month_metrics_under_opf_limits(
-        frame,
-        battery=microgrid.battery,
-        rating_kva=microgrid.rating_kva,
-        opf=cfg["opf"],
+        resample_profiles(profiles, month["step_minutes"]),
         reference=pd.read_parquet(f"results/{run}/sim/month/start-{start}/opf.parquet"),
-        rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
-    )
+    )  # fmt: skip
     return start, gain, metrics
 
 

@@ -124,6 +124,26 @@ def test_the_labels_in_the_battery_share_frame_keep_the_opfs_dispatch(microgrid)
         battery_share_labels(labels[["P_pv_1", "f"]], m_p=1e-3, s_base_kva=S_BASE, f_ref=1.0)
     with pytest.raises(ValueError, match="must be positive"):
         battery_share_labels(labels, m_p=[1e-3, 0.0, 1e-3], s_base_kva=S_BASE, f_ref=1.0)
+    # Converted twice, the OPF's labels would be overwritten by converted ones: refused.
+    with pytest.raises(ValueError, match="battery-share frame already"):
+        battery_share_labels(converted, m_p=microgrid.droop.m_p, s_base_kva=S_BASE, f_ref=1.0)
+
+
+def test_unequal_battery_energies_under_a_rating_share_are_logged(caplog):
+    """The structure shares the batteries' total by rating; with other energies equal SoCs
+    need a share of the total that no DG sees, which the stage says rather than hides."""
+    import logging
+
+    from paper_microgrid import paper_battery
+
+    from nnems.stages.learning import _warn_if_shares_need_the_total
+
+    with caplog.at_level(logging.WARNING, logger="nnems.stages.learning"):
+        _warn_if_shares_need_the_total(paper_microgrid(), "decentral-soc")
+        assert not caplog.records
+        unequal = paper_battery(capacity_ah=np.array([4000.0, 4500.0, 5000.0]))
+        _warn_if_shares_need_the_total(paper_microgrid(battery=unequal), "decentral-soc")
+    assert "shares the batteries' total power by rating" in caplog.text
 
 
 def _soc_rows(microgrid, n: int = 400) -> pd.DataFrame:

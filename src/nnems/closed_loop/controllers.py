@@ -415,72 +415,6 @@ class SampledController:
         return self._held.copy()
 
 
-class PvFeedforwardDroop(StatelessPolicy):
-    """Communication-free droop with each DG's PV power fed forward, and an SoC term.
-
-    ``f_n_i = f_ref + m_p,i P_pv_i / S_base + k_soc (SoC_i - SoC_ref)``, clipped to
-    ``[f_n_min, f_n_max]``: the battery-share structure of ``decentral-soc``
-    (docs/model/learned_controller.md, "The battery-share formulation") with a share of
-    ``k_soc (SoC_i - SoC_ref) S_base / m_p,i`` [kW] in place of the learned one. Through the
-    droop law ``P_bat_i = (f_ref - f) S_base / m_p,i + k_soc (SoC_i - SoC_ref) S_base / m_p,i``:
-    with ``k_soc = 0`` every battery takes its rated part of the batteries' total whatever the
-    PV (equal battery powers at equal ratings), so the SoCs stay as balanced as they start;
-    ``k_soc > 0`` rebalances as :class:`SocAdaptiveDroop` does with the same gain. It is the
-    baseline that tells what a learned share adds.
-
-    Parameters
-    ----------
-    m_p : float or sequence of float
-        The DGs' P-f droop slopes [p.u./p.u.].
-    s_base_kva : float
-        Power base [kVA].
-    f_ref_pu : float
-        Frequency of no battery power in total [p.u.].
-    k_soc_pu_per_pct : float
-        SoC gain [p.u. per %], not negative.
-    soc_ref_pct : float
-        Reference SoC [%]; it shifts every f_n together (the frequency), not the sharing.
-    f_n_min, f_n_max : float
-        Set-point limits [p.u.].
-    """
-
-    def __init__(
-        self,
-        m_p: float | Sequence[float],
-        s_base_kva: float,
-        f_ref_pu: float = 1.0,
-        k_soc_pu_per_pct: float = 0.0,
-        soc_ref_pct: float = 50.0,
-        f_n_min: float = 0.98,
-        f_n_max: float = 1.02,
-    ) -> None:
-        if k_soc_pu_per_pct < 0:
-            raise ValueError(f"k_soc_pu_per_pct must not be negative, got {k_soc_pu_per_pct}")
-        if not f_n_min < f_n_max:
-            raise ValueError(f"need f_n_min < f_n_max, got {f_n_min}, {f_n_max}")
-        if not (np.all(np.asarray(m_p, dtype=float) > 0) and s_base_kva > 0):
-            raise ValueError(f"need positive droop slopes and power base, got {m_p}, {s_base_kva}")
-        self.m_p = m_p
-        self.s_base_kva = float(s_base_kva)
-        self.f_ref_pu = float(f_ref_pu)
-        self.k_soc_pu_per_pct = float(k_soc_pu_per_pct)
-        self.soc_ref_pct = float(soc_ref_pct)
-        self.f_n_min = float(f_n_min)
-        self.f_n_max = float(f_n_max)
-
-    def __call__(self, measurement: Measurement) -> np.ndarray:
-        """Set-points from each DG's own PV power and SoC [p.u.]."""
-        p_pv = np.asarray(measurement.p_pv_kw, dtype=float)
-        soc = np.asarray(measurement.soc_pct, dtype=float)
-        m_p = per_dg(self.m_p, p_pv.size, "m_p", copy=True)
-        f_n = (
-            self.f_ref_pu
-            + m_p * p_pv / self.s_base_kva
-            + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
-        )
-        return np.clip(f_n, self.f_n_min, self.f_n_max)
-
-
 class SocAdaptiveDroop(StatelessPolicy):
     """Communication-free SoC-based droop: each DG shifts its f_n with its own SoC.
 
@@ -535,12 +469,74 @@ class SocAdaptiveDroop(StatelessPolicy):
         self.f_n_min = float(f_n_min)
         self.f_n_max = float(f_n_max)
 
-    def __call__(self, measurement: Measurement) -> np.ndarray:
-        """Set-points from each DG's own SoC [p.u.]."""
+    def unclipped(self, measurement: Measurement) -> np.ndarray:
+        """The set-points before the clip [p.u.]."""
         soc = np.asarray(measurement.soc_pct, dtype=float)
         f_n0 = per_dg(self.f_n0, soc.size, "f_n0", copy=True)
-        f_n = f_n0 + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
-        return np.clip(f_n, self.f_n_min, self.f_n_max)
+        return f_n0 + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
+
+    def __call__(self, measurement: Measurement) -> np.ndarray:
+        """Set-points from each DG's own measurements, clipped to the limits [p.u.]."""
+        return np.clip(self.unclipped(measurement), self.f_n_min, self.f_n_max)
+
+
+class PvFeedforwardDroop(SocAdaptiveDroop):
+    """Communication-free droop with each DG's PV power fed forward, and an SoC term.
+
+    ``f_n_i = f_ref + m_p,i P_pv_i / S_base + k_soc (SoC_i - SoC_ref)``, clipped to
+    ``[f_n_min, f_n_max]``: the battery-share structure of ``decentral-soc``
+    (docs/model/learned_controller.md, "The battery-share formulation") with a share of
+    ``k_soc (SoC_i - SoC_ref) S_base / m_p,i`` [kW] in place of the learned one, and the
+    :class:`SocAdaptiveDroop` with ``f_n0 = f_ref`` and the PV fed forward. Through the
+    droop law ``P_bat_i = (f_ref - f) S_base / m_p,i + k_soc (SoC_i - SoC_ref) S_base / m_p,i``
+    (``P_bat > 0`` discharges): with ``k_soc = 0`` every battery takes its rated part of the
+    batteries' total whatever the PV (equal battery powers at equal ratings), so the SoCs stay
+    as balanced as they start; ``k_soc > 0`` rebalances as the SoC-adaptive droop does with the
+    same gain. It is the baseline that tells what a learned share adds.
+
+    Parameters
+    ----------
+    m_p : float or sequence of float
+        The DGs' P-f droop slopes [p.u./p.u.].
+    s_base_kva : float
+        Power base [kVA].
+    f_ref_pu : float
+        Frequency of no battery power in total [p.u.].
+    k_soc_pu_per_pct, soc_ref_pct, f_n_min, f_n_max
+        As :class:`SocAdaptiveDroop`'s (``k_soc`` default 0 here).
+    """
+
+    def __init__(
+        self,
+        m_p: float | Sequence[float],
+        s_base_kva: float,
+        f_ref_pu: float = 1.0,
+        k_soc_pu_per_pct: float = 0.0,
+        soc_ref_pct: float = 50.0,
+        f_n_min: float = 0.98,
+        f_n_max: float = 1.02,
+    ) -> None:
+        if not (np.all(np.asarray(m_p, dtype=float) > 0) and s_base_kva > 0):
+            raise ValueError(f"need positive droop slopes and power base, got {m_p}, {s_base_kva}")
+        super().__init__(float(f_ref_pu), k_soc_pu_per_pct, soc_ref_pct, f_n_min, f_n_max)
+        self.m_p = m_p
+        self.s_base_kva = float(s_base_kva)
+
+    @property
+    def f_ref_pu(self) -> float:
+        """Frequency of no battery power in total [p.u.] (the SoC droop's ``f_n0``)."""
+        return float(self.f_n0)
+
+    def unclipped(self, measurement: Measurement) -> np.ndarray:
+        """The set-points before the clip, from each DG's own PV power and SoC [p.u.]."""
+        p_pv = np.asarray(measurement.p_pv_kw, dtype=float)
+        soc = np.asarray(measurement.soc_pct, dtype=float)
+        m_p = per_dg(self.m_p, p_pv.size, "m_p", copy=True)
+        return (
+            self.f_n0
+            + m_p * p_pv / self.s_base_kva
+            + self.k_soc_pu_per_pct * (soc - self.soc_ref_pct)
+        )
 
 
 class LocalFromJoint:

@@ -51,6 +51,7 @@ __all__ = [
     "build_case_controller",
     "build_month_driver",
     "controller_names",
+    "judged_month",
     "policy_month",
 ]
 
@@ -417,3 +418,30 @@ def build_case_controller(name: str, ctx: CaseContext) -> Controller:
 def build_month_driver(name: str, ctx: MonthContext) -> MonthDriver:
     """The month run with the named controller."""
     return _entry(name).build_month(ctx)
+
+
+def judged_month(
+    name: str,
+    ctx: MonthContext,
+    steps: pd.DataFrame,
+    *,
+    reference: pd.DataFrame | None,
+    label: str = "month",
+) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The month driven by the named controller over ``steps`` (the resampled profiles), and
+    its metrics judged as the pipeline judges every month: by the limits the OPF keeps and
+    against ``reference``, the OPF's month from the same start
+    (:func:`nnems.closed_loop.month.month_metrics_under_opf_limits`, with ``ctx.config["opf"]``
+    and ``ctx.month["rebalancing_threshold_pp"]``)."""
+    from nnems.closed_loop.month import month_metrics_under_opf_limits
+
+    frame = build_month_driver(name, ctx)(steps, label=label)
+    metrics = month_metrics_under_opf_limits(
+        frame,
+        battery=ctx.microgrid.battery,
+        rating_kva=ctx.microgrid.rating_kva,
+        opf=ctx.config["opf"],
+        reference=reference,
+        rebalancing_threshold_pp=ctx.month["rebalancing_threshold_pp"],
+    )
+    return frame, metrics

@@ -289,10 +289,10 @@ def battery_share_labels(
     part of the total, ``share_i = P_bat_i - w_i sum_j P_bat_j`` with ``w_i = (1 / m_p,i) /
     sum_j (1 / m_p,j)``, and the label in the controller's frame is
     ``f_n_i = f_ref + m_p,i (P_pv_i + share_i) / S_base``. Through the droop law it gives
-    the same ``P_inv_i`` and ``P_bat_i`` as the OPF's label, at the frequency
-    ``f = f_ref - m_p,i w_i sum_j P_bat_j / S_base`` instead of the label's: only the common
-    frequency moves, by a few 1e-4 p.u., and with it the lines' reactances (``X f``), which
-    shifts the losses by a few watts.
+    the same ``P_inv_i`` and ``P_bat_i`` (``P_bat > 0`` discharges) as the OPF's label, at the
+    frequency ``f = f_ref - m_p,i w_i sum_j P_bat_j / S_base`` instead of the label's: only the
+    common frequency moves (by up to about 1e-2 p.u., the label's f_n band against f_ref), and
+    with it the lines' reactances (``X f``), which shifts the losses by watts.
 
     Parameters
     ----------
@@ -311,7 +311,19 @@ def battery_share_labels(
         The frame with ``f_n_1..N`` and ``f`` in the controller's frame (``f`` where the
         converted droop lines meet, without the losses' shift), the OPF's kept as
         ``f_n_opf_1..N`` and ``f_opf``, and the shares as ``P_bat_share_1..N`` [kW].
+
+    Raises
+    ------
+    ValueError
+        The rows lack a column, a slope is not positive, or the rows are converted already
+        (their ``f_n_opf_i`` or ``f_opf`` columns would be overwritten by converted labels).
     """
+    converted = [c for c in frame.columns if c == "f_opf" or re.fullmatch(r"f_n_opf_\d+", str(c))]
+    if converted:
+        raise ValueError(
+            f"the rows are in the battery-share frame already (columns {converted}); "
+            "converting them again would lose the OPF's labels"
+        )
     n_dg = sum(1 for c in frame.columns if re.fullmatch(r"f_n_\d+", str(c)))
     if n_dg == 0:
         raise ValueError("the rows have no f_n_i labels to convert")

@@ -134,6 +134,12 @@ def _export_checked(
     return diff
 
 
+#: How far a converted battery-share label may move a battery's power from the OPF's label
+#: through the exact power flow [kW]: the conversion moves only the common frequency, which
+#: shifts the losses by watts; a kW means the conversion is wrong, not the losses.
+LABEL_FRAME_TOL_KW = 1.0
+
+
 def _label_frame_check(
     kept: pd.DataFrame, rows: np.ndarray, microgrid: Microgrid, limits: PhysicsLimits
 ) -> dict[str, Any]:
@@ -144,8 +150,8 @@ def _label_frame_check(
     Raises
     ------
     ValueError
-        A converted label moves a battery's power by more than 1 kW: the conversion would
-        train the network on another dispatch than the OPF's.
+        A converted label moves a battery's power by more than :data:`LABEL_FRAME_TOL_KW`: the
+        conversion would train the network on another dispatch than the OPF's.
     """
     n_dg = microgrid.n_dg
     frame = kept.iloc[rows]
@@ -165,10 +171,11 @@ def _label_frame_check(
         "violations_opf_labels": compared["violations"]["label"],
         "pf_failed": compared["pf_failed"]["pred"],
     }
-    if not check["p_bat_abs_diff_max_kW"] <= 1.0:
+    if not check["p_bat_abs_diff_max_kW"] <= LABEL_FRAME_TOL_KW:
         raise ValueError(
             f"the battery-share labels move a battery's power by up to "
-            f"{check['p_bat_abs_diff_max_kW']:.3g} kW against the OPF's labels (> 1 kW)"
+            f"{check['p_bat_abs_diff_max_kW']:.3g} kW against the OPF's labels "
+            f"(> {LABEL_FRAME_TOL_KW} kW)"
         )
     logger.info(
         "battery-share labels against the OPF's on %d test rows: |P_bat diff| max %.3g kW, "
@@ -178,6 +185,24 @@ def _label_frame_check(
         check["f_shift_max_pu"],
     )
     return check
+
+
+def _warn_if_shares_need_the_total(microgrid: Microgrid, formulation: str) -> None:
+    """Log where the battery-share structure cannot balance the SoCs by a local share: it
+    shares the batteries' total by rating (the droop slopes), while equal SoCs need it shared
+    by battery energy; the difference grows with the total, which no DG measures locally
+    (docs/model/learned_controller.md, "The battery-share formulation")."""
+    energy = microgrid.battery.energy_kwh
+    rating = microgrid.rating_kva
+    if not np.allclose(energy / energy.sum(), rating / rating.sum(), rtol=1e-9, atol=0.0):
+        logger.warning(
+            "%s shares the batteries' total power by rating (%s kVA) but their energies are "
+            "%s kWh: equal SoCs need a share of the total that the local networks cannot "
+            "learn, so expect the SoCs to drift apart in proportion to the batteries' total",
+            formulation,
+            rating.tolist(),
+            energy.tolist(),
+        )
 
 
 def _signature_frames(trained: TrainedModel, x: np.ndarray) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -282,14 +307,14 @@ def train_models(
         )
         droop = microgrid.droop
         m_p = droop.m_p if droop.equal_slopes else droop.m_p_per_dg(microgrid.n_dg)
-        label_frame = None
+        label_frame = None  # the battery-share labels' facts, checked on the first split
         if target == "battery_share":
             from nnems.learning.models import F_REF_PU
 
+            _warn_if_shares_need_the_total(microgrid, formulation)
             kept = battery_share_labels(
                 kept, m_p=m_p, s_base_kva=microgrid.s_base_kva, f_ref=F_REF_PU
             )
-            label_frame = {"f_ref_pu": F_REF_PU, "labels": "battery_share_labels"}
         references = {}
         rows = []
         variant_metrics_to_log: list[tuple[dict[str, float], str | None]] = []
@@ -320,8 +345,12 @@ def train_models(
                     limits=limits,
                 )
             reference = references[seed]
-            if label_frame is not None and "test_rows_checked" not in label_frame:
-                label_frame.update(_label_frame_check(kept, split["test"], microgrid, limits))
+            if target == "battery_share" and label_frame is None:
+                label_frame = {
+                    "f_ref_pu": F_REF_PU,
+                    "labels": "battery_share_labels",
+                    **_label_frame_check(kept, split["test"], microgrid, limits),
+                }
             evaluation = evaluate_variant(
                 trained, kept, reference, microgrid=microgrid, limits=limits
             )

@@ -237,9 +237,8 @@ def study_soc_droop_gain(
     ``month["start_soc_pct"]``) at every gain of ``gains`` [p.u. per %]
     (:mod:`nnems.closed_loop.soc_droop_gain`); JSON of each gain's month metrics, with the
     regret and the rebalancing against ``reference`` (the OPF's month from that start)."""
-    from nnems.closed_loop.month import month_metrics_under_opf_limits
     from nnems.closed_loop.quasi_static import resample_profiles
-    from nnems.closed_loop.registry import MonthContext, build_month_driver
+    from nnems.closed_loop.registry import MonthContext, judged_month
 
     with job.tracked() as run:
         microgrid = Microgrid.from_config(model, network)
@@ -248,7 +247,7 @@ def study_soc_droop_gain(
         results = []
         for k in gains:
             droop = {**controllers["soc_adaptive_droop"], "k_soc_pu_per_pct": float(k)}
-            drive = build_month_driver(
+            _, metrics = judged_month(
                 "soc_adaptive_droop",
                 MonthContext(
                     microgrid=microgrid,
@@ -258,15 +257,9 @@ def study_soc_droop_gain(
                     config=model,
                     soc_initial=np.asarray(month["start_soc_pct"], dtype=float),
                 ),
-            )
-            frame = drive(steps, label=f"month SoC droop k = {k:g} from {start}")
-            metrics = month_metrics_under_opf_limits(
-                frame,
-                battery=microgrid.battery,
-                rating_kva=microgrid.rating_kva,
-                opf=model["opf"],
+                steps,
                 reference=opf_month,
-                rebalancing_threshold_pp=month["rebalancing_threshold_pp"],
+                label=f"month SoC droop k = {k:g} from {start}",
             )
             results.append({"k_soc_pu_per_pct": float(k), "metrics": metrics})
             logger.info(
