@@ -100,6 +100,24 @@ def test_only_the_training_jobs_import_torch():
     assert loaded == "False"
 
 
+def test_a_job_reads_its_scenario_without_importing_jsonschema():
+    # Every job reads its scenario's configuration (Job.from_snakemake) and none validates it:
+    # the Snakefile has. jsonschema's import (about 80 ms) was in each of the 142 jobs' start.
+    probe = (
+        "import sys\n"
+        f"sys.path.insert(0, {str(REPO / 'src')!r})\n"
+        "from nnems.pipeline.config import config_hash, load_yaml, scenario_config\n"
+        "from nnems.pipeline.config import validate_config\n"
+        f"config = load_yaml({str(REPO / 'config.yaml')!r})\n"
+        f"config['run']['scenarios_file'] = {str(REPO / 'config' / 'scenarios.yaml')!r}\n"
+        "config_hash(scenario_config(config, 'paper'))\n"
+        "before = 'jsonschema' in sys.modules\n"
+        "validate_config(config)\n"
+        "print(before, 'jsonschema' in sys.modules)\n"
+    )
+    assert _printed_by_fresh_interpreter(probe) == "False True"
+
+
 def _printed_by_fresh_interpreter(probe: str) -> str:
     """What ``probe`` prints in a new Python process (what other tests imported does not count)."""
     import subprocess

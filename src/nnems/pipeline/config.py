@@ -16,10 +16,12 @@ import json
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jsonschema
 import yaml
+
+if TYPE_CHECKING:
+    import jsonschema
 
 SCHEMA_PATH = Path(__file__).resolve().parents[3] / "workflow" / "schemas" / "config.schema.yaml"
 
@@ -60,6 +62,10 @@ def _key_path(parts: Iterator[Any] | list[Any]) -> str:
 @functools.lru_cache(maxsize=4)
 def _schema_validator(schema_path: str) -> jsonschema.Draft202012Validator:
     # Parsed once per process: the Snakefile validates every scenario, every job again.
+    # Imported here: a job reads its scenario's configuration and never validates it, and
+    # jsonschema's import (about 80 ms) was part of every job's start.
+    import jsonschema
+
     return jsonschema.Draft202012Validator(load_yaml(schema_path))
 
 
