@@ -187,3 +187,45 @@ def test_relay_that_cannot_start_is_named_at_once(tmp_path, monkeypatch):
     assert time.monotonic() - started < 30  # not the whole timeout
     assert ENV_SOCKET not in os.environ
     assert not list(tmp_path.glob("nnems-relay-*"))  # its folder removed
+
+
+def test_relay_opens_its_stores_before_any_job_asks_and_serves_on_past_one_that_fails(
+    tmp_path, monkeypatch
+):
+    # The workflow's onstart names the invocation's stores: the relay opens them while the
+    # first jobs start, so that their first requests do not wait for MLflow's import. A store
+    # that does not open is logged and left to the jobs' requests, which name it.
+    monkeypatch.delenv(ENV_SOCKET, raising=False)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    out, identity = _parent(tmp_path)
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "mlflow.db").write_bytes(b"this is no SQLite database\n" * 200)
+    broken_uri = f"sqlite:///{broken}/mlflow.db"
+    log = tmp_path / "relay.log"
+    path = tracking_relay.start(log, warm_stores=[identity["tracking_uri"], broken_uri])
+    try:
+        deadline = time.monotonic() + 120
+        while "did not open" not in log.read_text():
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert f"Opened the store {identity['tracking_uri']} in" in text
+        assert f"The store {broken_uri} did not open at the relay's start" in text
+        assert "database is corrupt" in text
+        # Opened on the workflow's ping alone: no job's request has been served yet.
+        assert tracking_relay._control(path, "ping", timeout_s=10) == 0
+        printed = subprocess.run(
+            [sys.executable, "-c", FRESH_JOB, str(out)],
+            capture_output=True,
+            text=True,
+            check=True,
+            env=os.environ.copy(),
+        ).stdout.split()
+        assert printed[1:] == ["False", "False"]  # logged through the relay
+    finally:
+        served = tracking_relay.stop()
+    assert served > 0
+    from mlflow.tracking import MlflowClient
+
+    assert MlflowClient(identity["tracking_uri"]).get_run(printed[0]).info.status == "FINISHED"

@@ -19,6 +19,13 @@ writers outside the relay).
 Where no relay answers (no variable, a job on another host than the relay, a relay that has
 gone), the job opens its own client, as before; a relay that stops in the middle of a request
 is an error of that request, not retried (it may have been carried out).
+
+The relay opens the stores it is told of (``--warm-store``, the invocation's tracking URIs) as
+soon as it has answered the workflow's first ping, before any job's request: MLflow's import
+and a store's first client were 2.8 s that the first jobs of every invocation waited for (the
+pipeline's first two after its parent run, a single figure's only job). A request that arrives
+meanwhile waits for it as it waited for the import before. A store that fails then is logged and
+left to the jobs' requests, which report it as they always have.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ import sys
 import tempfile
 import time
 import traceback
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -134,11 +142,35 @@ def _answer(operation: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
         return "error", f"{type(error).__name__}: {error}\n{traceback.format_exc()}"
 
 
-def serve(path: str | Path, *, parent_pid: int | None = None, idle_check_s: float = 1.0) -> None:
+def _warm_up(uris: Sequence[str]) -> None:
+    """Import MLflow and open each store's client in this process (they are cached), so that
+    the jobs' first requests find them ready. A store that fails is logged, not raised: the
+    relay serves on, and the jobs' own requests name the problem."""
+    from nnems.pipeline.tracking import check_reachable
+
+    started = time.perf_counter()
+    for uri in uris:
+        try:
+            check_reachable(uri)
+        except Exception as error:  # noqa: BLE001 - the jobs' requests report it
+            logger.warning("The store %s did not open at the relay's start: %s", uri, error)
+        else:
+            logger.info("Opened the store %s in %.2f s", uri, time.perf_counter() - started)
+
+
+def serve(
+    path: str | Path,
+    *,
+    parent_pid: int | None = None,
+    idle_check_s: float = 1.0,
+    warm_stores: Sequence[str] = (),
+) -> None:
     """Answer requests at ``path`` until asked to stop or until ``parent_pid`` has gone.
 
-    The socket is bound before MLflow is imported (on the first request), so a job that
-    starts at once finds the relay and queues behind the import rather than logging itself.
+    The socket is bound before MLflow is imported, so a job that starts at once finds the
+    relay and queues behind the import rather than logging itself. ``warm_stores`` are opened
+    (:func:`_warm_up`) once the first request has been answered: :func:`start`'s ping, by which
+    the workflow knows the relay is up, so the workflow does not wait for them.
     """
     path = Path(path)
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -170,6 +202,9 @@ def serve(path: str | Path, *, parent_pid: int | None = None, idle_check_s: floa
                 served += operation != "ping"
                 with contextlib.suppress(OSError):
                     _send(connection, answer)
+            if warm_stores:
+                _warm_up(warm_stores)
+                warm_stores = ()
     finally:
         # Logged before the socket goes: stop() returns once it has gone, and the log is
         # then complete.
@@ -203,12 +238,19 @@ def _control(path: str, operation: str, timeout_s: float) -> Any:
         sock.close()
 
 
-def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: float = 30.0) -> str:
+def start(
+    log_file: str | Path,
+    *,
+    parent_pid: int | None = None,
+    timeout_s: float = 30.0,
+    warm_stores: Sequence[str] = (),
+) -> str:
     """Start a relay for this process's jobs; set :data:`ENV_SOCKET`; return the socket path.
 
     The socket lives in a new private directory under the system's temporary directory (a
     Unix socket's path is limited to about 100 characters). The relay stops when asked
-    (:func:`stop`) or when ``parent_pid`` (default: this process) ends.
+    (:func:`stop`) or when ``parent_pid`` (default: this process) ends. It opens the stores
+    ``warm_stores`` (tracking URIs) after answering this function's ping, while the jobs start.
 
     Raises
     ------
@@ -224,7 +266,8 @@ def start(log_file: str | Path, *, parent_pid: int | None = None, timeout_s: flo
     with open(log_file, "a") as log:
         process = subprocess.Popen(
             [sys.executable, "-m", "nnems.pipeline.tracking_relay", "serve", "--socket", path,
-             "--parent", str(parent_pid or os.getpid())],
+             "--parent", str(parent_pid or os.getpid()),
+             *(arg for uri in dict.fromkeys(warm_stores) for arg in ("--warm-store", uri))],
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True,  # Ctrl-C in the terminal reaches the workflow, not the relay
         )  # fmt: skip
@@ -277,9 +320,15 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("serve", help="answer the jobs' store operations")
     run.add_argument("--socket", required=True)
     run.add_argument("--parent", type=int, help="stop when this process ends")
+    run.add_argument(
+        "--warm-store",
+        action="append",
+        default=[],
+        help="a tracking URI to open at the start (repeatable)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    serve(args.socket, parent_pid=args.parent)
+    serve(args.socket, parent_pid=args.parent, warm_stores=args.warm_store)
     return 0
 
 
