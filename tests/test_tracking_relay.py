@@ -78,16 +78,21 @@ print(run.run_id, "mlflow" in sys.modules, "sqlalchemy" in sys.modules)
 """
 
 
-def test_a_job_that_reaches_the_relay_does_not_import_mlflow(parent):  # noqa: F811
-    out, identity, client = parent
-    printed = subprocess.run(
-        [sys.executable, "-c", FRESH_JOB, str(out)],
+def _run_fresh_job(parent_file) -> list[str]:
+    """FRESH_JOB under ``parent_file``: its run id and whether it imported MLflow and
+    SQLAlchemy."""
+    return subprocess.run(
+        [sys.executable, "-c", FRESH_JOB, str(parent_file)],
         capture_output=True,
         text=True,
         check=True,
         env=os.environ.copy(),
     ).stdout.split()
-    run_id, imported_mlflow, imported_sqlalchemy = printed
+
+
+def test_a_job_that_reaches_the_relay_does_not_import_mlflow(parent):  # noqa: F811
+    out, identity, client = parent
+    run_id, imported_mlflow, imported_sqlalchemy = _run_fresh_job(out)
     assert (imported_mlflow, imported_sqlalchemy) == ("False", "False")
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
@@ -215,13 +220,7 @@ def test_relay_opens_its_stores_before_any_job_asks_and_serves_on_past_one_that_
         assert "database is corrupt" in text
         # Opened on the workflow's ping alone: no job's request has been served yet.
         assert tracking_relay._control(path, "ping", timeout_s=10) == 0
-        printed = subprocess.run(
-            [sys.executable, "-c", FRESH_JOB, str(out)],
-            capture_output=True,
-            text=True,
-            check=True,
-            env=os.environ.copy(),
-        ).stdout.split()
+        printed = _run_fresh_job(out)
         assert printed[1:] == ["False", "False"]  # logged through the relay
     finally:
         served = tracking_relay.stop()
