@@ -207,8 +207,12 @@ def test_relay_opens_its_stores_before_any_job_asks_and_serves_on_past_one_that_
     broken.mkdir()
     (broken / "mlflow.db").write_bytes(b"this is no SQLite database\n" * 200)
     broken_uri = f"sqlite:///{broken}/mlflow.db"
+    # Not created by the relay: the workflow's parent run creates a store, under its lock.
+    unborn = tmp_path / "unborn" / "mlflow.db"
+    unborn.parent.mkdir()
+    unborn_uri = f"sqlite:///{unborn}"
     log = tmp_path / "relay.log"
-    path = tracking_relay.start(log, warm_stores=[identity["tracking_uri"], broken_uri])
+    path = tracking_relay.start(log, warm_stores=[unborn_uri, identity["tracking_uri"], broken_uri])
     try:
         deadline = time.monotonic() + 120
         while "did not open" not in log.read_text():
@@ -218,6 +222,7 @@ def test_relay_opens_its_stores_before_any_job_asks_and_serves_on_past_one_that_
         assert f"Opened the store {identity['tracking_uri']} in" in text
         assert f"The store {broken_uri} did not open at the relay's start" in text
         assert "database is corrupt" in text
+        assert f"The store {unborn_uri} does not exist yet" in text and not unborn.exists()
         # Opened on the workflow's ping alone: no job's request has been served yet.
         assert tracking_relay._control(path, "ping", timeout_s=10) == 0
         printed = _run_fresh_job(out)

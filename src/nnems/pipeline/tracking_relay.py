@@ -20,12 +20,12 @@ Where no relay answers (no variable, a job on another host than the relay, a rel
 gone), the job opens its own client, as before; a relay that stops in the middle of a request
 is an error of that request, not retried (it may have been carried out).
 
-The relay opens the stores it is told of (``--warm-store``, the invocation's tracking URIs) as
-soon as it has answered the workflow's first ping, before any job's request: MLflow's import
-and a store's first client were 2.8 s that the first jobs of every invocation waited for (the
-pipeline's first two after its parent run, a single figure's only job). A request that arrives
-meanwhile waits for it as it waited for the import before. A store that fails then is logged and
-left to the jobs' requests, which report it as they always have.
+The relay imports MLflow and opens the stores it is told of (``--warm-store``, the invocation's
+tracking URIs) as soon as it has answered the workflow's first ping, before any job's request:
+MLflow's import and a store's first client were 2.8 s that the first jobs of every invocation
+waited for (a single figure's only job, say). A request that arrives meanwhile waits for it as it
+waited for the import before. A store that fails then is logged and left to the jobs' requests,
+which report it as they always have; a SQLite store not created yet is left to them too.
 """
 
 from __future__ import annotations
@@ -143,13 +143,26 @@ def _answer(operation: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
 
 
 def _warm_up(uris: Sequence[str]) -> None:
-    """Import MLflow and open each store's client in this process (they are cached), so that
-    the jobs' first requests find them ready. A store that fails is logged, not raised: the
-    relay serves on, and the jobs' own requests name the problem."""
-    from nnems.pipeline.tracking import check_reachable
+    """Import MLflow and open each existing store's client in this process (they are cached),
+    so that the jobs' first requests find them ready.
+
+    A store that fails is logged, not raised: the relay serves on, and the jobs' own requests
+    name the problem. A SQLite store that does not exist yet is left alone: opening it would
+    create it, holding the store's lock while the workflow's first job (the parent run, which
+    creates it) waits.
+    """
+    from nnems.pipeline.tracking import check_reachable, sqlite_path
 
     started = time.perf_counter()
+    import mlflow.tracking  # noqa: F401 - the import is the point
+
+    logger.info("Imported MLflow in %.2f s", time.perf_counter() - started)
     for uri in uris:
+        database = sqlite_path(uri)
+        if database is not None and not database.exists():
+            logger.info("The store %s does not exist yet; the first request opens it", uri)
+            continue
+        started = time.perf_counter()
         try:
             check_reachable(uri)
         except Exception as error:  # noqa: BLE001 - the jobs' requests report it
