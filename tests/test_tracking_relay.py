@@ -233,3 +233,24 @@ def test_relay_opens_its_stores_before_any_job_asks_and_serves_on_past_one_that_
     from mlflow.tracking import MlflowClient
 
     assert MlflowClient(identity["tracking_uri"]).get_run(printed[0]).info.status == "FINISHED"
+
+
+def test_relay_whose_mlflow_does_not_import_at_its_start_still_serves(tmp_path, monkeypatch):
+    # A broken MLflow is the first request's error, named to its job, as before the warm-up;
+    # the warm-up only logs it and the relay answers on.
+    monkeypatch.delenv(ENV_SOCKET, raising=False)
+    fake = tmp_path / "site" / "mlflow"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('this MLflow is broken')\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(fake.parent), *sys.path]))
+    log = tmp_path / "relay.log"
+    path = tracking_relay.start(log, warm_stores=[f"sqlite:///{tmp_path}/mlflow.db"])
+    try:
+        deadline = time.monotonic() + 60
+        while "did not import" not in log.read_text():
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        assert "this MLflow is broken" in log.read_text()
+        assert tracking_relay._control(path, "ping", timeout_s=10) == 0
+    finally:
+        assert tracking_relay.stop() == 0

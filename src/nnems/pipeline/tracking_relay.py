@@ -154,8 +154,11 @@ def _warm_up(uris: Sequence[str]) -> None:
     from nnems.pipeline.tracking import check_reachable, sqlite_path
 
     started = time.perf_counter()
-    import mlflow.tracking  # noqa: F401 - the import is the point
-
+    try:
+        import mlflow.tracking  # noqa: F401 - the import is the point
+    except Exception as error:  # noqa: BLE001 - the first request names it to its job
+        logger.warning("MLflow did not import at the relay's start: %s", error)
+        return
     logger.info("Imported MLflow in %.2f s", time.perf_counter() - started)
     for uri in uris:
         database = sqlite_path(uri)
