@@ -25,9 +25,12 @@ rule start_tracking:
 # every job of this invocation, so that a job does not import MLflow (about 2 s of its start).
 # Started when the jobs start (not for a dry run), stopped when they end; a job that cannot
 # reach it (another host, --no-hooks) opens its own client.
-# The relay opens these stores while the first jobs start (they would otherwise wait for
-# MLflow's import and the store's first client, 2.8 s).
+
+
 def _relay_stores():
+    """The stores of the scenarios tracked through the relay: a relay is wanted when there is
+    one, and it opens them while the first jobs start (they would otherwise wait for MLflow's
+    import and the store's first client, 2.8 s)."""
     from nnems.pipeline.tracking import TrackingSettings
 
     settings = [TrackingSettings.from_config(cfg["tracking"]) for cfg in SCENARIOS.values()]
@@ -35,11 +38,12 @@ def _relay_stores():
 
 
 onstart:
-    if _relay_stores():
+    relay_stores = _relay_stores()
+    if relay_stores:
         from nnems.pipeline.tracking_relay import start as start_relay
 
         try:
-            start_relay("results/mlflow/tracking_relay.log", warm_stores=_relay_stores())
+            start_relay("results/mlflow/tracking_relay.log", warm_stores=relay_stores)
         except RuntimeError as error:
             # The relay only saves time: without it every job opens its own client.
             logger.warning(f"{error}; every job opens its own MLflow client")
